@@ -13,6 +13,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -385,6 +386,11 @@ BROKEN = ["[region", "ew_deg = ", "= 1.0", 'stem = "open', "a = [1, 2", "a = 1\n
 @given(which=st.sampled_from(["scene", "rig"]), junk=st.sampled_from(BROKEN),
        line=st.integers(0, 200), command=st.sampled_from(["plan", "scan"]))
 def test_broken_toml_exits_2_naming_the_file_and_line(no_rig_opened, which, junk, line, command):
+    """Junk inserted at any line. Whether the result is still TOML is decided by the
+    standard library's parser, not assumed: some junk is valid TOML at some places
+    (``[[axes]]`` in a scene is an array of tables the scene does not know). Invalid TOML
+    must be a syntax error naming the line tomllib names; valid TOML must still be refused
+    as a bad file (exit 2, naming the file)."""
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
         sp, rp = folder / "scene.toml", folder / "rig.toml"
@@ -399,9 +405,15 @@ def test_broken_toml_exits_2_naming_the_file_and_line(no_rig_opened, which, junk
         argv += ["--out", str(folder / "out")] if command == "scan" else []
         code, out, err = _run(argv)
         named = sp if which == "scene" else rp
-        # a syntax error names file:line; a duplicated table or key may be found as such
         _assert_refused(code, out, err, named, None, folder, no_rig_opened)
-        assert re.match(re.escape(f"bench: {named}:") + r"\d+: TOML syntax error", err), err
+        try:
+            tomllib.loads(texts[which])
+        except tomllib.TOMLDecodeError as exc:
+            at_line = re.search(r"at line (\d+)", str(exc))
+            want = re.escape(f"bench: {named}:") + (at_line.group(1) if at_line else r"\d+")
+            assert re.match(want + r": TOML syntax error", err), (str(exc), err)
+        else:
+            assert "TOML syntax error" not in err, err  # valid TOML, refused for its content
 
 
 def test_non_utf8_and_missing_files_exit_2(no_rig_opened, tmp_path):
