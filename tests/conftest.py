@@ -1,5 +1,12 @@
 """Suite-wide fixtures. The autouse leak check fails any test that leaves behind a
-thread, an open socket / PTY / serial port, or an open python-can bus."""
+thread, an open socket / PTY / serial port, or an open python-can bus.
+
+Property tests: every run is deterministic. With no ``--hypothesis-seed`` the
+``deterministic`` profile derandomises every property test (the examples are a function of
+the test and of the pinned hypothesis version in constraints.txt) and keeps no example
+database, so a failure found once on one machine cannot leak into the next run. With
+``--hypothesis-seed N`` the ``seeded`` profile draws from that seed instead: the suite must
+pass under any seed (try 1, 2 and 3 before calling a property suite done)."""
 from __future__ import annotations
 
 import os
@@ -8,6 +15,12 @@ import threading
 import time
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("deterministic", derandomize=True, database=None, print_blob=True)
+settings.register_profile("seeded", derandomize=False, database=None, print_blob=True)
+# Loaded at import, before any test module builds its settings objects from the default.
+settings.load_profile("deterministic")
 
 
 def _open_fds() -> dict[int, str]:
@@ -62,4 +75,7 @@ def no_leaks(request):
 
 
 def pytest_configure(config):
+    if config.getoption("hypothesis_seed", None) is not None and not config.getoption(
+            "hypothesis_profile", None):
+        settings.load_profile("seeded")
     config.addinivalue_line("markers", "allow_leaks: skip the leak check (say why)")

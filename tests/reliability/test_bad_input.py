@@ -212,7 +212,7 @@ def _assert_refused(code, out, err, path: Path, key: str | None, folder: Path, c
     assert not (folder / "out").exists()  # no run log, no output folder: no run was started
 
 
-HYP = settings(max_examples=250, deadline=None, derandomize=True,
+HYP = settings(max_examples=250, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])
 

@@ -31,7 +31,7 @@ from drivers.modbus import ModbusEncoder
 from drivers.zaber import ZaberAxis, lrc
 from fakes.clock import SimClock
 
-HYP = settings(max_examples=40, deadline=None, derandomize=True,
+HYP = settings(max_examples=40, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])
 GARBAGE = st.binary(min_size=0, max_size=120)
