@@ -10,12 +10,12 @@ from __future__ import annotations
 import difflib
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from bench.errors import InputError
+from drivers import files
 from bench.model import earth as _earth
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
@@ -397,37 +397,20 @@ class _Table:
 
 
 def _read_toml(path) -> tuple[str, dict]:
-    p = Path(path)
+    """(name, data) of a TOML input file, read with a size bound (drivers.files)."""
     name = str(path)
     try:
-        text = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError("no such file", name) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", name) from None
-    try:
-        text = text.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError("not UTF-8 text (a TOML file must be UTF-8)", name) from None
-    return name, _parse_toml(text, name)
+        return name, files.load_toml(path)
+    except files.FileProblem as exc:
+        raise InputError(str(exc), f"{name}:{exc.line}" if exc.line else name) from None
 
 
 def _parse_toml(text: str, name: str) -> dict:
     """``text`` parsed as TOML; a syntax error is an InputError naming ``name`` and the line."""
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        msg = str(exc)
-        m = re.search(r"\s*\(at line (\d+), column (\d+)\)$", msg)
-        if m:
-            raise InputError(f"TOML syntax error: {msg[:m.start()]} (column {m.group(2)})",
-                             f"{name}:{m.group(1)}") from None
-        m = re.search(r"\s*\(at end of document\)$", msg)
-        if m:
-            line = text.count("\n") + 1
-            raise InputError(f"TOML syntax error: {msg[:m.start()]} (at end of file)",
-                             f"{name}:{line}") from None
-        raise InputError(f"TOML syntax error: {msg}", name) from None
+        return files.parse_toml(text)
+    except files.FileProblem as exc:
+        raise InputError(str(exc), f"{name}:{exc.line}" if exc.line else name) from None
 
 
 # --------------------------------------------------------------------------- scenes

@@ -9,10 +9,10 @@ file and the key (``ConfigurationError(device=<file>, where=<key>)``).
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from drivers import files
 from drivers.errors import ConfigurationError
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "profiles"
@@ -126,12 +126,13 @@ def load_profile(profile: str | Path) -> Profile:
     """Load and validate a profile by shipped name or path (ConfigurationError on any bad key)."""
     path = resolve(str(profile))
     src = str(path)
-    if not path.is_file():
+    if not path.exists():
         raise ConfigurationError(src, f"no such profile; shipped: {', '.join(shipped())}", "profile")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(src, f"not valid TOML: {exc}", "profile") from None
+        data = files.load_toml(path)
+    except files.FileProblem as exc:
+        where = f" (line {exc.line})" if exc.line else ""
+        raise ConfigurationError(src, f"{exc}{where}", "profile") from None
     return _parse(src, data)
 
 

@@ -77,7 +77,7 @@ def test_each_bad_key_is_named(tmp_path, old, new, key, msg):
 def test_structural_errors(tmp_path):
     assert _bad(tmp_path, "x = 1").where == "x"
     assert _bad(tmp_path, "[device]\nname='a'\nkind='drive'\nmodel='m'\n").where == "device.manual"
-    assert "not valid TOML" in _bad(tmp_path, "[device\n").message
+    assert "TOML syntax error" in _bad(tmp_path, "[device\n").message
     err = _bad(tmp_path, LEADSHINE.replace("enable = { write = 0x000F, words = [1] }",
                                            "enable = { write = 0x000F, coil = 3 }"))
     assert err.where == "commands.enable[0]" and "exactly one of" in err.message

@@ -420,7 +420,7 @@ def test_non_utf8_and_missing_files_exit_2(no_rig_opened, tmp_path):
     sp = tmp_path / "scene.toml"
     sp.write_bytes(b"name = \"\xff\xfe\"\n")
     code, out, err = _run(["plan", str(sp)])
-    assert (code, err) == (2, f"bench: {sp}: not UTF-8 text (a TOML file must be UTF-8)\n")
+    assert (code, err) == (2, f"bench: {sp}:1: not UTF-8 text (a TOML file must be UTF-8)\n")
     code, out, err = _run(["scan", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "out")])
     assert (code, err) == (2, f"bench: {tmp_path / 'nope.toml'}: no such file\n")
     assert not (tmp_path / "out").exists() and no_rig_opened == []
