@@ -7,12 +7,32 @@ and a distinct exit code (see :mod:`bench.errors`), never a traceback.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
 import os
+import signal
 import sys
 
-from bench import __version__
+# A stop signal while Python is still importing (numpy, matplotlib, the drivers: a few tenths
+# of a second) is remembered and acted on when main() starts (exit 130, one line), instead of
+# killing the process with -15 or a traceback. Only when this is the program being run (the
+# `bench` script or `python -m bench.cli`), never when a test or a script imports the module.
+_EARLY_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+_pending: list[str] = []
+
+
+def _remember(signum, _frame):
+    _pending.append(signal.Signals(signum).name)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "bench":
+    for _s in _EARLY_SIGNALS:
+        signal.signal(_s, _remember)
+
+import argparse  # noqa: E402  (after the early signal handlers, on purpose)
+import contextlib  # noqa: E402
+import importlib  # noqa: E402
+import threading  # noqa: E402
+
+from bench import __version__  # noqa: E402
 from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchError
 
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
@@ -43,16 +63,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Stopped(KeyboardInterrupt):
+    """A stop signal before (or after) a run traps its own: nothing is moving yet."""
+
+
+@contextlib.contextmanager
+def _stop_signals_interrupt():
+    """SIGTERM, SIGHUP and SIGQUIT raise :class:`Stopped` (as Ctrl-C raises KeyboardInterrupt)
+    while a command runs, so that one during start-up exits 130 with a line, not -15 or a core
+    dump; a running scan traps them itself and stops the axes first."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, _frame):
+        raise Stopped(f"stopped by {signal.Signals(signum).name}")
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)}
+    if signal.getsignal(signal.SIGINT) is _remember:
+        old[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        if _pending:  # came while importing: nothing has been opened or moved
+            raise Stopped(f"stopped by {_pending[0]}")
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        code = args.func(args)
+        with _stop_signals_interrupt():
+            code = args.func(args)
     except BenchError as exc:
         sys.stderr.write(f"bench: {exc}\n")
         return exc.exit_code
-    except KeyboardInterrupt:
-        sys.stderr.write("bench: interrupted\n")
+    except KeyboardInterrupt as exc:
+        sys.stderr.write(f"bench: {exc if isinstance(exc, Stopped) else 'interrupted'}\n")
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # `bench plan ... | head`: the reader left. No traceback, and the
         # shell's code for a SIGPIPE'd writer (never 0: a scan cut short has not passed)

@@ -46,6 +46,9 @@ from drivers.clock import REAL_CLOCK
 from drivers.errors import DeviceError, DeviceFault, DeviceTimeout
 
 ROLES = ("ns", "ew")
+# Ctrl-C, kill, a dropped terminal or ssh session, Ctrl-\\: each stops the axes and marks the
+# run aborted (exit 130); none may kill the process with the axes moving.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
 class StopRequested(Exception):
@@ -142,6 +145,18 @@ class Progress:
         self.every = every or max(1, total // 10)
         self.t0 = time.monotonic()
         self._last = 0.0
+        self.lost: str | None = None  # why the stream was dropped (closed, full, ...)
+
+    def _write(self, text: str) -> None:
+        """Write and flush; a stream that cannot take it (closed, /dev/full, a vanished
+        terminal) is dropped, with the reason kept in ``lost``: a display never ends a run."""
+        if self.stream is None:
+            return
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError) as exc:
+            self.stream, self.lost = None, f"{type(exc).__name__}: {exc}"
 
     def update(self, done: int, err: float | None, worst: float) -> None:
         """Show ``done`` of the frames, the last frame's error and the worst so far (µrad)."""
@@ -159,18 +174,14 @@ class Progress:
             self._last = now
             width = 24
             fill = int(width * done / self.total) if self.total else width
-            self.stream.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {text}\x1b[K")
-            if done >= self.total:
-                self.stream.write("\n")
+            self._write(f"\r[{'#' * fill}{'.' * (width - fill)}] {text}\x1b[K"
+                        + ("\n" if done >= self.total else ""))
         elif done % self.every == 0 or done >= self.total:
-            self.stream.write(text + "\n")
-        self.stream.flush()
+            self._write(text + "\n")
 
     def note(self, text: str) -> None:
         """One line of text (pause, resume, abort) on its own line, off the progress bar."""
-        if self.stream is not None:
-            self.stream.write(("\n" if self.tty else "") + text + "\n")
-            self.stream.flush()
+        self._write(("\n" if self.tty else "") + text + "\n")
 
 
 def _hms(s: float) -> str:
@@ -200,6 +211,7 @@ class Engine:
             self.timing.cpu_s = self.timing.device_cpu_s = 0.0
         self._worst = 0.0  # largest judged error so far (µrad), for the progress line
         self._stop_reason: str | None = None
+        self._display_lost: str | None = None  # why the announce stream was dropped
         self._baseline = (0.0, 0.0)  # encoder minus commanded after homing, counts
         self._pos: tuple[int, int] | None = None  # where the axes stand (steps), when known
         # unidirectional approach: +1 / -1 (0: direct), overshoot steps per axis, and the
@@ -238,7 +250,28 @@ class Engine:
 
     # -- the run -------------------------------------------------------------------------------
     def run(self, resume: int | None = None) -> RunResult:
-        """Run (or resume) the plan; returns the result. Raises InputError before any motion."""
+        """Run (or resume) the plan; returns the result. Raises InputError before any motion.
+
+        The stop signals are trapped from before the run is created in the log until after it
+        is marked finished: a signal at any moment between gives a finished (aborted) run,
+        never one left ``running``."""
+        restore = self._trap_signals()
+        try:
+            return self._run(resume)
+        finally:
+            restore()
+
+    def _announce(self, text: str) -> None:
+        """The operator's "run N ..." line; a display that cannot take it never ends a run."""
+        if self.opt.announce is None:
+            return
+        try:
+            self.opt.announce(text)
+        except (OSError, ValueError) as exc:
+            self.opt.announce = None
+            self._display_lost = f"{type(exc).__name__}: {exc}"
+
+    def _run(self, resume: int | None) -> RunResult:
         self.plan.check_limits(self.cfg)  # whole plan, before the first move
         frames = list(self.plan.frames)
         if resume is not None:
@@ -250,15 +283,13 @@ class Engine:
                 label=self.label)
             self.log.claim(self.run_id)
             done = set()
-            if self.opt.announce:
-                self.opt.announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
-                                  f"log {self.log.path}")
+            self._announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
+                           f"log {self.log.path}")
         rid = self.run_id
         todo = [f for f in frames if (f.repeat, f.index) not in done]
         progress = Progress(self.opt.progress, len(frames), len(frames) - len(todo),
                             self.opt.progress_every)
         status, reason, code = "completed", None, EXIT_OK
-        restore = self._trap_signals()
         wall0 = time.perf_counter()
         cpu0 = time.thread_time()
         try:
@@ -297,11 +328,13 @@ class Engine:
             self.log.finish(rid, "failed", f"{type(exc).__name__}: {exc}")
             raise
         finally:
-            restore()
             self.timing.wall_s += time.perf_counter() - wall0
             if self._cpu:
                 self.timing.cpu_s += time.thread_time() - cpu0
         self._log_retries()
+        lost = progress.lost or self._display_lost
+        if lost is not None:  # the log keeps what the operator's screen could not
+            self._event("warning", f"progress display lost ({lost}); the run went on")
         if status != "completed":
             progress.note(f"run {rid} aborted: {reason}")
             self.log.event(rid, "abort", reason, t=self._safe_now())
@@ -354,9 +387,8 @@ class Engine:
                        f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else "")
                        + ("; on a different rig than the run started on" if other_rig else ""),
                        t=self._safe_now())
-        if self.opt.announce:
-            self.opt.announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
-                              f"log {self.log.path}")
+        self._announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
+                       f"log {self.log.path}")
         return done
 
     def _safe_now(self) -> float | None:
@@ -383,7 +415,7 @@ class Engine:
         def handler(signum, _frame):
             self._stop_reason = signal.Signals(signum).name
 
-        for s in (signal.SIGINT, signal.SIGTERM):
+        for s in STOP_SIGNALS:
             old[s] = signal.signal(s, handler)
 
         def restore():

@@ -3,6 +3,7 @@ in simulated time: frames, settle rules, pause/stop files, signals, device fault
 resume."""
 from __future__ import annotations
 
+import io
 import math
 import os
 import signal
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from bench.config import load_scene, rig_from_dict
-from bench.engine import Engine, EngineOptions
+from bench.engine import STOP_SIGNALS, Engine, EngineOptions
 from bench.errors import InputError
 from bench.planner import make_plan
 from bench.runlog import RunLog
@@ -258,7 +259,7 @@ def test_stop_file_stops_axes_and_aborts(tmp_path):
     assert res.verdict.passed is False and res.verdict.reasons[0].startswith("run aborted: stopped by STOP")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("sig", STOP_SIGNALS)
 def test_signal_mid_move_stops_and_marks_aborted(tmp_path, sig):
     def on_move(axis, n):
         if axis.name == "axis_ew" and n == 7:
@@ -486,3 +487,51 @@ def test_device_error_stops_the_axes_before_touching_the_log(tmp_path):
             run(tmp_path, rig=rig, log=log)
         assert log.frame_count(1) == 2
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+
+
+def test_stop_signals_are_ctrl_c_kill_hangup_and_quit():
+    assert set(STOP_SIGNALS) == {signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_signal_right_after_the_run_is_created_aborts_it(tmp_path, monkeypatch, sig):
+    """The window between creating the run in the log and the first move is covered too."""
+    from bench.runlog import RunLog
+
+    real = RunLog.start_run
+
+    def start_then_signal(self, **kw):
+        rid = real(self, **kw)
+        os.kill(os.getpid(), sig)
+        return rid
+
+    monkeypatch.setattr(RunLog, "start_run", start_then_signal)
+    rig = DRig()
+    res, frames, events, row, _ = run(tmp_path, rig=rig)
+    assert (res.status, res.exit_code, row["reason"]) == ("aborted", 130, f"stopped by {sig.name}")
+    assert frames == [] and rig.axes["ew"].moves == 0
+
+
+class _FullStream(io.StringIO):
+    """A stream that fails like /dev/full after ``ok`` writes."""
+
+    def __init__(self, ok: int):
+        super().__init__()
+        self.ok = ok
+
+    def write(self, text):
+        if self.ok <= 0:
+            raise OSError(28, "No space left on device")
+        self.ok -= 1
+        return super().write(text)
+
+
+@pytest.mark.parametrize("ok", [0, 3])
+def test_a_progress_stream_that_fails_never_ends_the_run(tmp_path, ok):
+    stream = _FullStream(ok)
+    res, frames, events, row, _ = run(tmp_path, rig=DRig(),
+                                      opt=EngineOptions(progress=stream, progress_every=1,
+                                                        announce=stream.write))
+    assert row["status"] == "completed" and len(frames) == 15
+    lost = [e for e in events if e["kind"] == "warning"]
+    assert len(lost) == 1 and "No space left on device" in lost[0]["message"]
