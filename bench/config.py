@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -310,6 +311,9 @@ class _Table:
             self.fail(key, f"must be {'an integer' if integer else 'a number'}, got {_show(v)}")
         if isinstance(v, float) and not math.isfinite(v):
             self.fail(key, f"must be a finite number, got {v!r}")
+        if isinstance(v, float) and v != 0.0 and abs(v) < sys.float_info.min:
+            self.fail(key, f"must not be a denormal number (0 < |x| < {sys.float_info.min:.3g}), "
+                           f"got {v!r}")
         if integer and not isinstance(v, int):
             self.fail(key, f"must be an integer, got {v!r}")
         bad = (lo is not None and (v <= lo if lo_open else v < lo)) or \
@@ -572,9 +576,12 @@ def _scene_from(name: str, data: dict) -> Scene:
     ls.done()
 
     ct = top.table("criteria")
-    crit = Criteria(**{k: ct.number(k, None, lo=0.0, lo_open=True) for k in
-                       ("max_urad", "rms_urad", "p9973_urad", "max_rotation_urad",
-                        "max_frame_time_s")})
+    # Angles up to pi rad (3.1e6 µrad: beyond it an angle between two lines of sight cannot
+    # go, so a larger limit is no limit); a frame time up to an hour.
+    crit = Criteria(**{k: ct.number(k, None, lo=0.0, lo_open=True,
+                                    hi=3600.0 if k.endswith("_s") else CRITERION_MAX_URAD)
+                       for k in ("max_urad", "rms_urad", "p9973_urad", "max_rotation_urad",
+                                 "max_frame_time_s")})
     ct.done()
 
     ot = top.table("output")
@@ -595,9 +602,13 @@ def _scene_from(name: str, data: dict) -> Scene:
     return scene
 
 
+CRITERION_MAX_URAD = math.pi * 1e6
+
+
 def _check_grid_size(scene: Scene) -> None:
-    """Refuse absurd plans before any planning: estimate the frame count from the region's
-    bounding box in optical angles (sectors are bounded by the Earth disk)."""
+    """Refuse absurd plans before any planning: count every dimension (the region's frames,
+    estimated from its bounding box in optical angles, sectors bounded by the Earth disk; the
+    space looks; the repeats) before anything is allocated."""
     reg = scene.region
     if reg.kind in ("point", "grid"):
         n = 1 if reg.kind == "point" else reg.n_ew * reg.n_ns
@@ -607,11 +618,19 @@ def _check_grid_size(scene: Scene) -> None:
         else:
             w = h = 2 * DISK_RADIUS_DEG * _DEG
         n = estimate_frames(w, h, scene.frame_ew, scene.frame_ns, scene.overlap)
-    total = n * scene.repeats
+    looks = len(scene.space_looks)
+    total = (n + looks) * scene.repeats
     if total > MAX_FRAMES:
-        raise InputError(f"plan would have about {total} frames ({n} x {scene.repeats} repeats), "
-                         f"more than the limit of {MAX_FRAMES}; use larger frames or a smaller region",
+        per = f"({_count(n)} + {looks} space looks)" if looks else _count(n)
+        raise InputError(f"plan would have about {_count(total)} frames ({per} x "
+                         f"{scene.repeats} repeats), more than the limit of {MAX_FRAMES}; use "
+                         f"larger frames, a smaller region, fewer repeats or space looks",
                          f"{scene.path}:frame")
+
+
+def _count(n: int) -> str:
+    """A frame count as people read it: digits up to a trillion, then a power of ten."""
+    return str(n) if n < 10 ** 12 else f"{float(n):.3g}"
 
 
 def frames_along(width, frame, step) -> int:

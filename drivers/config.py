@@ -7,8 +7,14 @@ number belongs, NaN or infinity, a value out of range, never a bare ``ValueError
 from __future__ import annotations
 
 import math
+import sys
 
 from drivers.errors import ConfigurationError
+
+
+def _denormal(v) -> bool:
+    """A float too small to be a normal number (0 < |v| < 2.2e-308): no setting means one."""
+    return isinstance(v, float) and v != 0.0 and abs(v) < sys.float_info.min
 
 
 def cfg_int(name: str, cfg: dict, key: str, default, lo: int, hi: int) -> int:
@@ -22,7 +28,7 @@ def cfg_int(name: str, cfg: dict, key: str, default, lo: int, hi: int) -> int:
 def cfg_seconds(name: str, cfg: dict, key: str, default) -> float:
     """A duration in seconds, in (0, 60]."""
     v = cfg.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 60:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 60 or _denormal(v):
         raise ConfigurationError(name, f"must be a number of seconds in (0, 60], got {v!r}", key)
     return float(v)
 
@@ -32,6 +38,8 @@ def cfg_number(name: str, cfg: dict, key: str, default) -> float:
     v = cfg.get(key, default)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ConfigurationError(name, f"must be a finite number, got {v!r}", key)
+    if _denormal(v):
+        raise ConfigurationError(name, f"must not be a denormal number, got {v!r}", key)
     return float(v)
 
 

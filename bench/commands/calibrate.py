@@ -8,6 +8,10 @@ truth-sensor data, too few frames).
 """
 from __future__ import annotations
 
+import argparse
+
+from bench.commands import run_id
+
 import json
 import math
 from pathlib import Path
@@ -40,9 +44,13 @@ def _run_id(text: str, log) -> int:
             raise InputError(f"no runs in {log.path}", "RUN")
         return int(runs[-1]["id"])
     try:
-        return int(text)
+        int(text)
     except ValueError:
         raise InputError(f"must be a run id or 'last', got {text!r}", "RUN") from None
+    try:
+        return run_id(text)
+    except argparse.ArgumentTypeError as exc:
+        raise InputError(str(exc), "RUN") from None
 
 
 def handle(args) -> int:
@@ -50,6 +58,8 @@ def handle(args) -> int:
     from bench.errors import InputError
     from bench.runlog import RunLog
 
+    if args.run != "last":
+        _run_id(args.run, None)  # a malformed RUN is bad input whatever the log holds
     log_path = Path(args.log)
     if not log_path.is_file():
         raise InputError("no such run log", str(log_path))

@@ -3,11 +3,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bench.commands import run_id
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "report", help="write a run's report: summary.json, frames.csv, PNG plots, index.html")
-    p.add_argument("run", metavar="RUN", type=int, help="run id (printed by bench scan)")
+    p.add_argument("run", metavar="RUN", type=run_id, help="run id (printed by bench scan)")
     p.add_argument("--log", metavar="DB", default="runs/runlog.sqlite",
                    help="run log (default: runs/runlog.sqlite)")
     p.add_argument("--out", metavar="DIR", default=None,

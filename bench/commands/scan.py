@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import sys
 
+from bench.commands import run_id
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -23,7 +25,7 @@ def register(subparsers) -> None:
                    help="rig TOML file (default: the built-in simulated rig)")
     p.add_argument("--out", metavar="DIR", default="runs",
                    help="output folder: run log and control files (default: ./runs)")
-    p.add_argument("--resume", metavar="RUN", type=int, default=None,
+    p.add_argument("--resume", metavar="RUN", type=run_id, default=None,
                    help="carry on run RUN of the log in --out, skipping frames it logged")
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="scan with the gimbal of this `bench calibrate` file instead of the "

@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 
+from bench.commands import seed
 from bench.errors import InputError
 
 
@@ -33,7 +34,7 @@ def register(subparsers) -> None:
                                    "until SIGINT/SIGTERM.")
     s.add_argument("--rig", metavar="FILE", default=None,
                    help="rig TOML file (default: the built-in simulated rig)")
-    s.add_argument("--seed", metavar="N", type=int, default=None,
+    s.add_argument("--seed", metavar="N", type=seed, default=None,
                    help="plant seed (default: the rig's seed)")
     s.add_argument("--clock", choices=("real", "sim"), default="real",
                    help="real: wall time (default); sim: simulated time at --rate x wall time")

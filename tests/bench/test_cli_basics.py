@@ -36,3 +36,26 @@ def test_closed_pipe_is_not_a_traceback():
     proc.stderr.close()
     assert proc.wait(timeout=60) == 141, err
     assert err == ""
+
+
+@pytest.mark.parametrize("argv, where", [
+    (["report", "99999999999999999999"], "argument RUN: must be a run id from 1 to"),
+    (["report", "0"], "argument RUN: must be a run id from 1 to"),
+    (["scan", "scenes/point.toml", "--resume", "9223372036854775808"], "argument --resume:"),
+    (["calibrate", "9223372036854775808"], "RUN: must be a run id from 1 to"),
+    (["calibrate", "-1"], "RUN: must be a run id from 1 to"),
+    (["sim", "serve", "--seed", "99999999999999999999999"], "argument --seed: must be from 0 to"),
+])
+def test_run_ids_and_seeds_beyond_sqlite_integers_exit_2(tmp_path, capsys, argv, where):
+    """Run ids are SQLite rowids: one beyond 2**63 - 1 cannot exist, and is refused as input
+    (was: an OverflowError traceback from the SQLite driver)."""
+    argv = argv + (["--log", str(tmp_path / "runlog.sqlite")] if argv[0] in ("report", "calibrate") else [])
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    line, = err.splitlines()
+    assert line.startswith("bench: ") and where in line, line
+    assert not (tmp_path / "runlog.sqlite").exists()

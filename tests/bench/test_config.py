@@ -110,7 +110,7 @@ def test_scene_errors_name_file_and_key(tmp_path, old, new, message):
     ("[settle]\ndwell_s = -1\n", "settle.dwell_s: must be in [0, 60], got -1"),
     # counts belongs to the encoder rule only
     ('[settle]\ncounts = 3\n', "settle.counts: unknown key; known keys: dwell_s, kind"),
-    ("[criteria]\nmax_urad = 0\n", "criteria.max_urad: must be > 0, got 0"),
+    ("[criteria]\nmax_urad = 0\n", "criteria.max_urad: must be in (0, 3.14159e+06], got 0"),
     ("[criteria]\nrms_urd = 5\n", "criteria.rms_urd: unknown key; did you mean 'rms_urad'?"),
     ('[lost_steps]\naction = "retry"\n',
      "lost_steps.action: must be one of 'abort', 'rehome', got 'retry'"),
@@ -152,14 +152,26 @@ def test_absurd_grid_is_refused_before_planning(tmp_path):
     p = write(tmp_path, text)
     # (10 - 0.01)/0.009 = 1110 -> 1111 columns, (8 - 0.01)/0.009 = 887.8 -> 889 rows
     assert error_of(p) == (f"{p}:frame: plan would have about 987679 frames (987679 x 1 repeats), "
-                           f"more than the limit of 100000; use larger frames or a smaller region")
+                           f"more than the limit of 100000; use larger frames, a smaller region, fewer "
+                           f"repeats or space looks")
 
 
 def test_repeats_count_towards_the_frame_limit(tmp_path):
     p = write(tmp_path, BASE + "[scan]\nrepeats = 10000\n")
     # (10 - 2)/1.8 = 4.4 -> 6 columns, (8 - 2)/1.8 = 3.3 -> 5 rows: 30 frames x 10000
     assert error_of(p) == (f"{p}:frame: plan would have about 300000 frames (30 x 10000 repeats), "
-                           f"more than the limit of 100000; use larger frames or a smaller region")
+                           f"more than the limit of 100000; use larger frames, a smaller region, fewer "
+                           f"repeats or space looks")
+
+
+def test_space_looks_count_towards_the_frame_limit(tmp_path):
+    """100 space looks x 1 000 repeats is 100 000 frames more than the region's: counted before
+    anything is planned (was: only the region's frames x repeats were counted)."""
+    looks = ", ".join(["[-10.0, 0.0]"] * 100)
+    p = write(tmp_path, BASE + f"[scan]\nrepeats = 1000\nspace_looks_deg = [{looks}]\n")
+    assert error_of(p) == (f"{p}:frame: plan would have about 130000 frames ((30 + 100 space "
+                           f"looks) x 1000 repeats), more than the limit of 100000; use larger "
+                           f"frames, a smaller region, fewer repeats or space looks")
 
 
 def test_geostationary_regions_need_a_sub_longitude(tmp_path):

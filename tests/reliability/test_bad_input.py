@@ -35,7 +35,8 @@ BASE_SCENE = {
     "scan": {"pattern": "serpentine", "repeats": 1, "space_looks_deg": [[-10.0, 0.0]]},
     "settle": {"kind": "dwell", "dwell_s": 0.01},
     "lost_steps": {"threshold_counts": 400, "action": "abort"},
-    "criteria": {"max_urad": 1000.0},
+    "criteria": {"max_urad": 1000.0, "rms_urad": 800.0, "p9973_urad": 900.0,
+                 "max_rotation_urad": 5000.0, "max_frame_time_s": 5.0},
     "output": {"stem": "bad"},
 }
 # scene leaves: dotted key -> (kind, out-of-range values)
@@ -485,3 +486,68 @@ def test_bad_driver_params_exit_2_naming_the_rig_key_before_any_run(tmp_path, ca
 
     with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
         assert log.runs() == []
+
+
+# --------------------------------------------------------------------------- numbers anywhere
+
+def _numeric_leaves(data, prefix=""):
+    """Dotted keys of every number in a file (inside arrays: key[i]), driver params included."""
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            yield from _numeric_leaves(v, key)
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                if isinstance(x, (int, float)) and not isinstance(x, bool):
+                    yield f"{key}[{i}]"
+                elif isinstance(x, list):
+                    for j, y in enumerate(x):
+                        if isinstance(y, (int, float)) and not isinstance(y, bool):
+                            yield f"{key}[{i}][{j}]"
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield key
+
+
+def _set_leaf(data, dotted: str, value):
+    *parents, leaf = dotted.split(".")
+    for p in parents:
+        data = data[p]
+    idx = [int(i) for i in re.findall(r"\[(\d+)\]", leaf)]
+    name = leaf.split("[", 1)[0]
+    if not idx:
+        data[name] = value
+        return
+    node = data[name]
+    for i in idx[:-1]:
+        node = node[i]
+    node[idx[-1]] = value
+
+
+# denormal, huge (float and integer) and non-finite: no key of a scene or a rig means any of them
+ABSURD_NUMBERS = [5e-324, 1e-310, -2.2e-309, 1e308, -1.7e308, 2 ** 70, -(2 ** 70),
+                  math.nan, math.inf, -math.inf]
+
+
+def test_denormal_huge_and_non_finite_numbers_anywhere_exit_2_naming_the_key(no_rig_opened):
+    """Every number of a scene and a rig (all criteria set; driver params are the driver's,
+    checked when the rig opens: test_bad_driver_params_exit_2_naming_the_rig_key_before_any_run)
+    set to each absurd value in turn: all of them, not a sample."""
+    failures = []
+    for which, base in (("scene", BASE_SCENE), ("rig", BASE_RIG)):
+        for key in sorted(k for k in _numeric_leaves(base) if ".params." not in k):
+            for value in ABSURD_NUMBERS:
+                files = {"scene": copy.deepcopy(BASE_SCENE), "rig": copy.deepcopy(BASE_RIG)}
+                _set_leaf(files[which], key, value)
+                with tempfile.TemporaryDirectory() as d:
+                    folder = Path(d)
+                    sp, rp = folder / "scene.toml", folder / "rig.toml"
+                    sp.write_text(to_toml(files["scene"]))
+                    rp.write_text(to_toml(files["rig"]))
+                    code, out, err = _run(["plan", str(sp), "--rig", str(rp)])
+                named = sp if which == "scene" else rp
+                lines = err.splitlines()
+                if not (code == 2 and len(lines) == 1
+                        and lines[0].startswith(f"bench: {named}:{key.split('[', 1)[0]}")):
+                    failures.append((which, key, value, code, err.strip()[:160]))
+    assert not failures, failures
+    assert no_rig_opened == []
