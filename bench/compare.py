@@ -134,6 +134,37 @@ def pointing_source(frames: Sequence[Mapping]) -> str:
     return "truth" if any(f.get("truth_err_urad") is not None for f in frames) else "encoder"
 
 
+def frame_times(frames: Sequence[Mapping]) -> list[float | None]:
+    """Each frame's time (s, rig clock): move + settle + read, ``t_read - t_start``."""
+    return [(f["t_read"] - f["t_start"]) if f.get("t_read") is not None and f.get("t_start") is not None
+            else None for f in frames]
+
+
+def frame_steps(frames: Sequence[Mapping]) -> list[bool]:
+    """For each frame: True when it is a frame step (an image frame stepped to from the
+    previous image frame), False for an approach slew (the first frame, to or from a space
+    look, after a resume), which is not a frame step and is reported apart, as slew_s."""
+    out = []
+    for i, f in enumerate(frames):
+        prev = frames[i - 1] if i else None
+        approach = (prev is None or f.get("kind") != "image" or prev.get("kind") != "image"
+                    or (f.get("t_start") is not None and prev.get("t_read") is not None
+                        and f["t_start"] < prev["t_read"]))
+        out.append(not approach)
+    return out
+
+
+def frame_time_judged(frames: Sequence[Mapping], steps=None, times=None) -> list[bool]:
+    """For each frame: True when its time counts in ``frame_time_s`` (what max_frame_time_s
+    judges): the frame steps; a run with no frame steps at all (one stare) judges the frames
+    it has."""
+    steps = frame_steps(frames) if steps is None else steps
+    times = frame_times(frames) if times is None else times
+    if any(s and t is not None for s, t in zip(steps, times)):
+        return list(steps)
+    return [True] * len(frames)
+
+
 def summarize(frames: Sequence[Mapping], *, ground: bool = False,
               want: Sequence[str] = ("n", "max", "rms", "p9973")) -> dict:
     """Per-run statistics of the logged frames: pointing error of the judged source, of the
@@ -148,22 +179,11 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
                  "rotation_urad": stats((f.get("rotation_err_urad") for f in frames), want=want)}
     if src == "truth":
         out["truth_urad"] = out["pointing_urad"]
-    times = [(f["t_read"] - f["t_start"]) if f.get("t_read") is not None and f.get("t_start") is not None
-             else None for f in frames]
-    # Time per frame (move + settle + read) of the image frames stepped to from the previous
-    # image frame; approach slews (the first frame, to or from a space look, after a resume)
-    # are not frame steps and are reported apart, as slew_s.
-    step, slew = [], []
-    for i, (f, t) in enumerate(zip(frames, times)):
-        prev = frames[i - 1] if i else None
-        approach = (prev is None or f.get("kind") != "image" or prev.get("kind") != "image"
-                    or (f.get("t_start") is not None and prev.get("t_read") is not None
-                        and f["t_start"] < prev["t_read"]))
-        (slew if approach else step).append(t)
-    # a run with no frame steps at all (one stare) judges the frames it has
-    out["frame_time_s"] = stats(step if any(t is not None for t in step) else times,
-                                want=("n", "max", "mean"))
-    out["slew_s"] = stats(slew, want=("n", "max", "mean"))
+    times = frame_times(frames)
+    steps = frame_steps(frames)
+    judged = frame_time_judged(frames, steps, times)
+    out["frame_time_s"] = stats((t for t, j in zip(times, judged) if j), want=("n", "max", "mean"))
+    out["slew_s"] = stats((t for t, s in zip(times, steps) if not s), want=("n", "max", "mean"))
     out["settle_flagged"] = sum(1 for f in frames if f.get("settle_ok") == 0)
     # scan duration = sum of frame times (slew + settle + read): valid across a resume, where
     # the rig clock of the new process starts again
