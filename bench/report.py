@@ -1,21 +1,37 @@
 """Reports of a logged run: summary.json, frames.csv, PNG plots and one index.html.
 
+The report answers "which frames failed, and why": every frame is judged against each
+per-frame criterion (``max_urad``, ``max_rotation_urad``, ``max_frame_time_s``) by
+:func:`bench.verdict.judge_frames`, the one function the CSV, the page and the pytest plugin
+use; RMS and the 99.73rd percentile stay run-level.
+
+Files (format :data:`FORMAT`; summary.json has ``"format": 2`` and frames.csv starts with the
+line ``# scanbench frames.csv format 2 ...``, read it with :func:`read_frames_csv`):
+  summary.json  run, rig, scene, statistics, run verdict, per-frame verdict summary (failing
+                count and first ids), event counts, files
+  frames.csv    one row per logged frame: per-criterion verdicts, then every logged value;
+                every column name ends in its unit (rad, deg, urad = µrad, s, counts,
+                steps, km, unitvec = a unit vector's component), angles in degrees beside
+                radians; ``frame_id`` is ``repeat/index``
 Plots (matplotlib, Agg backend, imported only when a plot is asked for):
   quiver     pointing-error arrows over the field (E/W, N/S components, µrad)
-  time       pointing error against scan time (encoder and, when present, truth sensor)
-  histogram  distribution of the judged pointing error, with max / RMS / 99.73 % marks
-  trace      the scan trace on the target plane y = -1 (the paper's Figs. 3-5): frame
-             centres in scan order and the model's E/W scan lines through each N/S row
+  time       pointing error against scan time, with the criteria limits and resume marks
+  histogram  distribution of the judged pointing error, with the limits and max / RMS / 99.73 %
+  trace      targets, encoder and truth positions with the errors magnified at a stated
+             scale, the region (Earth disk, sector, box) outline, in scan angles (deg)
 Only what was asked is computed: statistics the scene's criteria do not need are not
 computed, a plot not asked for is not drawn, ground errors only for geostationary scenes.
 """
 from __future__ import annotations
 
 import csv
+import datetime as _dt
 import html
 import json
 import math
+import re
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -23,12 +39,29 @@ import numpy as np
 
 from bench.compare import pointing_source, summarize
 from bench.errors import InputError
-from bench.runlog import FRAME_COLUMNS, RunLog, RunLogError
-from bench.verdict import Verdict, judge, needed_statistics
+from bench.runlog import RunLog, RunLogError
+from bench.verdict import (FAIL, FRAME_CRITERIA, NA, PASS, FrameVerdicts, Verdict, judge,
+                           judge_frames, needed_statistics)
 
+FORMAT = 2  # of summary.json and frames.csv (1: the run log's column names, no units)
 PLOTS = ("quiver", "time", "histogram", "trace")
 MAX_HTML_EVENTS = 500  # events listed in index.html
+MAX_HTML_FRAMES = 1000  # frame-verdict rows in index.html (every frame is in frames.csv)
+OFF_SCALE = 4.0  # a limit more than this many times the largest error is noted, not drawn
 _DEG = 180.0 / math.pi
+CSV_HEADER = (f"# scanbench frames.csv format {FORMAT}: one row per logged frame; units in the "
+              "column names (rad, deg, urad = microradian, s, counts, steps, km, unitvec = unit-"
+              "vector component); check_* columns: pass, fail, n/a (criterion does not apply), "
+              "empty (criterion not set)")
+
+# What "encoders vs target" means, said on the page next to the statistics and the plots.
+ENCODER_NOTE = (
+    "\u201cEncoders vs target\u201d is where the encoders say the mirror pointed: the two "
+    "encoder angles put through the scene's mirror model, against the target line of sight. "
+    "It can differ from the truth sensor's curve, which sees where the beam really went: "
+    "backlash and compliance between the encoders and the mirror, the mirror's mounting and "
+    "misalignments the model does not know, and the noise of either sensor all show in one "
+    "and not the other.")
 
 
 def scene_of_run(run: dict):
@@ -41,6 +74,44 @@ def scene_of_run(run: dict):
         return scene_from_text(run["scene_text"], run["scene_path"]), None
     except InputError as exc:
         return None, str(exc)
+
+
+def rig_of_run(run: dict):
+    """The run's rig configuration rebuilt from the rig text in the log, or None (a text
+    that is neither the rig's TOML nor its JSON, e.g. a test double's)."""
+    import tomllib
+
+    from bench.config import rig_from_dict
+
+    text = run.get("rig_text") or ""
+    data = None
+    for parse in (json.loads, tomllib.loads):
+        try:
+            data = parse(text)
+            break
+        except ValueError:
+            continue
+    if not isinstance(data, dict):
+        return None
+    try:
+        return rig_from_dict(data, str(run.get("rig_path") or "rig"))
+    except InputError:
+        return None
+
+
+_CAL_LINE = re.compile(r"^# mirror: calibration (.+) \(sha256 ([0-9a-f]+)\)$", re.M)
+
+
+def calibration_of_run(run: dict, scene=None) -> dict | None:
+    """The calibration file the run scanned with, or None: ``bench scan`` notes it in the
+    logged scene text (``[mirror] calibration`` and ``--calibration`` alike); else the
+    rebuilt scene's ``[mirror] calibration``."""
+    found = _CAL_LINE.findall(run.get("scene_text") or "")
+    if found:
+        path, sha = found[-1]
+        return {"path": path, "sha256": sha}
+    cal = getattr(scene, "calibration", None)
+    return None if cal is None else {"path": str(cal.path), "sha256": cal.sha256}
 
 
 def parse_plots(text: str | None) -> tuple[str, ...]:
@@ -57,19 +128,63 @@ def parse_plots(text: str | None) -> tuple[str, ...]:
     return names
 
 
-def write_report(log: RunLog, run_id: int, out_dir, *, plots: Sequence[str] = PLOTS) -> dict:
-    """Write the report of run ``run_id`` into ``out_dir``; returns the summary dict written."""
+def utc(t: float | None) -> str | None:
+    """Unix seconds -> ``YYYY-MM-DD HH:MM:SS UTC`` (None stays None)."""
+    if t is None:
+        return None
+    return _dt.datetime.fromtimestamp(float(t), _dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+@dataclass
+class ReportData:
+    """Everything a report is drawn from: the logged run and what is computed from it."""
+
+    run: dict
+    frames: list
+    events: list
+    scene: object | None
+    scene_error: str | None
+    rig: object | None
+    summary: dict
+    verdict: Verdict
+    frame_verdicts: FrameVerdicts
+    resumes: list = field(default_factory=list)  # frame index of the first frame after each resume
+
+    @property
+    def criteria(self):
+        return self.scene.criteria if self.scene is not None else None
+
+    @property
+    def source(self) -> str:
+        return self.summary["source"]
+
+    @property
+    def mounting(self):
+        return getattr(self.rig, "mounting", None)
+
+    def rig_name(self) -> str:
+        if self.rig is not None:
+            return self.rig.name
+        path = self.run.get("rig_path")
+        return Path(path).stem if path else "unknown"
+
+    def mirror_text(self) -> str:
+        cal = calibration_of_run(self.run, self.scene)
+        if cal is not None:
+            return f"calibration {cal['path']} (sha256 {cal['sha256'][:12]}\u2026), general gimbal"
+        if self.scene is not None:
+            return f"{self.scene.mirror_mode} mirror (nominal model)"
+        return "unknown (the logged scene no longer loads)"
+
+
+def collect(log: RunLog, run_id: int) -> ReportData:
+    """Read run ``run_id`` from the log and compute its statistics and verdicts."""
     try:
         run = log.run(run_id)
     except RunLogError:
         raise InputError(f"no run {run_id} in {log.path}", "RUN") from None
     frames = log.frames(run_id)
     events = log.events(run_id)
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"cannot create the report folder: {exc.strerror}", str(out)) from None
     scene, scene_error = scene_of_run(run)
     criteria = scene.criteria if scene is not None else None
     geo = scene is not None and scene.sub_lon is not None
@@ -78,28 +193,61 @@ def write_report(log: RunLog, run_id: int, out_dir, *, plots: Sequence[str] = PL
     if scene_error is not None:  # its criteria are unknown: the run cannot be said to pass
         verdict = Verdict(False, verdict.checks, verdict.reasons + (
             f"criteria not judged: the logged scene no longer loads ({scene_error})",))
+    return ReportData(run, frames, events, scene, scene_error, rig_of_run(run), summary, verdict,
+                      judge_frames(frames, criteria), _resumes(frames, events))
 
+
+def _resumes(frames, events) -> list[int]:
+    """For each ``resumed`` event, the index of the first frame logged after it (by wall
+    time; len(frames) when none was)."""
+    walls = [f.get("wall_time") for f in frames]
+    out = []
+    for e in events:
+        if e["kind"] != "resumed":
+            continue
+        i = next((k for k, w in enumerate(walls) if w is not None and w > e["wall_time"]), len(frames))
+        out.append(i)
+    return out
+
+
+def write_report(log: RunLog, run_id: int, out_dir, *, plots: Sequence[str] = PLOTS) -> dict:
+    """Write the report of run ``run_id`` into ``out_dir``; returns the summary dict written."""
+    data = collect(log, run_id)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the report folder: {exc.strerror}", str(out)) from None
+    run, scene = data.run, data.scene
     files = {"summary": "summary.json", "frames": "frames.csv"}
-    _write_csv(out / "frames.csv", frames)
-    drawn = {}
-    if plots and frames:
-        drawn = _plots(out, frames, summary, scene, plots)
+    write_frames_csv(out / "frames.csv", data)
+    drawn, captions = {}, {}
+    if plots and data.frames:
+        drawn, captions = _plots(out, data, plots)
     files.update(drawn)
+    cal = calibration_of_run(run, scene)
     doc = {
+        "format": FORMAT,
         "run": {k: run[k] for k in ("id", "scene_path", "scene_hash", "rig_path", "label",
                                      "planned_frames", "start", "stop", "status", "reason",
-                                     "versions")},
-        "scene": None if scene is None else {"name": scene.name, "mirror": scene.mirror_mode,
+                                     "versions")}
+               | {"start_utc": utc(run["start"]), "stop_utc": utc(run["stop"])},
+        "rig": {"name": data.rig_name(), "path": run["rig_path"],
+                "simulated": None if data.rig is None else bool(data.rig.simulated),
+                "truth_sensor": None if data.rig is None else data.rig.truth is not None},
+        "scene": None if scene is None else {"name": scene.name, "description": scene.description,
+                                             "mirror": scene.mirror_mode, "calibration": cal,
                                              "region": scene.region.kind, "pattern": scene.pattern,
                                              "settle": scene.settle.kind, "repeats": scene.repeats},
-        "summary": summary,
-        "verdict": verdict.to_dict(),
-        "events": dict(Counter(e["kind"] for e in events)),
+        "summary": data.summary,
+        "verdict": data.verdict.to_dict(),
+        "frame_verdicts": data.frame_verdicts.to_dict(),
+        "events": dict(Counter(e["kind"] for e in data.events)),
         "files": files,
     }
     (out / "summary.json").write_text(json.dumps(doc, indent=2, default=_json_default) + "\n",
                                       encoding="utf-8")
-    (out / "index.html").write_text(_html(doc, events, drawn), encoding="utf-8")
+    (out / "index.html").write_text(_html(doc, data, drawn, captions), encoding="utf-8")
     return doc
 
 
@@ -109,113 +257,359 @@ def _json_default(o):
     raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
 
 
-def _write_csv(path: Path, frames: list[dict]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(FRAME_COLUMNS)
-        for f in frames:
-            w.writerow(["" if f[c] is None else (repr(f[c]) if isinstance(f[c], float) else f[c])
-                        for c in FRAME_COLUMNS])
+# -- frames.csv -------------------------------------------------------------------------------
 
+def _v(name):
+    return lambda f, fv: f.get(name)
+
+
+def _deg(name):
+    return lambda f, fv: None if f.get(name) is None else f[name] * _DEG
+
+
+def _check(name):
+    def get(f, fv):
+        c = fv.check(name)
+        return "" if c is None else c.result
+    return get
+
+
+# frames.csv columns: (name with its unit, value from (run-log frame, FrameVerdict))
+CSV_COLUMNS: tuple = (
+    ("frame_id", lambda f, fv: fv.id), ("repeat", _v("repeat")), ("idx", _v("idx")),
+    ("kind", _v("kind")),
+    ("verdict", lambda f, fv: fv.result),
+    *((f"check_{n}", _check(n)) for n in FRAME_CRITERIA),
+    ("failed", lambda f, fv: "; ".join(fv.failures())),
+    ("target_ew_rad", _v("target_ew")), ("target_ew_deg", _deg("target_ew")),
+    ("target_ns_rad", _v("target_ns")), ("target_ns_deg", _deg("target_ns")),
+    ("cmd_beta_rad", _v("cmd_beta")), ("cmd_beta_deg", _deg("cmd_beta")),
+    ("cmd_alpha_rad", _v("cmd_alpha")), ("cmd_alpha_deg", _deg("cmd_alpha")),
+    ("cmd_ns_steps", _v("cmd_steps_ns")), ("cmd_ew_steps", _v("cmd_steps_ew")),
+    ("enc_ns_counts", _v("enc_counts_ns")), ("enc_ew_counts", _v("enc_counts_ew")),
+    ("enc_beta_rad", _v("enc_beta")), ("enc_beta_deg", _deg("enc_beta")),
+    ("enc_alpha_rad", _v("enc_alpha")), ("enc_alpha_deg", _deg("enc_alpha")),
+    ("truth_ew_rad", _v("truth_ew")), ("truth_ew_deg", _deg("truth_ew")),
+    ("truth_ns_rad", _v("truth_ns")), ("truth_ns_deg", _deg("truth_ns")),
+    *((f"{w}_los_{c}_unitvec", _v(f"{w}_los_{c}")) for w in ("pred", "enc", "meas") for c in "xyz"),
+    *((n, _v(n)) for n in ("enc_err_urad", "enc_err_ew_urad", "enc_err_ns_urad",
+                           "truth_err_urad", "truth_err_ew_urad", "truth_err_ns_urad",
+                           "enc_ground_km", "truth_ground_km", "rotation_err_urad")),
+    ("lost_ns_counts", _v("lost_steps_ns")), ("lost_ew_counts", _v("lost_steps_ew")),
+    ("frame_time_s", lambda f, fv: fv.time_s),
+    ("frame_role", lambda f, fv: "step" if fv.step else "slew"),
+    ("settle_s", _v("settle_s")), ("settle_ok", _v("settle_ok")),
+    ("t_start_s", _v("t_start")), ("t_moved_s", _v("t_moved")), ("t_read_s", _v("t_read")),
+    ("wall_time_unix_s", _v("wall_time")), ("wall_time_utc", lambda f, fv: utc(f.get("wall_time"))),
+)
+CSV_COLUMN_NAMES = tuple(n for n, _ in CSV_COLUMNS)
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    return str(v)
+
+
+def write_frames_csv(path: Path, data: ReportData) -> None:
+    """frames.csv (format :data:`FORMAT`): the header comment line, then the columns."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        fh.write(CSV_HEADER + "\n")
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMN_NAMES)
+        for f, fv in zip(data.frames, data.frame_verdicts.frames):
+            w.writerow([_cell(get(f, fv)) for _, get in CSV_COLUMNS])
+
+
+def read_frames_csv(path) -> list[dict]:
+    """Rows of a report's frames.csv as dicts of strings; InputError if it is not format
+    :data:`FORMAT` (acceptance scripts: check the format before reading columns)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        first = fh.readline()
+        m = re.match(r"# scanbench frames\.csv format (\d+)", first)
+        if m is None or int(m.group(1)) != FORMAT:
+            got = "no format line" if m is None else f"format {m.group(1)}"
+            raise InputError(f"not a format-{FORMAT} frames.csv ({got})", str(path))
+        return list(csv.DictReader(fh))
+
+
+# -- plots ------------------------------------------------------------------------------------
 
 def _col(frames, name) -> np.ndarray:
     return np.array([np.nan if f.get(name) is None else f[name] for f in frames], dtype=float)
 
 
-def _plots(out: Path, frames, summary, scene, plots) -> dict:
+def _scan_time(frames) -> np.ndarray:
+    """Scan time at each frame's read: the sum of frame times (s, rig clock), so it carries
+    on across a resume, where the new process's rig clock starts again."""
+    return np.nancumsum(_col(frames, "t_read") - _col(frames, "t_start"))
+
+
+def resume_times(data: ReportData) -> list[float]:
+    """Scan time (as on the time plot's axis) at which each resume carried on."""
+    t = _scan_time(data.frames)
+    return [float(t[i - 1]) if i > 0 else 0.0 for i in data.resumes]
+
+
+def _legend_outside(ax, **kw):
+    """The legend to the right of the axes: it never covers data."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                     fontsize=8, **kw)
+
+
+# run-level pointing limits drawn beside max_urad: criterion -> (label, line style)
+_POINTING_LIMITS = (("max_urad", "each frame", "-"),
+                    ("rms_urad", "whole run", "--"),
+                    ("p9973_urad", "whole run", "-."))
+
+
+def _limits(data: ReportData, top: float, axis: str, ax, draw) -> list[str]:
+    """Draw the pointing criteria's limits with ``draw(value, label, style)``; a limit far
+    beyond the data (OFF_SCALE x the largest error) is noted in the corner instead. Returns
+    the notes."""
+    crit = data.criteria
+    notes = []
+    for name, scope, style in _POINTING_LIMITS:
+        v = getattr(crit, name, None) if crit is not None else None
+        if v is None:
+            continue
+        if top > 0 and v > OFF_SCALE * top:
+            notes.append(f"{name} limit {v:g} µrad: off the scale")
+        else:
+            draw(float(v), f"{name} limit {v:g} µrad ({scope})", style)
+    if notes:
+        ax.text(0.99 if axis == "y" else 0.01, 0.98, "\n".join(notes), transform=ax.transAxes,
+                ha="right" if axis == "y" else "left", va="top", fontsize=8, color="tab:red",
+                gid="off-scale-limits")
+    return notes
+
+
+def figure_time(plt, data: ReportData):
+    """Pointing error against scan time: returns (figure, caption)."""
+    frames, src = data.frames, data.source
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    t = _scan_time(frames)
+    enc = _col(frames, "enc_err_urad")
+    ax.plot(t, enc, ".-", ms=3, lw=0.6, color="tab:blue", label="encoders vs target (model)")
+    judged = enc
+    if src == "truth":
+        judged = _col(frames, "truth_err_urad")
+        ax.plot(t, judged, ".-", ms=3, lw=0.6, color="tab:orange",
+                label="truth sensor vs target (judged)")
+    bad = np.array([not fv.passed for fv in data.frame_verdicts.frames], dtype=bool)
+    if bad.any():
+        ax.plot(t[bad], judged[bad], "o", ms=8, mfc="none", mec="tab:red", mew=1.2,
+                label=f"fails a per-frame criterion ({int(bad.sum())})", gid="failing-frames")
+    top = float(np.nanmax(np.concatenate([enc, judged]))) if np.isfinite(judged).any() else 0.0
+    notes = _limits(data, top, "y", ax, lambda v, label, style: ax.axhline(
+        v, color="tab:red", ls=style, lw=1.0, label=label, gid=f"limit:{label.split()[0]}"))
+    for i, x in enumerate(resume_times(data)):
+        ax.axvline(x, color="tab:purple", ls=":", lw=1.2, gid="resume",
+                   label="run resumed" if i == 0 else None)
+    ax.set_xlabel("scan time (s, rig clock; sum of frame times)")
+    ax.set_ylabel("pointing error (µrad)")
+    ax.set_title("Pointing error against time")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    _legend_outside(ax)
+    lim = getattr(data.criteria, "max_urad", None)
+    cap = (f"Pointing error of each frame against scan time (the sum of frame times, so it carries "
+           f"on across a resume): the {'truth sensor' if src == 'truth' else 'encoders'} against the "
+           f"target is what the verdict judges"
+           + (", the encoders against the target (through the model) are drawn beside it" if src == "truth" else "")
+           + ". ")
+    cap += ("Red lines are the criteria limits (solid: max_urad"
+            + (f" = {lim:g} µrad" if lim is not None else " not set")
+            + ", which each frame must meet; dashed: run-level RMS and 99.73 % limits)"
+            + (", " + "; ".join(notes) if notes else "")
+            + "; ringed points fail a per-frame criterion"
+            + ("; dotted vertical lines mark where the run was resumed." if data.resumes else "."))
+    return fig, cap
+
+
+def figure_histogram(plt, data: ReportData):
+    """Distribution of the judged pointing error with limits and statistics: (figure, caption)."""
+    frames, src = data.frames, data.source
+    pre = "truth_err" if src == "truth" else "enc_err"
+    fig, ax = plt.subplots(figsize=(9, 4))
+    e = _col(frames, f"{pre}_urad")
+    e = np.abs(e[np.isfinite(e)])
+    ax.hist(e, bins=max(10, min(60, int(math.sqrt(max(e.size, 1))) * 2)), color="tab:blue",
+            alpha=0.8, label=f"frames ({e.size})")
+    p = data.summary["pointing_urad"]
+    for key, name, style in (("rms", "RMS", "--"), ("p9973", "99.73 %", "-."), ("max", "max", ":")):
+        if p.get(key) is not None:
+            ax.axvline(p[key], color="k", ls=style, lw=1.0, label=f"measured {name} {p[key]:.3g} µrad",
+                       gid=f"stat:{key}")
+    top = float(e.max()) if e.size else 0.0
+    notes = _limits(data, top, "x", ax, lambda v, label, style: ax.axvline(
+        v, color="tab:red", ls=style, lw=1.2, label=label, gid=f"limit:{label.split()[0]}"))
+    ax.set_xlabel(f"{src} pointing error (µrad)")
+    ax.set_ylabel("frames")
+    ax.set_title("Pointing-error histogram")
+    _legend_outside(ax)
+    cap = (f"How many frames had each {src} pointing error (what the verdict judges), with the "
+           f"measured RMS, 99.73rd percentile and maximum in black and the scene's limits in red"
+           + (f" ({'; '.join(notes)})" if notes else "") + ". "
+           "Every frame must be under the max_urad limit; the RMS and 99.73 % limits judge the "
+           "run as a whole.")
+    return fig, cap
+
+
+def _nice_scale(x: float) -> float:
+    """The largest 1-2-5 number <= x (at least 1)."""
+    if not (x > 1):
+        return 1.0
+    d = 10.0 ** math.floor(math.log10(x))
+    return max(m * d for m in (1, 2, 5) if m * d <= x)
+
+
+def figure_trace(plt, data: ReportData):
+    """Targets, encoder and truth positions (errors magnified), region outline: (figure, caption)."""
+    frames, scene = data.frames, data.scene
+    fig, ax = plt.subplots(figsize=(9, 7))
+    tx, ty = _col(frames, "target_ew") * _DEG, _col(frames, "target_ns") * _DEG
+    comps = {"enc": (_col(frames, "enc_err_ew_urad"), _col(frames, "enc_err_ns_urad"))}
+    if data.source == "truth":
+        comps["truth"] = (_col(frames, "truth_err_ew_urad"), _col(frames, "truth_err_ns_urad"))
+    e_max = max((float(np.nanmax(np.hypot(u, v))) for u, v in comps.values()
+                 if np.isfinite(np.hypot(u, v)).any()), default=0.0)
+    size_deg = (min(scene.frame_ew, scene.frame_ns) * _DEG) if scene is not None else 1.0
+    # the largest error drawn as about a third of a frame
+    scale = _nice_scale(0.35 * size_deg / (e_max * 1e-6 * _DEG)) if e_max > 0 else 1.0
+    outline = _outline(ax, data)
+    if scene is not None:
+        _scan_lines(ax, frames, scene)
+    ax.plot(tx, ty, "-", color="0.6", lw=0.6, label="scan order")
+    ax.plot(tx, ty, "o", ms=3.5, color="tab:blue", label="targets (frame centres)", gid="targets")
+    styles = {"enc": ("x", "tab:red", "encoders (through the model)"),
+              "truth": ("+", "tab:orange", "truth sensor")}
+    for key, (u, v) in comps.items():
+        mx, my = tx + scale * u * 1e-6 * _DEG, ty + scale * v * 1e-6 * _DEG
+        marker, color, label = styles[key]
+        segs = np.column_stack([tx, mx, np.full_like(tx, np.nan)]).ravel()
+        segy = np.column_stack([ty, my, np.full_like(ty, np.nan)]).ravel()
+        ax.plot(segs, segy, "-", color=color, lw=0.7, alpha=0.8)
+        ax.plot(mx, my, marker, ms=5, color=color, label=f"{label}, error ×{scale:g}", gid=f"pos:{key}")
+    ax.set_xlabel("E/W scan angle (deg)")
+    ax.set_ylabel("N/S scan angle (deg)")
+    ax.set_title(f"Scan trace: targets and measured positions, errors magnified ×{scale:g}")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    _legend_outside(ax)
+    who = "encoders' (red ×) and truth sensor's (orange +)" if "truth" in comps else "encoders' (red ×)"
+    cap = (f"Each target (blue) in scan order, in optical scan angles, with the {who} positions "
+           f"drawn at {scale:g} times their distance from the target, so a {e_max:.3g} µrad error "
+           f"shows as {scale * e_max * 1e-6 * _DEG:.2g}°. "
+           + (f"The dashed outline is {outline}; " if outline else "")
+           + "green lines are the mirror model's E/W scan lines through each row.")
+    return fig, cap
+
+
+def _outline(ax, data: ReportData) -> str | None:
+    """Draw the Earth disk and the scene's region (dashed); returns what was drawn, or None."""
+    scene = data.scene
+    if scene is None:
+        return None
+    from bench import coverage
+    from bench.planner import region_geometry
+
+    drawn = []
+    if scene.sub_lon is not None:
+        disk = coverage.earth_disk(n=360, mounting=data.mounting)
+        x, y = np.asarray(disk.exterior.coords).T * _DEG
+        ax.plot(x, y, "--", color="tab:cyan", lw=1.0, label="Earth disk (limb)", gid="outline:earth")
+        drawn.append("the Earth's limb seen from the satellite")
+    kind = scene.region.kind
+    if kind != "full_disk":
+        try:
+            geom = region_geometry(scene, data.mounting)
+        except InputError:
+            geom = None
+        if geom is not None:
+            if kind in ("box", "sector"):
+                x, y = np.asarray(geom.exterior.coords).T * _DEG
+            else:  # point, grid: their bounding box
+                x0, y0, x1, y1 = (b * _DEG for b in geom.bounds)
+                x, y = np.array([x0, x1, x1, x0, x0]), np.array([y0, y0, y1, y1, y0])
+            ax.plot(x, y, "--", color="tab:purple", lw=1.0, label=f"{kind} outline",
+                    gid=f"outline:{kind}")
+            drawn.append(f"the {kind} outline")
+    return " and ".join(drawn) or None
+
+
+def _scan_lines(ax, frames, scene) -> None:
+    """The model's E/W scan lines (fixed β, α swept) through each N/S row of frames."""
+    beta, alpha = _col(frames, "cmd_beta"), _col(frames, "cmd_alpha")
+    ok = np.isfinite(beta) & np.isfinite(alpha)
+    if not ok.any():
+        return
+    a_lo, a_hi = np.min(alpha[ok]), np.max(alpha[ok])
+    pad = 0.1 * max(a_hi - a_lo, 1e-3)
+    a = np.linspace(a_lo - pad, a_hi + pad, 121)
+    # one scan line per row of frames (frames of a row share their N/S target), at the
+    # row's mean β: what an E/W sweep at fixed β draws (the paper's figures)
+    tns = np.round(_col(frames, "target_ns")[ok], 9)
+    _levels, inv = np.unique(tns, return_inverse=True)
+    rows = np.bincount(inv, weights=beta[ok]) / np.bincount(inv)
+    if rows.size > 40:  # draw at most 40 scan lines, evenly chosen
+        rows = rows[np.linspace(0, rows.size - 1, 40).astype(int)]
+    fw = scene.mirror.forward(np.broadcast_to(rows[:, None], (rows.size, a.size)),
+                              np.broadcast_to(a[None, :], (rows.size, a.size)))
+    ew, ns = np.asarray(fw.ew, dtype=float) * _DEG, np.asarray(fw.ns, dtype=float) * _DEG
+    for i in range(rows.size):
+        good = np.isfinite(ew[i]) & np.isfinite(ns[i])
+        ax.plot(ew[i, good], ns[i, good], "-", color="tab:green", lw=0.5, alpha=0.5,
+                label=f"model E/W scan lines ({scene.mirror_mode})" if i == 0 else None)
+
+
+def figure_quiver(plt, data: ReportData):
+    """Pointing-error arrows over the field: (figure, caption)."""
+    frames, src = data.frames, data.source
+    pre = "truth_err" if src == "truth" else "enc_err"
+    fig, ax = plt.subplots(figsize=(7, 6))
+    x, y = _col(frames, "target_ew") * _DEG, _col(frames, "target_ns") * _DEG
+    u, v = _col(frames, f"{pre}_ew_urad"), _col(frames, f"{pre}_ns_urad")
+    tot = _col(frames, f"{pre}_urad")
+    q = ax.quiver(x, y, u, v, tot, cmap="viridis", angles="xy")
+    fig.colorbar(q, ax=ax, label=f"{src} pointing error (µrad)")
+    mx = float(np.nanmax(np.hypot(u, v))) if np.isfinite(np.hypot(u, v)).any() else 0.0
+    ax.quiverkey(q, 0.85, 1.03, mx if mx > 0 else 1.0, f"{mx:.3g} µrad", labelpos="E")
+    ax.set_xlabel("E/W scan angle (deg)")
+    ax.set_ylabel("N/S scan angle (deg)")
+    ax.set_title("Pointing-error arrows over the field", pad=22)
+    ax.set_aspect("equal", adjustable="datalim")
+    cap = (f"An arrow at each target shows the {src} pointing error's E/W and N/S components "
+           f"(the key above gives the length of {mx:.3g} µrad), coloured by its size. "
+           "A pattern across the field (all arrows one way, a rotation, growth towards an edge) "
+           "points at a misalignment the mirror model does not know.")
+    return fig, cap
+
+
+FIGURES = {"quiver": (figure_quiver, "quiver.png"), "time": (figure_time, "error_time.png"),
+           "histogram": (figure_histogram, "histogram.png"), "trace": (figure_trace, "trace.png")}
+
+
+def _plots(out: Path, data: ReportData, plots) -> tuple[dict, dict]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    src = pointing_source(frames)
-    pre = "truth_err" if src == "truth" else "enc_err"
-    drawn = {}
+    drawn, captions = {}, {}
     try:
-        if "quiver" in plots:
-            fig, ax = plt.subplots(figsize=(7, 6))
-            x, y = _col(frames, "target_ew") * _DEG, _col(frames, "target_ns") * _DEG
-            u, v = _col(frames, f"{pre}_ew_urad"), _col(frames, f"{pre}_ns_urad")
-            tot = _col(frames, f"{pre}_urad")
-            q = ax.quiver(x, y, u, v, tot, cmap="viridis", angles="xy")
-            fig.colorbar(q, ax=ax, label=f"{src} pointing error (µrad)")
-            mx = np.nanmax(np.hypot(u, v)) if np.isfinite(u).any() else 0.0
-            ax.quiverkey(q, 0.85, 1.03, mx if mx > 0 else 1.0, f"{mx:.3g} µrad", labelpos="E")
-            ax.set_xlabel("E/W scan angle (deg)")
-            ax.set_ylabel("N/S scan angle (deg)")
-            ax.set_title("Pointing-error arrows over the field", pad=22)
-            ax.set_aspect("equal", adjustable="datalim")
-            drawn["quiver"] = _save(fig, out / "quiver.png")
-        if "time" in plots:
-            fig, ax = plt.subplots(figsize=(8, 4))
-            dt = _col(frames, "t_read") - _col(frames, "t_start")
-            t = np.nancumsum(dt)
-            ax.plot(t, _col(frames, "enc_err_urad"), ".-", ms=3, lw=0.6, label="encoders vs target")
-            if src == "truth":
-                ax.plot(t, _col(frames, "truth_err_urad"), ".-", ms=3, lw=0.6,
-                        label="truth sensor vs target")
-            ax.set_xlabel("scan time (s, rig clock; sum of frame times)")
-            ax.set_ylabel("pointing error (µrad)")
-            ax.set_title("Pointing error against time")
-            ax.legend()
-            ax.grid(alpha=0.3)
-            drawn["time"] = _save(fig, out / "error_time.png")
-        if "histogram" in plots:
-            fig, ax = plt.subplots(figsize=(7, 4))
-            e = _col(frames, f"{pre}_urad")
-            e = e[np.isfinite(e)]
-            ax.hist(e, bins=max(10, min(60, int(math.sqrt(max(e.size, 1))) * 2)), color="tab:blue", alpha=0.8)
-            p = summary["pointing_urad"]
-            for key, style in (("rms", "--"), ("p9973", "-."), ("max", ":")):
-                if p.get(key) is not None:
-                    ax.axvline(p[key], color="k", ls=style, label=f"{key} {p[key]:.3g} µrad")
-            ax.set_xlabel(f"{src} pointing error (µrad)")
-            ax.set_ylabel("frames")
-            ax.set_title("Pointing-error histogram")
-            ax.legend()
-            drawn["histogram"] = _save(fig, out / "histogram.png")
-        if "trace" in plots:
-            drawn["trace"] = _trace(plt, out / "trace.png", frames, scene)
+        for name in PLOTS:  # in a fixed order, whatever order they were asked in
+            if name not in plots:
+                continue
+            build, fname = FIGURES[name]
+            fig, captions[name] = build(plt, data)
+            drawn[name] = _save(fig, out / fname)
+            plt.close(fig)
     finally:
         plt.close("all")
-    return drawn
-
-
-def _trace(plt, path: Path, frames, scene) -> str:
-    """Target-plane trace (x_t = s_x/(-s_y), z_t = s_z/(-s_y)) of the scan, as the paper draws."""
-    fig, ax = plt.subplots(figsize=(7, 7))
-    px, py, pz = (_col(frames, f"pred_los_{c}") for c in "xyz")
-    ax.plot(px / -py, pz / -py, "-", color="0.6", lw=0.6, label="scan order")
-    ax.plot(px / -py, pz / -py, "o", ms=3, color="tab:blue", label="frame centres (target)")
-    ex, ey, ez = (_col(frames, f"enc_los_{c}") for c in "xyz")
-    ax.plot(ex / -ey, ez / -ey, "x", ms=3, color="tab:red", label="from encoders")
-    if scene is not None:
-        beta, alpha = _col(frames, "cmd_beta"), _col(frames, "cmd_alpha")
-        ok = np.isfinite(beta) & np.isfinite(alpha)
-        if ok.any():
-            a_lo, a_hi = np.min(alpha[ok]), np.max(alpha[ok])
-            pad = 0.1 * max(a_hi - a_lo, 1e-3)
-            a = np.linspace(a_lo - pad, a_hi + pad, 121)
-            # one scan line per row of frames (frames of a row share their N/S target),
-            # at the row's mean β: what an E/W sweep at fixed β draws (the paper's figures)
-            tns = np.round(_col(frames, "target_ns")[ok], 9)
-            levels, inv = np.unique(tns, return_inverse=True)
-            rows = np.bincount(inv, weights=beta[ok]) / np.bincount(inv)
-            if rows.size > 40:  # draw at most 40 scan lines, evenly chosen
-                rows = rows[np.linspace(0, rows.size - 1, 40).astype(int)]
-            for i, b in enumerate(rows):
-                los = np.asarray(scene.mirror.forward(np.full_like(a, b), a).los, dtype=float)
-                good = los[:, 1] < -1e-6  # ahead of the target plane
-                ax.plot(los[good, 0] / -los[good, 1], los[good, 2] / -los[good, 1], "-",
-                        color="tab:green", lw=0.5, alpha=0.7,
-                        label=f"model E/W scan lines ({scene.mirror_mode})" if i == 0 else None)
-    ax.set_xlabel("x_t = s_x / (-s_y)")
-    ax.set_ylabel("z_t = s_z / (-s_y)")
-    ax.set_title("Scan trace on the target plane y = -1")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=8, loc="upper right")
-    ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return drawn, captions
 
 
 def _save(fig, path: Path) -> str:
@@ -223,6 +617,8 @@ def _save(fig, path: Path) -> str:
     fig.savefig(path, dpi=110)
     return path.name
 
+
+# -- index.html -------------------------------------------------------------------------------
 
 def _fmt(v, unit="") -> str:
     if v is None:
@@ -232,46 +628,141 @@ def _fmt(v, unit="") -> str:
     return f"{v}{unit}"
 
 
-def _html(doc: dict, events: list[dict], drawn: dict) -> str:
+def _stat_rows(s: dict) -> list[tuple[str, str, dict]]:
+    """(row name, unit, statistics) for the statistics table: readable names, each once."""
+    src = s["source"]
+    judged = "truth sensor vs target" if src == "truth" else "encoders vs target (through the model)"
+    rows = [(f"Pointing error, {judged} (judged)", "µrad", s.get("pointing_urad")),
+            ("\u2003E/W component", "µrad", s.get("pointing_ew_urad")),
+            ("\u2003N/S component", "µrad", s.get("pointing_ns_urad"))]
+    if src == "truth":  # else the encoders' row is the judged row above
+        rows.append(("Pointing error, encoders vs target (through the model)", "µrad",
+                     s.get("encoder_urad")))
+    rows.append(("Image-rotation error", "µrad", s.get("rotation_urad")))
+    if "ground_km" in s:
+        rows.append((f"Ground distance at the Earth point ({src})", "km", s["ground_km"]))
+    return [r for r in rows if r[2] is not None]
+
+
+def _html(doc: dict, data: ReportData, drawn: dict, captions: dict) -> str:
     e = html.escape
     run, s, v = doc["run"], doc["summary"], doc["verdict"]
-    rows = []
-    for key in ("pointing_urad", "pointing_ew_urad", "pointing_ns_urad", "encoder_urad",
-                "truth_urad", "rotation_urad", "ground_km"):
-        if key in s:
-            st = s[key]
-            rows.append(f"<tr><td>{e(key)}</td>" + "".join(
-                f"<td>{e(_fmt(st.get(k)))}</td>" for k in ("n", "max", "rms", "p9973")) + "</tr>")
+    scene = data.scene
+    stats = "".join(
+        f"<tr><th scope=row>{e(name)}</th><td>{e(unit)}</td>" + "".join(
+            f"<td>{e(_fmt(st.get(k)))}</td>" for k in ("n", "max", "rms", "p9973")) + "</tr>"
+        for name, unit, st in _stat_rows(s))
     ft, sl = s.get("frame_time_s") or {}, s.get("slew_s") or {}
-    times = (f"Time per image frame: max {e(_fmt(ft.get('max'), ' s'))}, mean {e(_fmt(ft.get('mean'), ' s'))} "
-             f"({ft.get('n', 0)} frame steps); approach slews: max {e(_fmt(sl.get('max'), ' s'))} "
-             f"({sl.get('n', 0)}).")
+    times = "".join(
+        f"<tr><th scope=row>{e(name)}</th><td>{e(_fmt(st.get('n')))}</td>"
+        f"<td>{e(_fmt(st.get('max')))}</td><td>{e(_fmt(st.get('mean')))}</td></tr>"
+        for name, st in (("Time per frame step (judged by max_frame_time_s)", ft),
+                         ("Approach slews (first frame, space looks, after a resume)", sl)))
     checks = "".join(f"<li class={'ok' if c['passed'] else 'bad'}>{e(c['text'])}</li>"
                      for c in v["checks"]) or "<li>no criteria in the scene</li>"
     reasons = "".join(f"<li>{e(r)}</li>" for r in v["reasons"])
     ev = "".join(f"<tr><td>{e(_fmt(x['t']))}</td><td>{e(x['kind'])}</td><td>{e(x['message'])}</td></tr>"
-                 for x in events[:MAX_HTML_EVENTS])
-    if len(events) > MAX_HTML_EVENTS:  # the page stays readable; the log keeps every one
-        ev += (f"<tr><td></td><td></td><td>... and {len(events) - MAX_HTML_EVENTS} more events "
+                 for x in data.events[:MAX_HTML_EVENTS])
+    if len(data.events) > MAX_HTML_EVENTS:  # the page stays readable; the log keeps every one
+        ev += (f"<tr><td></td><td></td><td>... and {len(data.events) - MAX_HTML_EVENTS} more events "
                f"in the run log (counts by kind in summary.json)</td></tr>")
-    imgs = "".join(f'<figure><img src="{e(f)}" alt="{e(k)}"><figcaption>{e(k)}</figcaption></figure>'
+    imgs = "".join(f'<figure id="plot-{e(k)}"><img src="{e(f)}" alt="{e(k)} plot">'
+                   f"<figcaption>{e(captions.get(k, ''))}</figcaption></figure>"
                    for k, f in drawn.items())
     verdict = "PASS" if v["passed"] else "FAIL"
+    name = scene.name if scene is not None else Path(str(run["scene_path"])).stem
+    desc = scene.description if scene is not None else ""
+    rig = data.rig
+    rig_txt = f"<b>{e(data.rig_name())}</b>" + (f" <code>{e(str(run['rig_path']))}</code>"
+                                                if run["rig_path"] else "")
+    if rig is not None:
+        rig_txt += (f" (simulated, seed {rig.seed}" if rig.simulated else " (real devices") + (
+            f"; truth sensor {e(rig.truth.driver)})" if rig.truth is not None else "; no truth sensor)")
+    truth = {"truth": "truth sensor vs target", "encoder": "encoders vs target (no truth-sensor data)"}
+    stop = run["stop_utc"] or "not stopped (still running, or killed)"
+    header = "".join(f"<tr><th scope=row>{k}</th><td>{val}</td></tr>" for k, val in (
+        ("Scene", f"<b>{e(name)}</b> &mdash; {e(desc) if desc else '<i>no description</i>'}"),
+        ("Scene file", f"<code>{e(str(run['scene_path']))}</code> (sha256 {e(run['scene_hash'][:12])}&hellip;)"),
+        ("Rig", rig_txt),
+        ("Mirror", e(data.mirror_text())),
+        ("Judged on", e(truth.get(s["source"], s["source"]))),
+        ("Start (UTC)", e(run["start_utc"] or "n/a")),
+        ("Stop (UTC)", e(stop)),
+        ("Status", f"<b>{e(run['status'])}</b>" + (f" &mdash; {e(run['reason'])}" if run["reason"] else "")),
+        ("Frames", f"{s['frames']} of {run['planned_frames']} logged"
+                   + (f"; resumed {len(data.resumes)} time(s)" if data.resumes else "")),
+        ("Software", e(", ".join(f"{k} {x}" for k, x in sorted(run["versions"].items())))),
+    ))
     return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>Run {run['id']}: {verdict}</title>
-<style>body{{font-family:sans-serif;margin:2em;max-width:70em}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
-.ok{{color:#070}}.bad{{color:#a00}}img{{max-width:100%}}figure{{margin:1em 0}}</style></head><body>
-<h1>Run {run['id']} &mdash; <span class="{'ok' if v['passed'] else 'bad'}">{verdict}</span></h1>
-<p>Scene <code>{e(str(run['scene_path']))}</code> (sha256 {e(run['scene_hash'][:12])}&hellip;),
-status <b>{e(run['status'])}</b>{(' &mdash; ' + e(run['reason'])) if run['reason'] else ''};
-{s['frames']} of {run['planned_frames']} frames; judged on the <b>{e(s['source'])}</b> pointing error.</p>
-<h2>Criteria</h2><ul>{checks}</ul>{('<h3>Reasons</h3><ul>' + reasons + '</ul>') if reasons else ''}
-<h2>Statistics</h2><table><tr><th></th><th>n</th><th>max</th><th>RMS</th><th>99.73 %</th></tr>
-{''.join(rows)}</table>
-<p>{times} Scan time {e(_fmt(s.get('scan_time_s'), ' s'))}; frames flagged by the settle rule: {s['settle_flagged']}.
-Files: <a href="summary.json">summary.json</a>, <a href="frames.csv">frames.csv</a>.</p>
+<html lang="en"><head><meta charset="utf-8"><title>Run {run['id']} {e(name)}: {verdict}</title>
+<style>body{{font-family:sans-serif;margin:2em;max-width:75em}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd;text-align:left}}
+.ok{{color:#070}}.bad{{color:#a00}}.na{{color:#777}}tr.bad td{{background:#fee}}img{{max-width:100%}}figure{{margin:1em 0}}
+figcaption{{max-width:60em}}td.num{{text-align:right}}</style></head><body>
+<h1>Run {run['id']} &mdash; {e(name)} &mdash; <span class="{'ok' if v['passed'] else 'bad'}">{verdict}</span></h1>
+<table id="header">{header}</table>
+<h2>Criteria</h2><ul id="criteria">{checks}</ul>{('<h3>Reasons</h3><ul>' + reasons + '</ul>') if reasons else ''}
+{_frames_html(data)}
+<h2>Statistics</h2>
+<table id="statistics"><tr><th></th><th>unit</th><th>n</th><th>max</th><th>RMS</th><th>99.73 %</th></tr>
+{stats}</table>
+<p><small>Statistics are of |error| over the logged frames; n/a: not computed (no criterion asks
+for it) or no data.</small></p>
+<p id="encoder-note">{e(ENCODER_NOTE)}</p>
+<table id="times"><tr><th>times (s, rig clock)</th><th>n</th><th>max</th><th>mean</th></tr>{times}</table>
+<p>Scan time {e(_fmt(s.get('scan_time_s'), ' s'))} (sum of frame times); frames flagged by the settle rule: {s['settle_flagged']}.
+Files: <a href="summary.json">summary.json</a>, <a href="frames.csv">frames.csv</a> (format {FORMAT}).</p>
 <h2>Plots</h2>{imgs or '<p>none asked for</p>'}
-<h2>Events</h2><table><tr><th>t (s)</th><th>kind</th><th>message</th></tr>{ev}</table>
-<p><small>Software: {e(', '.join(f'{k} {x}' for k, x in sorted(run['versions'].items())))}</small></p>
+<h2>Events</h2><table id="events"><tr><th>t (s)</th><th>kind</th><th>message</th></tr>{ev}</table>
 </body></html>
 """
+
+
+def _frames_html(data: ReportData) -> str:
+    """The per-frame verdict section: counts per criterion and a table of the frames."""
+    e = html.escape
+    fvs = data.frame_verdicts
+    limits = fvs.limits
+    out = ['<h2>Frame verdicts</h2>']
+    if not limits:
+        out.append("<p>The scene sets no per-frame criterion (max_urad, max_rotation_urad, "
+                   "max_frame_time_s); every frame is listed without a verdict.</p>")
+    failing = fvs.failing
+    out.append(f'<p id="frame-summary" class="{"bad" if failing else "ok"}">{e(fvs.line(first=20))}.</p>')
+    if limits:
+        out.append("<ul>" + "".join(
+            f"<li>{e(n)} &le; {lim:g} {e(FRAME_CRITERIA[n][1])} ({e(FRAME_CRITERIA[n][0])}): "
+            f"{c[PASS]} pass, {c[FAIL]} fail, {c[NA]} n/a</li>"
+            for n, lim in limits.items() for c in (fvs.counts(n),)) + "</ul>")
+    out.append("<p><small>Each frame is judged on the "
+               f"{'truth-sensor' if fvs.source == 'truth' else 'encoder'} pointing error (as the run "
+               "is); the time per frame (move + settle + read) only on frame steps: an approach slew "
+               "(the first frame, to or from a space look, after a resume) is n/a for "
+               "max_frame_time_s and reported apart. RMS and 99.73 % are judged on the whole run."
+               "</small></p>")
+    rows = list(zip(data.frames, fvs.frames))
+    note = ""
+    if len(rows) > MAX_HTML_FRAMES:
+        rows = [r for r in rows if not r[1].passed][:MAX_HTML_FRAMES]
+        note = (f"<p>{len(data.frames)} frames: only the failing ones are listed "
+                f"(at most {MAX_HTML_FRAMES}); every frame is in frames.csv.</p>")
+    heads = "".join(f"<th>{e(n)}</th>" for n in limits)
+    body = []
+    for f, fv in rows:
+        ew = _fmt(None if f.get("target_ew") is None else f["target_ew"] * _DEG)
+        ns = _fmt(None if f.get("target_ns") is None else f["target_ns"] * _DEG)
+        cells = "".join(
+            f'<td class="{ {PASS: "ok", FAIL: "bad"}.get(c.result, "na") }">{e(c.result)}</td>'
+            for n in limits for c in (fv.check(n),))
+        why = "; ".join(fv.failures())
+        body.append(
+            f'<tr class="{"bad" if not fv.passed else ""}" id="frame-{e(fv.id)}"><td>{e(fv.id)}</td>'
+            f"<td>{e(fv.kind)}</td><td class=num>{e(ew)}</td><td class=num>{e(ns)}</td>"
+            f"<td class=num>{e(_fmt(fv.error_urad))}</td><td class=num>{e(_fmt(fv.rotation_urad))}</td>"
+            f"<td class=num>{e(_fmt(fv.time_s))}</td><td>{'step' if fv.step else 'slew'}</td>"
+            f"{cells}<td>{e(fv.result)}</td><td>{e(why)}</td></tr>")
+    src = "truth" if fvs.source == "truth" else "encoder"
+    out.append(note + '<table id="frame-verdicts"><tr><th>frame (repeat/index)</th><th>kind</th>'
+               "<th>target E/W (deg)</th><th>target N/S (deg)</th>"
+               f"<th>{src} error (µrad)</th><th>rotation error (µrad)</th><th>time (s)</th>"
+               f"<th>step/slew</th>{heads}<th>verdict</th><th>why</th></tr>" + "".join(body) + "</table>")
+    return "\n".join(out)

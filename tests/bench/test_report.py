@@ -1,8 +1,9 @@
 """Reports: summary.json, frames.csv, PNG plots, index.html; only what was asked is computed."""
 from __future__ import annotations
 
-import csv
 import json
+import math
+import re
 import sys
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from test_engine import run  # noqa: E402  (the engine double, in simulated time
 
 from bench.cli import main
 from bench.errors import InputError
-from bench.report import PLOTS, parse_plots, write_report
+from bench.report import CSV_COLUMN_NAMES, PLOTS, parse_plots, read_frames_csv, write_report
 from bench.runlog import FRAME_COLUMNS, RunLog
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -42,12 +43,33 @@ def test_report_files_and_numbers(logged):
     assert saved["scene"]["region"] == "box"
     assert doc["files"] == {"summary": "summary.json", "frames": "frames.csv", "quiver": "quiver.png",
                             "time": "error_time.png", "histogram": "histogram.png", "trace": "trace.png"}
-    with open(out / "frames.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == list(FRAME_COLUMNS)
+    assert saved["format"] == 2
+    assert (out / "frames.csv").read_text().startswith("# scanbench frames.csv format 2: ")
+    rows = read_frames_csv(out / "frames.csv")
+    assert list(rows[0]) == list(CSV_COLUMN_NAMES)
     assert len(rows) == 15
     assert float(rows[3]["truth_err_urad"]) == frames[3]["truth_err_urad"]  # repr round-trips
     assert rows[0]["enc_ground_km"] == ""
+    # every column name carries its unit (or is a name, a flag or a verdict)
+    units = ("_rad", "_deg", "_urad", "_s", "_counts", "_steps", "_km", "_unitvec", "_utc")
+    names = {"frame_id", "repeat", "idx", "kind", "verdict", "failed", "frame_role", "settle_ok"}
+    bad = [n for n in CSV_COLUMN_NAMES if not (n in names or n.startswith("check_") or n.endswith(units))]
+    assert bad == []
+    # every logged value is in the CSV, under some column
+    for r, f in zip(rows, frames):
+        cells = set(r.values())
+        for c in FRAME_COLUMNS:
+            want = "" if f[c] is None else (repr(f[c]) if isinstance(f[c], float) else str(f[c]))
+            assert want in cells, c
+    for r, f in zip(rows, frames):
+        assert float(r["target_ew_rad"]) == f["target_ew"]
+        assert float(r["target_ew_deg"]) == pytest.approx(math.degrees(f["target_ew"]), rel=1e-14)
+        assert float(r["enc_alpha_deg"]) == pytest.approx(math.degrees(f["enc_alpha"]), rel=1e-14)
+        assert float(r["truth_ns_deg"]) == pytest.approx(math.degrees(f["truth_ns"]), rel=1e-14)
+        assert int(r["enc_ew_counts"]) == f["enc_counts_ew"] and int(r["cmd_ns_steps"]) == f["cmd_steps_ns"]
+        assert float(r["t_read_s"]) - float(r["t_start_s"]) == pytest.approx(float(r["frame_time_s"]))
+        assert r["verdict"] == "pass" and r["check_max_urad"] == "pass"
+        assert r["check_max_rotation_urad"] == "" == r["check_max_frame_time_s"]  # not set
     for name in ("quiver.png", "error_time.png", "histogram.png", "trace.png"):
         data = (out / name).read_bytes()
         assert data[:8] == PNG and len(data) > 5000, name
@@ -159,3 +181,141 @@ def test_html_lists_500_events_and_says_how_many_more_are_in_the_log(logged):
     assert doc["events"] == {"baseline": 1, "retry": 600}
     assert "retry number 498" in page and "retry number 499" not in page  # baseline is first
     assert "... and 101 more events in the run log" in page
+
+
+# -- frame verdicts, header, escaping --------------------------------------------------------
+
+SPLIT = "40.0\nmax_rotation_urad = 60.0\nmax_frame_time_s = 0.15"  # some frames fail each
+
+
+def _box_run(tmp_path, criteria=SPLIT, name="box", description=None, hooks=None, resume=None):
+    """The engine tests' box scene (15 frames on the in-memory rig double) with ``criteria``
+    (TOML lines after max_urad =) and a scene name/description."""
+    from test_engine import BOX, DRig
+
+    from bench.config import load_scene
+    from bench.engine import Engine, EngineOptions
+    from bench.planner import make_plan
+
+    text = BOX.format(settle='[settle]\nkind = "dwell"\ndwell_s = 0.01', action="abort",
+                      max_urad=criteria).replace('name = "box"', f"name = {json.dumps(name)}" + (
+                          "" if description is None else f"\ndescription = {json.dumps(description)}"))
+    text += '[output]\nstem = "box"\n'
+    path = tmp_path / "box.toml"
+    path.write_text(text)
+    scene = load_scene(path)
+    rig = DRig(hooks=hooks)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        return Engine(scene, make_plan(scene, rig.config), rig, log, scene_text=text, rig_text="double",
+                      options=EngineOptions(control_dir=tmp_path)).run(resume=resume)
+
+
+def _expected(frames, limits):
+    """Each frame's failed criteria, worked out here from the logged values."""
+    out = {}
+    for i, f in enumerate(frames):
+        bad = []
+        if abs(f["truth_err_urad"]) > limits["max_urad"]:
+            bad.append("max_urad")
+        if abs(f["rotation_err_urad"]) > limits["max_rotation_urad"]:
+            bad.append("max_rotation_urad")
+        if i > 0 and f["t_read"] - f["t_start"] > limits["max_frame_time_s"]:  # frame 0: a slew
+            bad.append("max_frame_time_s")
+        out[f"{f['repeat']}/{f['idx']}"] = bad
+    return out
+
+
+def test_frames_csv_and_page_say_which_frames_failed_and_why(tmp_path):
+    res = _box_run(tmp_path)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        frames = log.frames(res.run_id)
+        doc = write_report(log, res.run_id, tmp_path / "rep", plots=())
+    limits = {"max_urad": 40.0, "max_rotation_urad": 60.0, "max_frame_time_s": 0.15}
+    want = _expected(frames, limits)
+    failing = [k for k, v in want.items() if v]
+    assert 0 < len(failing) < len(frames)  # the limits split the frames
+    for name in limits:  # each criterion fails some frame and passes another
+        assert 0 < sum(name in v for v in want.values()) < len(frames) - 1, name
+    rows = read_frames_csv(tmp_path / "rep" / "frames.csv")
+    for r in rows:
+        bad = want[r["frame_id"]]
+        assert r["verdict"] == ("fail" if bad else "pass")
+        for name in limits:
+            expect = "fail" if name in bad else "pass"
+            if name == "max_frame_time_s" and r["frame_id"] == "0/0":
+                expect = "n/a"
+            assert r[f"check_{name}"] == expect, (r["frame_id"], name)
+        assert r["failed"].count(">") == len(bad)
+    assert rows[0]["frame_role"] == "slew" and {r["frame_role"] for r in rows[1:]} == {"step"}
+    fv = doc["frame_verdicts"]
+    assert (fv["failing"], fv["failing_ids"], fv["source"]) == (len(failing), failing[:10], "truth")
+    assert fv["limits"] == limits
+    # the run-level verdict fails on the same criteria the frames fail
+    assert {c["name"] for c in doc["verdict"]["checks"] if not c["passed"]} == set(limits)
+    page = (tmp_path / "rep" / "index.html").read_text()
+    table = page[page.index('<table id="frame-verdicts">'):]
+    table = table[:table.index("</table>")]
+    assert table.count("<tr") == len(frames) + 1
+    for k, bad in want.items():
+        row = re.search(rf'<tr class="(bad|)" id="frame-{k}">(.*?)</tr>', table).groups()
+        assert row[0] == ("bad" if bad else "")
+        for name in bad:
+            label = {"max_urad": "pointing error", "max_rotation_urad": "image-rotation error",
+                     "max_frame_time_s": "time per frame"}[name]
+            assert f"{label} " in row[1] and " &gt; " in row[1]
+    assert f"{len(failing)} of {len(frames)} frames fail (repeat/index: {failing[0]}, " in page
+
+
+def test_page_header_names_rig_mirror_times_versions_and_escapes_the_scene(tmp_path):
+    evil = "<script>alert('x')</script>"
+    res = _box_run(tmp_path, criteria="1000.0", name=f"box {evil}", description=f"desc {evil} & more")
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        doc = write_report(log, res.run_id, tmp_path / "rep", plots=("time",))
+        run_row = log.run(res.run_id)
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "<script" not in page
+    assert "box &lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt;" in page
+    assert "desc &lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt; &amp; more" in page
+    header = page[page.index('<table id="header">'):]
+    header = header[:header.index("</table>")]
+    from bench.report import utc
+    for text in ("Rig", "double", "Mirror", "planar mirror", utc(run_row["start"]), utc(run_row["stop"]),
+                 "numpy ", "scanbench ", "python "):
+        assert text in header, text
+    assert utc(run_row["start"]).endswith(" UTC") and doc["run"]["start_utc"] == utc(run_row["start"])
+    assert doc["scene"]["description"] == f"desc {evil} & more"
+    # every plot has a caption of one or two sentences, and the encoder curve is explained
+    (cap,) = re.findall(r"<figcaption>(.*?)</figcaption>", page)
+    assert 1 <= len(re.findall(r"[.;]( |$)", cap.rstrip())) and len(cap) > 80
+    assert "Encoders vs target" in page and "backlash" in page and "mounting" in page
+
+
+def test_header_names_the_calibration_file(tmp_path):
+    res = _calibrated_run(tmp_path)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        doc = write_report(log, res.run_id, tmp_path / "rep", plots=())
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert doc["scene"]["calibration"]["path"].endswith("cal.toml")
+    assert re.search(r"<th scope=row>Mirror</th><td>calibration \S*cal\.toml \(sha256 [0-9a-f]{12}", page)
+
+
+def test_statistics_table_has_readable_unique_rows(logged):
+    tmp, res, _ = logged
+    with RunLog(tmp / "runlog.sqlite") as log:
+        write_report(log, res.run_id, tmp / "rep", plots=())
+    page = (tmp / "rep" / "index.html").read_text()
+    table = page[page.index('<table id="statistics">'):]
+    names = re.findall(r"<th scope=row>(.*?)</th>", table[:table.index("</table>")])
+    assert len(names) == len(set(names)) >= 5
+    assert not any("_" in n for n in names)  # no summary keys
+    assert names[0] == "Pointing error, truth sensor vs target (judged)"
+    assert "Pointing error, encoders vs target (through the model)" in names
+
+
+def test_read_frames_csv_refuses_another_format(tmp_path):
+    (tmp_path / "old.csv").write_text("repeat,idx\n0,1\n")
+    with pytest.raises(InputError, match=r"not a format-2 frames.csv \(no format line\)"):
+        read_frames_csv(tmp_path / "old.csv")
+    (tmp_path / "new.csv").write_text("# scanbench frames.csv format 3: ...\nrepeat\n")
+    with pytest.raises(InputError, match=r"\(format 3\)"):
+        read_frames_csv(tmp_path / "new.csv")
