@@ -398,10 +398,11 @@ def figure_time(plt, data: ReportData):
         judged = _col(frames, "truth_err_urad")
         ax.plot(t, judged, ".-", ms=3, lw=0.6, color="tab:orange",
                 label="truth sensor vs target (judged)")
-    bad = np.array([not fv.passed for fv in data.frame_verdicts.frames], dtype=bool)
+    bad = np.array([getattr(fv.check("max_urad"), "result", None) == FAIL
+                    for fv in data.frame_verdicts.frames], dtype=bool)
     if bad.any():
         ax.plot(t[bad], judged[bad], "o", ms=8, mfc="none", mec="tab:red", mew=1.2,
-                label=f"fails a per-frame criterion ({int(bad.sum())})", gid="failing-frames")
+                label=f"over max_urad ({int(bad.sum())} frames)", gid="failing-frames")
     top = float(np.nanmax(np.concatenate([enc, judged]))) if np.isfinite(judged).any() else 0.0
     notes = _limits(data, top, "y", ax, lambda v, label, style: ax.axhline(
         v, color="tab:red", ls=style, lw=1.0, label=label, gid=f"limit:{label.split()[0]}"))
@@ -424,7 +425,7 @@ def figure_time(plt, data: ReportData):
             + (f" = {lim:g} µrad" if lim is not None else " not set")
             + ", which each frame must meet; dashed: run-level RMS and 99.73 % limits)"
             + (", " + "; ".join(notes) if notes else "")
-            + "; ringed points fail a per-frame criterion"
+            + "; ringed points are over max_urad (every per-frame failure is in the frame table)"
             + ("; dotted vertical lines mark where the run was resumed." if data.resumes else "."))
     return fig, cap
 

@@ -75,6 +75,13 @@ def test_report_files_and_numbers(logged):
         assert data[:8] == PNG and len(data) > 5000, name
     page = (out / "index.html").read_text()
     assert page.count("<img ") == 4
+    # each plot has a caption of one or two sentences saying what it shows
+    caps = re.findall(r'<figure id="plot-(\w+)"><img [^>]*><figcaption>(.*?)</figcaption>', page)
+    assert [k for k, _ in caps] == ["quiver", "time", "histogram", "trace"]
+    for k, cap in caps:
+        sentences = re.split(r"(?<=[.])\s+(?=[A-Z])", cap.strip())
+        assert 1 <= len(sentences) <= 2 and all(len(x) > 30 for x in sentences), (k, cap)
+        assert cap.endswith("."), k
     assert "PASS" in page and "max pointing error" in page
 
 
@@ -284,9 +291,7 @@ def test_page_header_names_rig_mirror_times_versions_and_escapes_the_scene(tmp_p
         assert text in header, text
     assert utc(run_row["start"]).endswith(" UTC") and doc["run"]["start_utc"] == utc(run_row["start"])
     assert doc["scene"]["description"] == f"desc {evil} & more"
-    # every plot has a caption of one or two sentences, and the encoder curve is explained
-    (cap,) = re.findall(r"<figcaption>(.*?)</figcaption>", page)
-    assert 1 <= len(re.findall(r"[.;]( |$)", cap.rstrip())) and len(cap) > 80
+    # the encoder curve is explained
     assert "Encoders vs target" in page and "backlash" in page and "mounting" in page
 
 

@@ -67,9 +67,9 @@ def test_time_plot_limits_resume_marks_and_failing_frames(resumed):
     (mark,) = _by_gid(ax, "resume")
     assert list(mark.get_xdata()) == pytest.approx([t9, t9], rel=1e-12)
     assert "resumed" in cap
-    # the failing frames are ringed, at their judged error
+    # the frames over max_urad are ringed, at their judged error
     (ring,) = _by_gid(ax, "failing-frames")
-    bad = [f["truth_err_urad"] for f, fv in zip(frames, data.frame_verdicts.frames) if not fv.passed]
+    bad = [f["truth_err_urad"] for f in frames if f["truth_err_urad"] > 40.0]
     assert 0 < len(bad) < len(frames)
     assert sorted(ring.get_ydata()) == sorted(bad)
     _legend_clear_of_data(fig, ax)
