@@ -4,14 +4,20 @@ Acceptance scripts are ordinary pytest tests::
 
     def test_full_disk(run_scene):
         result = run_scene("scenes/full_disk.toml")
-        assert result.passed, result.verdict.line()
+        assert result.passed, result.describe()
+        assert result.failing_frames == (), result.describe()
 
 Fixtures:
   ``rig``        (session) a :class:`BenchRig`: the rig configuration (``--rig FILE``, or the
                  built-in simulated rig), where runs are logged, ``run_scene(path)`` and
                  ``open()`` (the open devices, for scripts that drive them directly).
-  ``run_scene``  ``run_scene(path, **kw) -> RunResult`` on that rig, recording the run id,
-                 verdict and pointing error as JUnit properties (``--junitxml``).
+  ``run_scene``  ``run_scene(path, **kw) -> SceneResult`` on that rig, recording the run id,
+                 exit code, verdict, failing frames and error statistics as JUnit properties
+                 (``--junitxml``).
+A :class:`SceneResult` is the engine's ``RunResult`` (``passed``, ``verdict``, ``summary``,
+``exit_code``, ``status``, ...) plus the per-frame verdicts the report gives
+(:func:`bench.verdict.judge_frames`): ``frame_verdicts``, ``failing_frames`` (ids
+``repeat/index``) and ``failing_count``; ``describe()`` is a one-line assertion message.
 Runs are logged in ``--bench-out DIR`` (default: a session temporary folder).
 """
 from __future__ import annotations
@@ -27,6 +33,56 @@ def pytest_addoption(parser):
                     help="rig TOML file for acceptance tests (default: the simulated rig)")
     group.addoption("--bench-out", action="store", default=None, metavar="DIR",
                     help="folder for acceptance runs' log (default: a temporary folder)")
+
+
+class SceneResult:
+    """A run of a scene: the engine's ``RunResult`` (its attributes are this object's) and
+    every frame's verdict against the scene's per-frame criteria."""
+
+    def __init__(self, result, frame_verdicts):
+        self.result = result
+        self.frame_verdicts = frame_verdicts
+
+    def __getattr__(self, name):  # only for names this class does not have
+        if name in ("result", "frame_verdicts"):
+            raise AttributeError(name)
+        return getattr(self.result, name)
+
+    @property
+    def failing_frames(self) -> tuple[str, ...]:
+        """Ids (``repeat/index``) of the frames that fail a per-frame criterion, in scan order."""
+        return tuple(f.id for f in self.frame_verdicts.failing)
+
+    @property
+    def failing_count(self) -> int:
+        return len(self.frame_verdicts.failing)
+
+    @property
+    def statistics(self) -> dict:
+        """The run's statistics (:func:`bench.compare.summarize`)."""
+        return self.result.summary
+
+    def describe(self) -> str:
+        """One line for an assertion: exit code, verdict and the failing frames."""
+        return (f"run {self.result.run_id} exit {self.result.exit_code}: {self.result.verdict.line()}; "
+                f"{self.frame_verdicts.line()}")
+
+    def __repr__(self) -> str:
+        return (f"SceneResult(run_id={self.result.run_id}, status={self.result.status!r}, "
+                f"passed={self.passed}, exit_code={self.result.exit_code}, "
+                f"failing_frames={self.failing_count})")
+
+
+def _frame_verdicts(result, scene_path, scene=None):
+    """The per-frame verdicts of a finished run, from its log (judged as the report judges)."""
+    from bench.config import load_scene
+    from bench.runlog import RunLog
+    from bench.verdict import judge_frames
+
+    criteria = (scene if scene is not None else load_scene(scene_path)).criteria
+    with RunLog(result.log_path) as log:
+        frames = log.frames(result.run_id)
+    return judge_frames(frames, criteria)
 
 
 class BenchRig:
@@ -47,11 +103,13 @@ class BenchRig:
     def log_path(self) -> Path:
         return self.out_dir / "runlog.sqlite"
 
-    def run_scene(self, scene_path, *, resume: int | None = None, **kw):
-        """Run a scene on this rig; returns :class:`bench.engine.RunResult` (verdict, stats)."""
+    def run_scene(self, scene_path, *, resume: int | None = None, **kw) -> SceneResult:
+        """Run a scene on this rig; returns a :class:`SceneResult` (the engine's
+        ``RunResult``: verdict, statistics, exit code; and the per-frame verdicts)."""
         from bench.engine import run_scene as _run
 
-        return _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume, **kw)
+        result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume, **kw)
+        return SceneResult(result, _frame_verdicts(result, scene_path, kw.get("scene")))
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""
@@ -82,17 +140,45 @@ def run_scene_fixture(rig, request):
 
     def _run(scene_path, **kw):
         result = rig.run_scene(scene_path, **kw)
-        p = result.summary.get("pointing_urad") or {}
+        s = result.summary
         record_property("scene", str(scene_path))
         record_property("run_id", result.run_id)
         record_property("run_status", result.status)
+        record_property("exit_code", result.exit_code)
         record_property("verdict", "PASS" if result.passed else "FAIL")
-        for k in ("max", "rms", "p9973"):
-            if p.get(k) is not None:
-                record_property(f"pointing_{k}_urad", f"{p[k]:.3f}")
+        record_property("frames", f"{result.frames_logged}/{result.frames_planned}")
+        record_property("judged_on", s.get("source"))
+        for name, value in _statistics(s):
+            record_property(name, value)
+        fv = result.frame_verdicts
+        record_property("failing_frames", result.failing_count)
+        if result.failing_count:
+            record_property("failing_frame_ids", " ".join(result.failing_frames[:FIRST_FAILING])
+                            + (" ..." if result.failing_count > FIRST_FAILING else ""))
+        for name in fv.limits:
+            record_property(f"failing_{name}", fv.counts(name)["fail"])
         if result.verdict.reasons:
             record_property("reasons", "; ".join(result.verdict.reasons))
         record_property("log", result.log_path)
         return result
 
     return _run
+
+
+FIRST_FAILING = 10  # failing frame ids in the JUnit properties
+
+
+def _statistics(s: dict):
+    """(property name with its unit, value) for the run's statistics (3 decimals)."""
+    for section, prefix, unit in (("pointing_urad", "pointing", "urad"),
+                                  ("encoder_urad", "encoder", "urad"),
+                                  ("rotation_urad", "rotation", "urad"),
+                                  ("ground_km", "ground", "km"),
+                                  ("frame_time_s", "frame_time", "s"),
+                                  ("slew_s", "slew", "s")):
+        st = s.get(section) or {}
+        for k in ("max", "rms", "p9973", "mean"):
+            if st.get(k) is not None:
+                yield f"{prefix}_{k}_{unit}", f"{st[k]:.3f}"
+    if s.get("scan_time_s") is not None:
+        yield "scan_time_s", f"{s['scan_time_s']:.3f}"

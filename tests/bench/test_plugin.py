@@ -77,13 +77,18 @@ def test_run_scene_fixture_verdicts_land_in_junit_xml(pytester, tmp_path):
 
         def test_tight(run_scene):
             r = run_scene("tight.toml")
-            assert r.passed, r.verdict.line()
+            # the result carries the per-frame verdicts, the exit code and the statistics
+            assert r.exit_code == 1 and r.failing_count == r.frames_logged > 0
+            assert r.failing_frames[0] == "0/0" and r.statistics is r.summary
+            assert r.frame_verdicts.frames[0].failures()[0].startswith("pointing error ")
+            assert r.passed, r.describe()
     """)
     xml = tmp_path / "junit.xml"
     out = tmp_path / "runs"
     res = pytester.runpytest("-p", "no:cacheprovider", f"--junitxml={xml}", "--bench-out", str(out))
     res.assert_outcomes(passed=1, failed=1)
-    res.stdout.fnmatch_lines(["*AssertionError: FAIL: max pointing error * > 0.5 µrad*"])
+    res.stdout.fnmatch_lines(["*AssertionError: run 2 exit 1: FAIL: max pointing error * > 0.5 µrad; "
+                              "* of * frames fail (repeat/index: 0/0, 0/1, *"])
     cases = _cases(xml)
     assert cases["test_loose"][0] is False and cases["test_tight"][0] is True
     loose, tight = cases["test_loose"][1], cases["test_tight"][1]
@@ -91,6 +96,18 @@ def test_run_scene_fixture_verdicts_land_in_junit_xml(pytester, tmp_path):
     assert (tight["run_id"], tight["verdict"]) == ("2", "FAIL")
     assert tight["reasons"].startswith("max pointing error ")
     assert 0.5 < float(tight["pointing_max_urad"]) < 1000.0
+    # exit code, failing frames (count and first ids) and statistics
+    assert (loose["exit_code"], tight["exit_code"]) == ("0", "1")
+    assert loose["failing_frames"] == "0" and "failing_frame_ids" not in loose
+    n = int(tight["frames"].split("/")[0])
+    assert tight["frames"] == f"{n}/{n}" and int(tight["failing_frames"]) == n == int(tight["failing_max_urad"])
+    assert tight["failing_frame_ids"].split()[:2] == ["0/0", "0/1"]
+    assert len(tight["failing_frame_ids"].split()) == min(n, 10) + (n > 10)
+    for props in (loose, tight):
+        assert props["judged_on"] == "truth"
+        assert float(props["encoder_max_urad"]) >= float(props["encoder_rms_urad"]) > 0
+        assert float(props["rotation_max_urad"]) > 0 and float(props["frame_time_max_s"]) > 0
+        assert float(props["scan_time_s"]) >= float(props["frame_time_max_s"])
     assert loose["log"] == str(out / "runlog.sqlite") and (out / "runlog.sqlite").is_file()
 
 
@@ -104,4 +121,6 @@ def test_shipped_acceptance_script(pytester, tmp_path):
     # the full disk meets its criteria on the simulated rig, and the JUnit XML says so
     assert (failed, props["verdict"]) == (False, "PASS")
     assert float(props["pointing_max_urad"]) < 200.0 and float(props["pointing_rms_urad"]) < 120.0
+    assert (props["exit_code"], props["failing_frames"], props["frames"]) == ("0", "0", "98/98")
+    assert float(props["ground_max_km"]) > 0
     res.assert_outcomes(passed=1)
