@@ -724,7 +724,10 @@ def _frames_html(data: ReportData) -> str:
     fvs = data.frame_verdicts
     limits = fvs.limits
     out = ['<h2>Frame verdicts</h2>']
-    if not limits:
+    if data.scene is None:
+        out.append("<p>The logged scene no longer loads: its per-frame criteria are unknown and "
+                   "no frame is judged (every frame is listed without a verdict).</p>")
+    elif not limits:
         out.append("<p>The scene sets no per-frame criterion (max_urad, max_rotation_urad, "
                    "max_frame_time_s); every frame is listed without a verdict.</p>")
     failing = fvs.failing

@@ -30,7 +30,12 @@ def handle(args) -> int:
     out = Path(args.out) if args.out else log_path.parent / f"report-{args.run}"
     with RunLog(log_path) as log:
         doc = write_report(log, args.run, out, plots=plots)
-    v = doc["verdict"]
-    print(f"run {args.run} ({doc['run']['status']}): {'PASS' if v['passed'] else 'FAIL'}; "
+    v, fv = doc["verdict"], doc["frame_verdicts"]
+    failing = ""
+    if fv["failing"]:  # which frames failed: the first ids, all of them in frames.csv
+        more = ", ..." if fv["failing"] > len(fv["failing_ids"]) else ""
+        failing = (f"; {fv['failing']} of {fv['frames']} frames fail "
+                   f"(repeat/index: {', '.join(fv['failing_ids'])}{more})")
+    print(f"run {args.run} ({doc['run']['status']}): {'PASS' if v['passed'] else 'FAIL'}{failing}; "
           f"report in {out / 'index.html'}")
     return 0

@@ -317,6 +317,31 @@ def test_statistics_table_has_readable_unique_rows(logged):
     assert "Pointing error, encoders vs target (through the model)" in names
 
 
+def test_bench_report_command_names_the_failing_frames(tmp_path, capsys):
+    res = _box_run(tmp_path)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        want = _expected(log.frames(res.run_id), {"max_urad": 40.0, "max_rotation_urad": 60.0,
+                                                  "max_frame_time_s": 0.15})
+    failing = [k for k, v in want.items() if v]
+    assert main(["report", str(res.run_id), "--log", str(tmp_path / "runlog.sqlite"), "--plots", "none"]) == 0
+    ids = ", ".join(failing[:10]) + (", ..." if len(failing) > 10 else "")
+    assert capsys.readouterr().out.strip() == (
+        f"run {res.run_id} (completed): FAIL; {len(failing)} of 15 frames fail (repeat/index: {ids}); "
+        f"report in {tmp_path / f'report-{res.run_id}' / 'index.html'}")
+
+
+def test_all_plots_of_a_run_whose_scene_no_longer_loads(tmp_path):
+    res = _calibrated_run(tmp_path)
+    (tmp_path / "cal.toml").unlink()
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        doc = write_report(log, res.run_id, tmp_path / "rep")
+    assert sorted(doc["files"]) == ["frames", "histogram", "quiver", "summary", "time", "trace"]
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "unknown (the logged scene no longer loads)" in page
+    assert "its per-frame criteria are unknown and no frame is judged" in page
+    assert doc["frame_verdicts"]["failing"] == 0 and doc["verdict"]["passed"] is False
+
+
 def test_read_frames_csv_refuses_another_format(tmp_path):
     (tmp_path / "old.csv").write_text("repeat,idx\n0,1\n")
     with pytest.raises(InputError, match=r"not a format-2 frames.csv \(no format line\)"):
