@@ -277,12 +277,14 @@ def test_page_header_names_rig_mirror_times_versions_and_escapes_the_scene(tmp_p
     evil = "<script>alert('x')</script>"
     res = _box_run(tmp_path, criteria="1000.0", name=f"box {evil}", description=f"desc {evil} & more")
     with RunLog(tmp_path / "runlog.sqlite") as log:
+        log.event(res.run_id, "warning", f"a device said {evil}")
         doc = write_report(log, res.run_id, tmp_path / "rep", plots=("time",))
         run_row = log.run(res.run_id)
     page = (tmp_path / "rep" / "index.html").read_text()
     assert "<script" not in page
     assert "box &lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt;" in page
     assert "desc &lt;script&gt;alert(&#x27;x&#x27;)&lt;/script&gt; &amp; more" in page
+    assert "<title>Run 1 box &lt;script&gt;" in page and "a device said &lt;script&gt;" in page
     header = page[page.index('<table id="header">'):]
     header = header[:header.index("</table>")]
     from bench.report import utc
