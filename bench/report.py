@@ -494,10 +494,21 @@ def figure_trace(plt, data: ReportData):
         segy = np.column_stack([ty, my, np.full_like(ty, np.nan)]).ravel()
         ax.plot(segs, segy, "-", color=color, lw=0.7, alpha=0.8)
         ax.plot(mx, my, marker, ms=5, color=color, label=f"{label}, error ×{scale:g}", gid=f"pos:{key}")
+    if scene is not None and scene.region.kind != "full_disk":
+        # zoom on the frames, the measured positions and the region (not the model's lines)
+        pts = [np.column_stack([tx, ty])] + [np.column_stack(line.get_data()) for line in ax.get_lines()
+                                            if str(line.get_gid()).startswith(("pos:", "outline:"))]
+        xy = np.concatenate(pts).astype(float)
+        xy = xy[np.isfinite(xy).all(axis=1)]
+        if xy.size:
+            (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
+            pad = 0.1 * max(x1 - x0, y1 - y0, size_deg)
+            ax.set_xlim(x0 - pad, x1 + pad)
+            ax.set_ylim(y0 - pad, y1 + pad)
     ax.set_xlabel("E/W scan angle (deg)")
     ax.set_ylabel("N/S scan angle (deg)")
     ax.set_title(f"Scan trace: targets and measured positions, errors magnified ×{scale:g}")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box" if ax.get_autoscale_on() is False else "datalim")
     ax.grid(alpha=0.3)
     _legend_outside(ax)
     who = "encoders' (red ×) and truth sensor's (orange +)" if "truth" in comps else "encoders' (red ×)"
@@ -518,13 +529,13 @@ def _outline(ax, data: ReportData) -> str | None:
     from bench.planner import region_geometry
 
     drawn = []
-    if scene.sub_lon is not None:
+    if scene.region.kind == "full_disk":  # a sector's plot is zoomed on the sector
         disk = coverage.earth_disk(n=360, mounting=data.mounting)
         x, y = np.asarray(disk.exterior.coords).T * _DEG
         ax.plot(x, y, "--", color="tab:cyan", lw=1.0, label="Earth disk (limb)", gid="outline:earth")
         drawn.append("the Earth's limb seen from the satellite")
     kind = scene.region.kind
-    if kind != "full_disk":
+    if kind not in ("full_disk", "point"):  # a point is its target
         try:
             geom = region_geometry(scene, data.mounting)
         except InputError:
@@ -532,7 +543,7 @@ def _outline(ax, data: ReportData) -> str | None:
         if geom is not None:
             if kind in ("box", "sector"):
                 x, y = np.asarray(geom.exterior.coords).T * _DEG
-            else:  # point, grid: their bounding box
+            else:  # a grid: its bounding box
                 x0, y0, x1, y1 = (b * _DEG for b in geom.bounds)
                 x, y = np.array([x0, x1, x1, x0, x0]), np.array([y0, y0, y1, y1, y0])
             ax.plot(x, y, "--", color="tab:purple", lw=1.0, label=f"{kind} outline",
@@ -615,7 +626,7 @@ def _plots(out: Path, data: ReportData, plots) -> tuple[dict, dict]:
 
 def _save(fig, path: Path) -> str:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # legends outside the axes stay in
     return path.name
 
 
