@@ -95,7 +95,7 @@ def rig_of_run(run: dict):
         return None
     try:
         return rig_from_dict(data, str(run.get("rig_path") or "rig"))
-    except InputError:
+    except (InputError, OSError, ValueError, TypeError):  # the report is drawn without it
         return None
 
 

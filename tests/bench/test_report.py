@@ -297,6 +297,22 @@ def test_page_header_names_rig_mirror_times_versions_and_escapes_the_scene(tmp_p
     assert "Encoders vs target" in page and "backlash" in page and "mounting" in page
 
 
+def test_a_long_run_lists_only_its_failing_frames_on_the_page(tmp_path, monkeypatch):
+    import bench.report
+    monkeypatch.setattr(bench.report, "MAX_HTML_FRAMES", 10)
+    res = _box_run(tmp_path)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        doc = write_report(log, res.run_id, tmp_path / "rep", plots=())
+    page = (tmp_path / "rep" / "index.html").read_text()
+    table = page[page.index('<table id="frame-verdicts">'):]
+    ids = re.findall(r'<tr class="(\w*)" id="frame-([\d/]+)">', table[:table.index("</table>")])
+    n = doc["frame_verdicts"]["failing"]
+    assert 0 < n and [k for _, k in ids] == doc["frame_verdicts"]["failing_ids"][:10]
+    assert {c for c, _ in ids} == {"bad"} and len(ids) == min(n, 10)
+    assert "15 frames: only the failing ones are listed (at most 10); every frame is in frames.csv" in page
+    assert len(read_frames_csv(tmp_path / "rep" / "frames.csv")) == 15
+
+
 def test_header_names_the_calibration_file(tmp_path):
     res = _calibrated_run(tmp_path)
     with RunLog(tmp_path / "runlog.sqlite") as log:
