@@ -702,7 +702,9 @@ def _html(doc: dict, data: ReportData, drawn: dict, captions: dict) -> str:
         ("Stop (UTC)", e(stop)),
         ("Status", f"<b>{e(run['status'])}</b>" + (f" &mdash; {e(run['reason'])}" if run["reason"] else "")),
         ("Frames", f"{s['frames']} of {run['planned_frames']} logged"
-                   + (f"; resumed {len(data.resumes)} time(s)" if data.resumes else "")),
+                   + ("; resumed before frame " + ", ".join(
+                       data.frame_verdicts.frames[i].id if i < len(data.frames) else "(none after)"
+                       for i in data.resumes) if data.resumes else "")),
         ("Software", e(", ".join(f"{k} {x}" for k, x in sorted(run["versions"].items())))),
     ))
     return f"""<!doctype html>

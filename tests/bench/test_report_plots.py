@@ -67,6 +67,10 @@ def test_time_plot_limits_resume_marks_and_failing_frames(resumed):
     (mark,) = _by_gid(ax, "resume")
     assert list(mark.get_xdata()) == pytest.approx([t9, t9], rel=1e-12)
     assert "resumed" in cap
+    from bench.report import _html
+    assert "15 of 15 logged; resumed before frame 0/9<" in _html(
+        {"run": data.run | {"start_utc": "s", "stop_utc": "t"}, "summary": data.summary,
+         "verdict": data.verdict.to_dict()}, data, {}, {})
     # the frames over max_urad are ringed, at their judged error
     (ring,) = _by_gid(ax, "failing-frames")
     bad = [f["truth_err_urad"] for f in frames if f["truth_err_urad"] > 40.0]
