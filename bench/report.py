@@ -386,10 +386,33 @@ def _limits(data: ReportData, top: float, axis: str, ax, draw) -> list[str]:
     return notes
 
 
+def _over(data: ReportData, name: str) -> np.ndarray:
+    """Which frames fail the per-frame criterion ``name``."""
+    return np.array([getattr(fv.check(name), "result", None) == FAIL
+                     for fv in data.frame_verdicts.frames], dtype=bool)
+
+
+def _one_limit(ax, name: str, value, top: float, unit: str, gid_note: str) -> str | None:
+    """A per-frame limit as a red line on ``ax`` (or a note when far beyond the data)."""
+    if value is None:
+        return None
+    if top > 0 and value > OFF_SCALE * top:
+        note = f"{name} limit {value:g} {unit}: off the scale"
+        ax.text(0.99, 0.98, note, transform=ax.transAxes, ha="right", va="top", fontsize=8,
+                color="tab:red", gid=gid_note)
+        return note
+    ax.axhline(value, color="tab:red", ls="-", lw=1.0, label=f"{name} limit {value:g} {unit} (each frame)",
+               gid=f"limit:{name}")
+    return None
+
+
 def figure_time(plt, data: ReportData):
-    """Pointing error against scan time: returns (figure, caption)."""
+    """Pointing error, image-rotation error and time per frame against scan time, each with
+    its criterion's limit: returns (figure, caption)."""
     frames, src = data.frames, data.source
-    fig, ax = plt.subplots(figsize=(10, 4.2))
+    crit = data.criteria
+    fig, (ax, ax_rot, ax_t) = plt.subplots(3, 1, sharex=True, figsize=(10, 8),
+                                           gridspec_kw={"height_ratios": [2.2, 1, 1]})
     t = _scan_time(frames)
     enc = _col(frames, "enc_err_urad")
     ax.plot(t, enc, ".-", ms=3, lw=0.6, color="tab:blue", label="encoders vs target (model)")
@@ -398,35 +421,65 @@ def figure_time(plt, data: ReportData):
         judged = _col(frames, "truth_err_urad")
         ax.plot(t, judged, ".-", ms=3, lw=0.6, color="tab:orange",
                 label="truth sensor vs target (judged)")
-    bad = np.array([getattr(fv.check("max_urad"), "result", None) == FAIL
-                    for fv in data.frame_verdicts.frames], dtype=bool)
+    bad = _over(data, "max_urad")
     if bad.any():
         ax.plot(t[bad], judged[bad], "o", ms=8, mfc="none", mec="tab:red", mew=1.2,
                 label=f"over max_urad ({int(bad.sum())} frames)", gid="failing-frames")
     top = float(np.nanmax(np.concatenate([enc, judged]))) if np.isfinite(judged).any() else 0.0
     notes = _limits(data, top, "y", ax, lambda v, label, style: ax.axhline(
         v, color="tab:red", ls=style, lw=1.0, label=label, gid=f"limit:{label.split()[0]}"))
-    for i, x in enumerate(resume_times(data)):
-        ax.axvline(x, color="tab:purple", ls=":", lw=1.2, gid="resume",
-                   label="run resumed" if i == 0 else None)
-    ax.set_xlabel("scan time (s, rig clock; sum of frame times)")
     ax.set_ylabel("pointing error (µrad)")
-    ax.set_title("Pointing error against time")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    _legend_outside(ax)
-    lim = getattr(data.criteria, "max_urad", None)
-    cap = (f"Pointing error of each frame against scan time (the sum of frame times, so it carries "
-           f"on across a resume): the {'truth sensor' if src == 'truth' else 'encoders'} against the "
-           f"target is what the verdict judges"
-           + (", the encoders against the target (through the model) are drawn beside it" if src == "truth" else "")
-           + ". ")
-    cap += ("Red lines are the criteria limits (solid: max_urad"
-            + (f" = {lim:g} µrad" if lim is not None else " not set")
-            + ", which each frame must meet; dashed: run-level RMS and 99.73 % limits)"
-            + (", " + "; ".join(notes) if notes else "")
-            + "; ringed points are over max_urad (every per-frame failure is in the frame table)"
-            + ("; dotted vertical lines mark where the run was resumed." if data.resumes else "."))
+    ax.set_title("Pointing error, image rotation and time per frame against scan time")
+    # image-rotation error
+    rot = np.abs(_col(frames, "rotation_err_urad"))
+    ax_rot.plot(t, rot, ".-", ms=3, lw=0.6, color="tab:green", label="image-rotation error")
+    bad = _over(data, "max_rotation_urad")
+    if bad.any():
+        ax_rot.plot(t[bad], rot[bad], "o", ms=8, mfc="none", mec="tab:red", mew=1.2,
+                    label=f"over max_rotation_urad ({int(bad.sum())})", gid="failing:max_rotation_urad")
+    top = float(np.nanmax(rot)) if np.isfinite(rot).any() else 0.0
+    note = _one_limit(ax_rot, "max_rotation_urad", getattr(crit, "max_rotation_urad", None), top,
+                      "µrad", "off-scale:max_rotation_urad")
+    notes += [note] if note else []
+    ax_rot.set_ylabel("rotation (µrad)")
+    # time per frame: frame steps are judged, approach slews are not
+    ft = np.array([np.nan if fv.time_s is None else fv.time_s for fv in data.frame_verdicts.frames])
+    judged_t = np.array([getattr(fv.check("max_frame_time_s"), "result", PASS) != NA
+                         for fv in data.frame_verdicts.frames], dtype=bool)
+    ax_t.plot(t[judged_t], ft[judged_t], ".", ms=4, color="tab:blue", label="frame steps (judged)",
+              gid="times:judged")
+    if (~judged_t).any():
+        ax_t.plot(t[~judged_t], ft[~judged_t], "^", ms=5, color="0.5",
+                  label="approach slews (not judged)", gid="times:slews")
+    bad = _over(data, "max_frame_time_s")
+    if bad.any():
+        ax_t.plot(t[bad], ft[bad], "o", ms=8, mfc="none", mec="tab:red", mew=1.2,
+                  label=f"over max_frame_time_s ({int(bad.sum())})", gid="failing:max_frame_time_s")
+    top = float(np.nanmax(ft)) if np.isfinite(ft).any() else 0.0
+    note = _one_limit(ax_t, "max_frame_time_s", getattr(crit, "max_frame_time_s", None), top, "s",
+                      "off-scale:max_frame_time_s")
+    notes += [note] if note else []
+    ax_t.set_ylabel("frame time (s)")
+    ax_t.set_xlabel("scan time (s, rig clock; sum of frame times)")
+    for a in (ax, ax_rot, ax_t):
+        for i, x in enumerate(resume_times(data)):
+            a.axvline(x, color="tab:purple", ls=":", lw=1.2, gid="resume",
+                      label="run resumed" if i == 0 else None)
+        a.margins(y=0.12)
+        a.set_ylim(bottom=0)
+        a.grid(alpha=0.3)
+        _legend_outside(a)
+    who = "truth sensor" if src == "truth" else "encoders"
+    cap = (f"Each frame's pointing error (top: the {who} against the target, which the verdict judges"
+           + ("; the encoders against the target, through the model, beside it" if src == "truth" else "")
+           + "), image-rotation error (middle) and time (bottom) against scan time, the sum of frame "
+             "times, so it carries on across a resume. ")
+    cap += ("Red lines are the criteria limits (solid: per-frame max_urad, max_rotation_urad and "
+            "max_frame_time_s; dashed: the run-level RMS and 99.73 % limits"
+            + ("; " + "; ".join(notes) if notes else "")
+            + "), ringed points are over a per-frame limit, grey triangles are approach slews "
+              "(not judged on time)"
+            + (" and dotted vertical lines mark where the run was resumed." if data.resumes else "."))
     return fig, cap
 
 

@@ -76,8 +76,27 @@ def test_time_plot_limits_resume_marks_and_failing_frames(resumed):
     bad = [f["truth_err_urad"] for f in frames if f["truth_err_urad"] > 40.0]
     assert 0 < len(bad) < len(frames)
     assert sorted(ring.get_ydata()) == sorted(bad)
-    _legend_clear_of_data(fig, ax)
-    assert ax.get_xlabel().startswith("scan time (s") and ax.get_ylabel() == "pointing error (µrad)"
+    assert ax.get_ylabel() == "pointing error (µrad)"
+    # the other per-frame criteria, each against its own quantity, with its limit
+    _, ax_rot, ax_t = fig.axes
+    assert ax_t.get_xlabel().startswith("scan time (s") and ax_t.get_ylabel() == "frame time (s)"
+    (rl,) = _by_gid(ax_rot, "limit:max_rotation_urad")
+    assert set(rl.get_ydata()) == {60.0}
+    (ring,) = _by_gid(ax_rot, "failing:max_rotation_urad")
+    assert sorted(ring.get_ydata()) == sorted(abs(f["rotation_err_urad"]) for f in frames
+                                              if abs(f["rotation_err_urad"]) > 60.0)
+    (tl,) = _by_gid(ax_t, "limit:max_frame_time_s")
+    assert set(tl.get_ydata()) == {0.15}
+    times = [f["t_read"] - f["t_start"] for f in frames]
+    (slews,) = _by_gid(ax_t, "times:slews")  # the first frame and the first after the resume
+    assert list(slews.get_ydata()) == pytest.approx([times[0], times[9]])
+    (ring,) = _by_gid(ax_t, "failing:max_frame_time_s")
+    assert sorted(ring.get_ydata()) == pytest.approx(sorted(
+        x for i, x in enumerate(times) if i not in (0, 9) and x > 0.15))
+    for a in fig.axes:
+        (mark,) = _by_gid(a, "resume")
+        assert list(mark.get_xdata()) == pytest.approx([t9, t9], rel=1e-12)
+        _legend_clear_of_data(fig, a)
 
 
 def test_histogram_limits_and_legend(resumed):
