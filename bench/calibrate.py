@@ -20,11 +20,26 @@ together about the outer axis are a β index offset). Columns of the Jacobian ar
 (relative) is not separable: it is held at zero and reported with the combination of kept
 terms that absorbs it. Uncertainties are 1σ from ``σ² (JᵀJ)⁻¹``, ``σ²`` the residual variance.
 
+Frames. The fitted index offsets live in the frame of the angles fitted on: with the
+default encoder angles, the *encoder frame* (counts through the rig's ``zero_counts``).
 Encoder angles see backlash and resonance, so they give the cleaner geometry; but a scan
-positions the mirror through commanded angles. The calibrated mirror written for scenes
-therefore carries the *commanded-frame* index offsets: the encoder-frame offsets plus the
-mean encoder-minus-commanded angle of the run (the home-switch and encoder zero offsets; the
-backlash of the approach direction is what is left, and no pointing model can remove it).
+positions the mirror through commanded angles (steps through the rig's ``home_deg``), which
+count from another zero. The mean encoder-minus-commanded angle of the run (the home-switch
+and encoder zero offsets, plus the mean backlash of the run's approach) relates the two, and
+a calibration holds one gimbal with its index offsets given in both frames:
+:attr:`Calibration.mirror` / :attr:`CalibrationFile.mirror` in the commanded frame (what the
+planner inverts, the file's ``[mirror]`` table) and ``encoder_mirror`` in the encoder frame
+(what the encoder angles go through when a scan compares them, :mod:`bench.compare`),
+``beta0_enc = beta0_cmd - (encoder - commanded)``. The backlash of the approach direction
+is what is left in a scan, and no pointing model can remove it.
+
+Provenance. A calibration belongs to the rig it was fitted on: the file's
+``[calibration.rig]`` table records what of that rig defines the two frames and the
+hidden geometry (:func:`rig_identity`: name, seed, mounting, each axis's driver, steps per
+revolution, gear ratio and home, each encoder's driver, resolution and zero) and its
+SHA-256. A scan on a rig that differs is refused (:func:`rig_mismatch`), naming each
+difference, unless forced. Not recorded: ports and driver parameters, speeds, soft limits,
+fault injection and the truth sensor (a calibrated rig is meant to scan without it).
 """
 from __future__ import annotations
 
@@ -240,6 +255,7 @@ class Calibration:
     commanded_rms: float                  # µrad: fitted model on the commanded angles
     commanded_max: float
     approach: str = "direct"              # the calibration run's final approach to each target
+    rig_identity: dict | None = None      # rig_identity() of the run's rig (None: unreadable)
     date: str = field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc)
                       .strftime("%Y-%m-%dT%H:%M:%SZ"))
 
@@ -252,12 +268,25 @@ class Calibration:
         return float(p[0] + self.enc_minus_cmd[0]), float(p[1] + self.enc_minus_cmd[1])
 
     @property
-    def mirror(self) -> Mirror:
-        """The calibrated gimbal for scanning (commanded-frame index offsets)."""
-        m = self.fit.mirror
+    def encoder_offsets(self) -> tuple[float, float]:
+        """Index offsets (beta0, alpha0) in the encoder frame (rad): what encoder angles need."""
         b0, a0 = self.command_offsets
+        return b0 - self.enc_minus_cmd[0], a0 - self.enc_minus_cmd[1]
+
+    def _with_offsets(self, b0: float, a0: float) -> Mirror:
+        m = self.fit.mirror
         return Mirror(m.outer_axis, m.inner_axis, m.rest_normal,
                       beta0=self.fit.nominal.beta0 + b0, alpha0=self.fit.nominal.alpha0 + a0)
+
+    @property
+    def mirror(self) -> Mirror:
+        """The calibrated gimbal for scanning (commanded-frame index offsets)."""
+        return self._with_offsets(*self.command_offsets)
+
+    @property
+    def encoder_mirror(self) -> Mirror:
+        """The calibrated gimbal for encoder angles (encoder-frame index offsets)."""
+        return self._with_offsets(*self.encoder_offsets)
 
     def to_dict(self) -> dict:
         """Everything printed or written, as plain JSON-able values (angles in µrad)."""
@@ -277,6 +306,7 @@ class Calibration:
             "run_id": int(self.run["id"]), "log": self.log_path, "scene": self.scene_name,
             "scene_path": self.run["scene_path"], "scene_sha256": self.run["scene_hash"],
             "rig": self.rig_name, "rig_path": self.run.get("rig_path"),
+            "rig_sha256": None if self.rig_identity is None else rig_sha256(self.rig_identity),
             "run_started_utc": _utc(self.run.get("start")), "calibrated_utc": self.date,
             "nominal_mode": self.nominal_mode, "angles": self.angles, "approach": self.approach,
             "frames": f.frames, "frames_left_out": self.frames_left_out,
@@ -294,6 +324,7 @@ class Calibration:
             # of the eight-term Jacobian at the nominal, columns scaled to unit norm: the
             # zeros are the non-separable combinations, the small ones the weakly determined
             "singular_values": [float(x) for x in f.singular_values],
+            "rig_identity": self.rig_identity,
         }
 
 
@@ -341,6 +372,70 @@ def _rig_name(run: dict) -> str:
     return Path(str(run.get("rig_path") or "rig")).stem
 
 
+def rig_identity(rig) -> dict:
+    """What of a rig a calibration depends on, as a flat ``{dotted key: value}`` dict in the
+    rig file's units: name, simulated, seed (a simulated rig's hidden errors), mounting, and
+    per axis the driver, steps per revolution, gear ratio and home angle (the commanded
+    frame), per encoder the driver, counts per revolution and zero (the encoder frame).
+
+    ``rig`` is a :class:`bench.config.RigConfig` or its ``dataclasses.asdict`` (as a run log
+    records a rig with no file behind it)."""
+    import dataclasses
+
+    d = rig if isinstance(rig, dict) else dataclasses.asdict(rig)
+    g = lambda x: float(f"{float(x):.12g}")  # noqa: E731 - the same on both sides of a check
+    out = {"name": str(d["name"]), "simulated": bool(d["simulated"]), "seed": int(d["seed"]),
+           "mounting_deg": [g(x) for x in d.get("mounting_deg") or (0.0, 0.0, 0.0)]}
+    for r in ("ns", "ew"):
+        a = d["axes"][r]
+        out[f"axes.{r}.driver"] = str(a["driver"])
+        out[f"axes.{r}.steps_per_rev"] = g(a["steps_per_rev"])
+        out[f"axes.{r}.gear_ratio"] = g(a["gear_ratio"])
+        out[f"axes.{r}.home_deg"] = g(math.degrees(float(a["home"])))
+    for r in ("ns", "ew"):
+        e = d["encoders"][r]
+        out[f"encoders.{r}.driver"] = str(e["driver"])
+        out[f"encoders.{r}.counts_per_rev"] = g(float(e["counts_per_rad"]) * 2.0 * math.pi)
+        out[f"encoders.{r}.zero_counts"] = int(e["zero_counts"])
+    return out
+
+
+def rig_sha256(identity: dict) -> str:
+    """SHA-256 of a :func:`rig_identity` (canonical JSON, sorted keys)."""
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
+
+
+def _run_rig_identity(run: dict) -> dict:
+    """:func:`rig_identity` of the rig a logged run ran on, parsed from its logged text
+    (the rig file's TOML, the built-in rig's JSON, or a rig config's JSON)."""
+    import tomllib
+
+    from bench.config import rig_from_dict
+
+    text = run.get("rig_text") or ""
+    where = f"run {run['id']} rig {run.get('rig_path') or ''}".rstrip()
+    data = None
+    for parse in (tomllib.loads, json.loads):
+        try:
+            data = parse(text)
+            break
+        except ValueError:
+            continue
+    if not isinstance(data, dict):
+        raise InputError("the run's logged rig text is neither TOML nor JSON; cannot record "
+                         "the rig this calibration belongs to", where)
+    if "path" in data and "mounting" in data:  # dataclasses.asdict of a RigConfig
+        try:
+            return rig_identity(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"the run's logged rig is incomplete ({exc}); cannot record the "
+                             "rig this calibration belongs to", where) from None
+    try:
+        return rig_identity(rig_from_dict(data, where))
+    except InputError as exc:
+        raise InputError(f"the run's logged rig is not a valid rig today: {exc}", "calibrate") from None
+
+
 def calibrate_run(log, run_id: int, *, angles: str = "encoder",
                   rank_tol: float = RANK_TOL) -> Calibration:
     """Fit the pointing model to run ``run_id`` of an open :class:`bench.runlog.RunLog`,
@@ -370,7 +465,7 @@ def calibrate_run(log, run_id: int, *, angles: str = "encoder",
                       scene_name=_scene_name(run, data), rig_name=_rig_name(run), nominal_mode=mode,
                       log_path=str(log.path), frames_left_out=len(rows) - len(good),
                       enc_minus_cmd=emc, commanded_rms=0.0, commanded_max=0.0,
-                      approach=_approach_of(data))
+                      approach=_approach_of(data), rig_identity=_run_rig_identity(run))
     # what a scan with this calibration can expect: the commanded angles through it
     fw = cal.mirror.forward(a["cmd_beta"], a["cmd_alpha"])
     r = np.concatenate([np.asarray(fw.ew) - a["truth_ew"], np.asarray(fw.ns) - a["truth_ns"]])
@@ -454,7 +549,7 @@ def calibration_toml(cal: Calibration) -> str:
     ]
     tables = {}
     for k, v in d.items():
-        if k in ("terms", "not_separable"):
+        if k in ("terms", "not_separable", "rig_identity"):
             tables[k] = v
             continue
         if k == "strong_correlations":
@@ -466,6 +561,17 @@ def calibration_toml(cal: Calibration) -> str:
     lines += [f"{k} = {_toml_value(v)}" for k, v in tables["terms"].items()]
     lines += ["", "[calibration.not_separable]   # held at 0; a value x of it is absorbed as shown"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in tables["not_separable"].items()]
+    if tables.get("rig_identity") is not None:
+        lines += ["", rig_identity_toml(tables["rig_identity"]).rstrip("\n")]
+    return "\n".join(lines) + "\n"
+
+
+def rig_identity_toml(identity: dict) -> str:
+    """The ``[calibration.rig_identity]`` table of a calibration file (its ``rig_sha256``
+    goes in ``[calibration]``)."""
+    lines = ["[calibration.rig_identity]   # the rig it was fitted on (rig_sha256): "
+             "`bench scan` refuses another"]
+    lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in identity.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -482,18 +588,41 @@ def write_calibration(cal: Calibration, path) -> Path:
 
 @dataclass(frozen=True)
 class CalibrationFile:
-    """A loaded calibration file: the gimbal, the nominal mode it was fitted on (the
-    simulated plant's mode), the file's SHA-256 and its provenance table."""
+    """A loaded calibration file: the gimbal (commanded frame), the nominal mode it was fitted
+    on (the simulated plant's mode), the file's SHA-256, its provenance table, the mean
+    encoder-minus-commanded angle of its run (rad, ns/beta, ew/alpha; None when the file
+    does not say) and the rig it was fitted on (:func:`rig_identity` and its SHA-256 as
+    recorded; None in files written before calibrations recorded it, or by hand)."""
 
     path: str
     mirror: Mirror
     nominal: str
     sha256: str
     provenance: dict
+    encoder_minus_commanded: tuple[float, float] | None = None
+    rig_identity: dict | None = None
+    rig_sha256: str | None = None
+
+    @property
+    def encoder_mirror(self) -> Mirror:
+        """The same gimbal for encoder angles: index offsets in the encoder frame (the
+        commanded-frame ones less the encoder-minus-commanded angle). A file that does not
+        give that angle takes the two frames as one."""
+        if self.encoder_minus_commanded is None:
+            return self.mirror
+        m, (d_b, d_a) = self.mirror, self.encoder_minus_commanded
+        return Mirror(m.outer_axis, m.inner_axis, m.rest_normal, beta0=m.beta0 - d_b,
+                      alpha0=m.alpha0 - d_a)
+
+
+# largest encoder-minus-commanded angle a calibration file may give (µrad): 10 degrees
+_MAX_EMC_URAD = math.radians(10.0) * URAD
 
 
 def load_calibration(path) -> CalibrationFile:
     """Load and validate a calibration file; errors name the file and key (InputError)."""
+    import re
+
     from bench.config import _mirror_from, _read_toml, _Table
 
     name, data = _read_toml(path)
@@ -504,12 +633,76 @@ def load_calibration(path) -> CalibrationFile:
     mirror, _ = _mirror_from(mt)
     ct = top.table("calibration", required=True)
     nominal = ct.string("nominal_mode", choices=("planar", "y45", "x45", "general"))
+    emc = None
+    if ct.has("encoder_minus_commanded_urad"):
+        et = ct.table("encoder_minus_commanded_urad")
+        emc = tuple(et.number(k, lo=-_MAX_EMC_URAD, hi=_MAX_EMC_URAD) / URAD for k in ("ns", "ew"))
+        et.done()
+    identity = sha = None
+    if ct.has("rig_identity") or ct.has("rig_sha256"):
+        sha = ct.string("rig_sha256")
+        if not re.fullmatch(r"[0-9a-f]{64}", sha):
+            ct.fail("rig_sha256", f"must be 64 lower-case hex digits, got {sha!r}")
+        rt = ct.table("rig_identity", required=True)
+        for k, v in rt.data.items():
+            if not isinstance(v, (str, int, float, bool, list)):
+                rt.fail(k, f"must be a plain value, got a {type(v).__name__}")
+        identity = dict(rt.data)
     provenance = dict(ct.data)  # free-form record of the fit: not validated
     ct.used.update(ct.data)
     ct.done()
     top.done()
-    sha = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    return CalibrationFile(str(path), mirror, nominal, sha, provenance)
+    sha_file = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return CalibrationFile(str(path), mirror, nominal, sha_file, provenance, emc, identity, sha)
+
+
+def _show(v) -> str:
+    return repr(v) if isinstance(v, str) else json.dumps(v)
+
+
+def rig_mismatch(cal: CalibrationFile, rig_cfg) -> str | None:
+    """Why the calibration ``cal`` does not belong to the rig ``rig_cfg`` (one line naming
+    each difference of :func:`rig_identity`), or None when it was fitted on this rig."""
+    if cal.rig_sha256 is None:
+        run, log = cal.provenance.get("run_id"), cal.provenance.get("log")
+        how = (f"bench calibrate {run} --log {log} --out {cal.path}" if run is not None and log
+               else f"bench calibrate RUN --log LOG --out {cal.path}, from a calibration run "
+                    "on this rig")
+        return ("records no rig it was fitted on (written before calibration files recorded "
+                f"their rig, or by hand), so it cannot be checked against rig "
+                f"{rig_cfg.name!r}; refit it: {how}")
+    here = rig_identity(rig_cfg)
+    there = cal.rig_identity or {}
+    missing = object()
+    diffs = []
+    for k in list(here) + [k for k in there if k not in here]:
+        a, b = there.get(k, missing), here.get(k, missing)
+        if a != b:
+            diffs.append(f"{k} {'(none)' if a is missing else _show(a)} there, "
+                         f"{'(none)' if b is missing else _show(b)} here")
+    if not diffs:
+        if rig_sha256(there) == cal.rig_sha256:
+            return None
+        diffs = ["its rig_identity table does not match its rig_sha256 (edited by hand?)"]
+    return (f"was fitted on rig {there.get('name', '?')!r}, not on this one "
+            f"({rig_cfg.path}): " + "; ".join(diffs) + "; refit on this rig")
+
+
+FORCE_HINT = "or pass --force-calibration to scan with it anyway"
+
+
+def check_calibration_rig(scene, rig_cfg, *, force: bool = False) -> str | None:
+    """Refuse (InputError naming the calibration file) a scene whose calibration was not
+    fitted on ``rig_cfg``; with ``force`` return the difference instead (the caller logs
+    the override). None when the scene has no calibration or it belongs to this rig."""
+    cal = getattr(scene, "calibration", None)
+    if cal is None:
+        return None
+    why = rig_mismatch(cal, rig_cfg)
+    if why is None or force:
+        return why
+    key = "calibration.rig_sha256" if cal.rig_sha256 is not None else "calibration"
+    raise InputError(f"{why}, {FORCE_HINT}", f"{cal.path}:{key}")
 
 
 def apply_calibration(scene, path):

@@ -5,6 +5,16 @@ Three lines of sight per frame: the predicted one (the target ``ew``/``ns``), th
 the encoder angles through the model, and the measured one from the truth sensor (its
 ``x`` = ew, ``y`` = ns, radians). Errors are in µrad; ground errors in km on the Earth's
 mean sphere at the frame's Earth point (geostationary scenes only).
+
+Frames. A gimbal model maps mechanical angles to a line of sight, and its index offsets say
+where the angles count from. Commanded angles (steps through the rig's ``home_deg``) and
+encoder angles (counts through the rig's ``zero_counts``) count from different zeros: the
+home switch and the encoder zero are each off by their own amount. So each goes through the
+gimbal of its own frame: :func:`compare_frame` takes the commanded-frame ``mirror`` (the one
+the planner inverts) and the ``encoder_mirror`` (the same gimbal, index offsets in the
+encoder frame). Uncalibrated, the two are the same nominal mirror (the rig's zeros are taken
+at their word); a calibration file knows the mean encoder-minus-commanded angle of its run
+and gives both (:attr:`bench.calibrate.CalibrationFile.encoder_mirror`).
 """
 from __future__ import annotations
 
@@ -19,6 +29,21 @@ URAD = 1e6
 # WGS84 mean radius (IUGG R1 = (2a + b) / 3), metres: haversine on it is within 0.5 % of the
 # geodesic at the ranges a pointing error spans.
 EARTH_MEAN_RADIUS_M = 6_371_008.8
+
+# What the "encoders vs target" curve of a report is, and why it can differ from the truth
+# sensor's (for bench/report.py to print beside that curve).
+ENCODER_CURVE_NOTE = (
+    "Encoders vs target: where the encoders say the mirror pointed, i.e. the encoder angles "
+    "through the scan's gimbal model (the calibrated one, with its index offsets in the "
+    "encoder frame), against the target. It is the bench's own estimate of the pointing "
+    "error, the one judged when the rig has no truth sensor. It differs from the truth "
+    "sensor's curve by what the encoders cannot see: backlash or compliance between the "
+    "encoders and the mirror (none when the encoders sit on the mirror shaft, as on the "
+    "simulated rigs), mounting errors the model does not hold (an uncalibrated model, or a "
+    "calibration from another setup), the model's fit residual, and the noise of both "
+    "sensors. After a good calibration on the rig itself the two agree to a few µrad RMS; "
+    "a larger gap means the model or the calibration does not fit the rig."
+)
 
 
 def los_from_angles(ew, ns) -> np.ndarray:
@@ -50,15 +75,24 @@ def ground_error_km(los_a, los_b, sub_lon: float, mounting=None) -> np.ndarray:
 def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float,
                   cmd_alpha: float, enc_beta: float, enc_alpha: float,
                   truth: tuple[float, float] | None = None,
-                  sub_lon: float | None = None, mounting=None) -> dict:
+                  sub_lon: float | None = None, mounting=None, encoder_mirror=None) -> dict:
     """One frame's comparison as run-log frame columns (LOS components, errors in µrad,
     ground errors in km when ``sub_lon`` is given, on the Earth as placed by ``mounting``
-    (the rig's 3x3; None = default), rotation error in µrad)."""
-    # One vectorised call per model function for all the frame's lines of sight: the
-    # engine does this per frame, and numpy's per-call cost dominates at this size.
-    fw = mirror.forward(np.array([enc_beta, cmd_beta]), np.array([enc_alpha, cmd_alpha]))
-    los = np.asarray(fw.los, dtype=float)
-    rot = np.asarray(fw.rotation, dtype=float)
+    (the rig's 3x3; None = default), rotation error in µrad).
+
+    ``mirror`` takes the commanded angles, ``encoder_mirror`` (default: ``mirror``) the
+    encoder angles: the same gimbal with its index offsets in each one's frame (module
+    docstring)."""
+    if encoder_mirror is None or encoder_mirror is mirror:
+        # One vectorised call per model function for all the frame's lines of sight: the
+        # engine does this per frame, and numpy's per-call cost dominates at this size.
+        fw = mirror.forward(np.array([enc_beta, cmd_beta]), np.array([enc_alpha, cmd_alpha]))
+        los = np.asarray(fw.los, dtype=float)
+        rot = np.asarray(fw.rotation, dtype=float)
+    else:
+        fe, fc = encoder_mirror.forward(enc_beta, enc_alpha), mirror.forward(cmd_beta, cmd_alpha)
+        los = np.stack([np.asarray(fe.los, dtype=float), np.asarray(fc.los, dtype=float)])
+        rot = np.array([float(fe.rotation), float(fc.rotation)])
     if truth is not None:
         angles = los_from_angles(np.array([target_ew, truth[0]]), np.array([target_ns, truth[1]]))
         pred, meas = angles[0], angles[1]

@@ -184,8 +184,15 @@ class Engine:
     """Runs one plan on one open rig, logging to one run log."""
 
     def __init__(self, scene, plan, rig, log: RunLog, *, scene_text: str, rig_text: str,
-                 options: EngineOptions | None = None, label: str | None = None):
+                 options: EngineOptions | None = None, label: str | None = None,
+                 start_events=()):
         self.scene, self.plan, self.rig, self.log = scene, plan, rig, log
+        # (kind, message) events logged as the run starts or resumes (a forced calibration)
+        self.start_events = list(start_events)
+        # encoder angles go through the gimbal in their own frame (bench.compare): a
+        # calibration's encoder-frame gimbal; uncalibrated, the scene's mirror
+        cal = getattr(scene, "calibration", None)
+        self._enc_mirror = getattr(cal, "encoder_mirror", None)
         self.scene_text, self.rig_text, self.label = scene_text, rig_text, label
         self.opt = options or EngineOptions()
         self.cfg = rig.config
@@ -254,6 +261,8 @@ class Engine:
                 self.opt.announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
                                   f"log {self.log.path}")
         rid = self.run_id
+        for kind, message in self.start_events:
+            self._event(kind, message)
         todo = [f for f in frames if (f.repeat, f.index) not in done]
         progress = Progress(self.opt.progress, len(frames), len(frames) - len(todo),
                             self.opt.progress_every)
@@ -613,7 +622,7 @@ class Engine:
             self.scene.mirror, target_ew=fr.ew, target_ns=fr.ns, cmd_beta=cmd_beta,
             cmd_alpha=cmd_alpha, enc_beta=enc_beta, enc_alpha=enc_alpha,
             truth=(truth.x, truth.y) if truth is not None else None, sub_lon=self.scene.sub_lon,
-            mounting=getattr(self.cfg, "mounting", None)))
+            mounting=getattr(self.cfg, "mounting", None), encoder_mirror=self._enc_mirror))
         return rec, samples
 
     def _lost_steps(self, targets, readings) -> tuple[float, float]:
@@ -648,12 +657,15 @@ def rig_text_of(rig_cfg) -> str:
 def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None = None,
               scene=None, rig_cfg=None, progress: TextIO | None = None,
               announce: Callable[[str], None] | None = None, label: str | None = None,
-              options: EngineOptions | None = None, calibration=None) -> RunResult:
+              options: EngineOptions | None = None, calibration=None,
+              force_calibration: bool = False) -> RunResult:
     """Load a scene and rig, plan, open the rig and the log ``<out_dir>/runlog.sqlite``, run.
 
     ``scene`` / ``rig_cfg`` override what is loaded from the files (the sweep varies the
     settle rule this way); the log still records the scene file's text. ``calibration`` (a
-    `bench calibrate` file) replaces the scene's mirror.
+    `bench calibrate` file) replaces the scene's mirror. A calibration (flag or scene key)
+    fitted on another rig, or recording none, is refused (InputError, before any motion)
+    unless ``force_calibration``; then the run logs a ``calibration_forced`` event.
     """
     from bench.config import load_rig, load_scene
     from bench.planner import make_plan
@@ -674,10 +686,13 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     rig_cfg = rig_cfg if rig_cfg is not None else load_rig(rig_path)
     plan = make_plan(scene, rig_cfg)
     plan.check_limits(rig_cfg)
-    mismatch = None
+    mismatch = forced = None
     if cal is not None:
-        from bench.calibrate import approach_mismatch
+        from bench.calibrate import approach_mismatch, check_calibration_rig
 
+        forced = check_calibration_rig(scene, rig_cfg, force=force_calibration)
+        if forced is not None:
+            forced = f"--force-calibration: scanning with calibration {cal.path}, which {forced}"
         mismatch = approach_mismatch(scene)
     out = Path(out_dir)
     if resume is not None and not (out / "runlog.sqlite").is_file():
@@ -696,13 +711,16 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         opt.announce = announce
     if mismatch is not None and opt.progress is not None:
         opt.progress.write(f"warning: {mismatch}\n")
+    if forced is not None and opt.progress is not None:
+        opt.progress.write(f"warning: {forced}\n")
     with RunLog(out / "runlog.sqlite") as log:
         # a simulated plant has the scene's mirror (a calibrated one: the mode it was fitted on)
         ctx = open_rig(rig_cfg, mirror=cal.nominal if cal is not None else scene.mirror)
         rig = ctx.__enter__()  # a device that cannot be opened: DeviceError, no run started
         try:
             eng = Engine(scene, plan, rig, log, scene_text=scene_text,
-                         rig_text=rig_text_of(rig_cfg), options=opt, label=label)
+                         rig_text=rig_text_of(rig_cfg), options=opt, label=label,
+                         start_events=[("calibration_forced", forced)] if forced else ())
             result = eng.run(resume=resume)
         except BaseException:
             try:

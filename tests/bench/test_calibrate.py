@@ -107,6 +107,7 @@ def test_too_few_frames_is_bad_input():
 
 # -- fabricated run logs (fast: no rig) -----------------------------------------------------------
 
+FAKE_RIG = {**DEFAULT_RIG, "name": "fake-rig"}
 PLANAR_SCENE = '[mirror]\nmode = "planar"\n[region]\nkind = "point"\new_deg = 0.0\nns_deg = 0.0\n'
 
 
@@ -114,7 +115,7 @@ def fake_run(log, mirror, b, a, *, truth=True, status="completed", enc_offset=(0
     """A run whose frames were reached at true angles b, a (encoders read them + enc_offset,
     commanded = true) and seen by a perfect truth sensor."""
     rid = log.start_run(scene_path="scenes/fake.toml", scene_text=PLANAR_SCENE,
-                        rig_text=json.dumps({"name": "fake-rig"}), rig_path="rigs/fake.toml")
+                        rig_text=json.dumps(FAKE_RIG), rig_path="rigs/fake.toml")
     ew, ns = seen(mirror, b, a)
     recs = []
     for i in range(len(b)):

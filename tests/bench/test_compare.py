@@ -166,3 +166,31 @@ def test_verdict_pass_fail_and_reasons():
     assert judge(_summary([9.0]), Criteria()).passed  # nothing asked, nothing failed
     assert needed_statistics(Criteria(p9973_urad=5.0)) == {"n", "max", "rms", "p9973"}
     assert needed_statistics(Criteria(max_urad=5.0)) == {"n", "max", "rms"}
+
+
+def test_encoder_angles_go_through_the_encoder_frame_gimbal():
+    # one gimbal, two frames: the encoders read 60 / -25 µrad more than the commanded angles
+    # (home switch and encoder zeros), so the encoder-frame index offsets are that much less
+    d_b, d_a = 60e-6, -25e-6
+    cmd = model.Mirror.planar().perturbed(outer_tilt=(30e-6, -10e-6), beta0=20e-6, alpha0=-40e-6)
+    enc = model.Mirror(cmd.outer_axis, cmd.inner_axis, cmd.rest_normal,
+                       beta0=cmd.beta0 - d_b, alpha0=cmd.alpha0 - d_a)
+    ew, ns = 4 * DEG, -3 * DEG
+    beta, alpha = (float(x) for x in cmd.inverse(ew, ns))
+    kw = dict(target_ew=ew, target_ns=ns, cmd_beta=beta, cmd_alpha=alpha,
+              enc_beta=beta + d_b, enc_alpha=alpha + d_a)
+    r = compare_frame(cmd, encoder_mirror=enc, **kw)
+    assert r["enc_err_urad"] < 1e-6 and abs(r["rotation_err_urad"]) < 1e-6
+    # the encoder angles through the commanded-frame gimbal count the zeros twice
+    wrong = compare_frame(cmd, **kw)
+    assert wrong["enc_err_urad"] > 50.0
+    # the same gimbal given for both is the one-gimbal path, to the last bit
+    assert compare_frame(cmd, encoder_mirror=cmd, **kw) == wrong
+
+
+def test_encoder_curve_note_says_what_the_curve_is_and_why_it_differs():
+    from bench.compare import ENCODER_CURVE_NOTE as note
+
+    assert note.startswith("Encoders vs target: where the encoders say the mirror pointed")
+    for why in ("backlash", "mounting", "noise", "truth sensor"):
+        assert why in note

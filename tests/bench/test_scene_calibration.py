@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.calibrate import rig_identity, rig_identity_toml, rig_sha256
 from bench.cli import main
-from bench.config import load_scene
+from bench.config import load_rig, load_scene
 from bench.errors import InputError
 from bench.model import Mirror
 from bench.runlog import RunLog
@@ -21,12 +22,22 @@ ROOT = Path(__file__).resolve().parents[2]
 POINT = (ROOT / "scenes" / "point.toml").read_text()
 
 
-def cal_text(mirror: Mirror, nominal: str = "planar", mode: str = "general") -> str:
+DEFAULT_RIG_IDENTITY = rig_identity(load_rig(None))
+
+
+def cal_text(mirror: Mirror, nominal: str = "planar", mode: str = "general",
+             rig: dict | None = DEFAULT_RIG_IDENTITY) -> str:
+    """A hand-made calibration file of ``mirror``, recording ``rig`` (a rig_identity; the
+    default simulated rig's) as the rig it was fitted on, or no rig (``rig=None``: as files
+    written before calibrations recorded one)."""
     v = lambda x: "[" + ", ".join(repr(float(c)) for c in x) + "]"  # noqa: E731
-    return (f'[mirror]\nmode = "{mode}"\nouter_axis = {v(mirror.outer_axis)}\n'
+    text = (f'[mirror]\nmode = "{mode}"\nouter_axis = {v(mirror.outer_axis)}\n'
             f"inner_axis = {v(mirror.inner_axis)}\nrest_normal = {v(mirror.rest_normal)}\n"
             f"beta0_deg = {math.degrees(mirror.beta0)!r}\nalpha0_deg = {math.degrees(mirror.alpha0)!r}\n"
             f'\n[calibration]\nnominal_mode = "{nominal}"\nrun_id = 1\n')
+    if rig is not None:
+        text += f'rig_sha256 = "{rig_sha256(rig)}"\n\n' + rig_identity_toml(rig)
+    return text
 
 
 GIMBAL = Mirror.planar().perturbed(outer_tilt=(30e-6, -10e-6), inner_tilt=(20e-6, 5e-6),
@@ -79,7 +90,8 @@ def test_scene_key_errors_name_the_file_and_key(tmp_path, table, key, needle):
 @pytest.mark.parametrize("cal,needle", [
     (cal_text(GIMBAL, mode="planar"), 'rig.toml:mirror.mode: must be "general" in a calibration file'),
     (cal_text(GIMBAL, nominal="y46"), "rig.toml:calibration.nominal_mode: must be one of"),
-    (cal_text(GIMBAL).replace("[calibration]\n", "[calib]\n"), "rig.toml:calibration: required key is missing"),
+    (cal_text(GIMBAL, rig=None).replace("[calibration]\n", "[calib]\n"),
+     "rig.toml:calibration: required key is missing"),
     (cal_text(GIMBAL) + "[extra]\n", "rig.toml:extra: unknown key"),
     (cal_text(GIMBAL).replace("beta0_deg", "beta_deg"), "rig.toml:mirror.beta_deg: unknown key"),
     (cal_text(GIMBAL).replace("inner_axis = [", "inner_axis = [0.0, "), "rig.toml:mirror.inner_axis: must be an array of three"),
