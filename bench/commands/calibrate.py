@@ -2,9 +2,12 @@
 fit the rig's pointing model from a calibration run and write a calibration file.
 
 RUN is a run id of the log (or ``last``). The file holds a scene-style ``[mirror]`` table
-(mode general) and the fit's provenance; scan with it through ``[mirror] calibration = FILE``
-in a scene or ``bench scan SCENE --calibration FILE``. Exit 2 on bad input (unknown run, no
-truth-sensor data, too few frames).
+(mode general, index offsets in the commanded frame), the encoder-minus-commanded angle that
+gives the encoder frame, and the fit's provenance, with the rig it was fitted on
+(``rig_sha256``, ``[calibration.rig_identity]``: `bench scan` refuses it on another rig);
+scan with it through ``[mirror] calibration = FILE`` in a scene or ``bench scan SCENE
+--calibration FILE``. Exit 2 on bad input (unknown run, no truth-sensor data, too few
+frames, a logged rig that cannot be read).
 """
 from __future__ import annotations
 
@@ -87,12 +90,19 @@ def handle(args) -> int:
     print(f"  index offsets for commanding: beta0 {co['beta0']:.3f} µrad, alpha0 "
           f"{co['alpha0']:.3f} µrad (encoder minus commanded: ns {emc['ns']:.3f}, ew "
           f"{emc['ew']:.3f} µrad)")
+    eo = [x * 1e6 for x in cal.encoder_offsets]
+    print(f"  index offsets for encoder angles: beta0 {eo[0]:.3f} µrad, alpha0 {eo[1]:.3f} µrad")
     print(f"  {'residual (model - truth sensor)':<44} {'rms µrad':>9} {'max µrad':>9}")
     rows = (("nominal model, " + cal.angles + " angles", d["residual_before_urad"]),
             ("fitted model, " + cal.angles + " angles", d["residual_after_urad"]),
             ("fitted model, commanded angles (a scan)", d["residual_commanded_urad"]))
     for label, r in rows:
         print(f"  {label:<44} {_f(r['rms']):>9} {_f(r['max']):>9}")
+    rid = cal.rig_identity or {}
+    print(f"  fitted on rig {rid.get('name', d['rig'])!r} (rig_sha256 {d['rig_sha256'][:12]}...: "
+          f"seed {rid.get('seed')}, mounting {rid.get('mounting_deg')} deg, encoder zeros "
+          f"{rid.get('encoders.ns.zero_counts')} / {rid.get('encoders.ew.zero_counts')} counts, "
+          f"approach {cal.approach}); bench scan refuses it on another rig")
     print(f"wrote {out}")
     return 0
 

@@ -28,6 +28,9 @@ def register(subparsers) -> None:
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="sweep with the gimbal of this `bench calibrate` file (without it the "
                         "rig's misalignments can hide what settling changes)")
+    p.add_argument("--force-calibration", action="store_true",
+                   help="sweep with a calibration fitted on another rig (or recording none) "
+                        "instead of refusing it; each run's log records the override")
     p.set_defaults(func=handle)
 
 
@@ -52,7 +55,7 @@ def parse_settle(text: str) -> list[float]:
 
 
 def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, announce=None,
-          calibration=None):
+          calibration=None, force_calibration=False):
     """Run the scene once per settle time (with the gimbal of the ``calibration`` file if
     given); returns (scene, [(settle_s, RunResult)]) in order."""
     from bench.config import Settle, load_rig, load_scene
@@ -70,7 +73,7 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
         varied = replace(scene, settle=Settle("dwell", dwell_s=float(s)))
         res = run_scene(scene_path, scene=varied, rig_cfg=rig_cfg, out_dir=out_dir,
                         progress=progress, announce=announce, label=f"sweep settle={s:g}s",
-                        calibration=calibration)
+                        calibration=calibration, force_calibration=force_calibration)
         results.append((s, res))
         if res.status != "completed":
             break
@@ -143,7 +146,8 @@ def handle(args) -> int:
     settles = parse_settle(args.settle)
     scene, results = sweep(args.scene, settles, rig_path=args.rig, out_dir=args.out,
                            progress=sys.stderr, announce=lambda s: print(s, flush=True),
-                           calibration=args.calibration)
+                           calibration=args.calibration,
+                           force_calibration=args.force_calibration)
     print(f"{'settle s':>9} {'run':>5} {'scan s':>9} {'max µrad':>9} {'rms µrad':>9} "
           f"{'p99.73':>9}  status")
     for r in _rows(results):

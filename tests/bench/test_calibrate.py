@@ -111,11 +111,12 @@ FAKE_RIG = {**DEFAULT_RIG, "name": "fake-rig"}
 PLANAR_SCENE = '[mirror]\nmode = "planar"\n[region]\nkind = "point"\new_deg = 0.0\nns_deg = 0.0\n'
 
 
-def fake_run(log, mirror, b, a, *, truth=True, status="completed", enc_offset=(0.0, 0.0)):
+def fake_run(log, mirror, b, a, *, truth=True, status="completed", enc_offset=(0.0, 0.0),
+             rig_text=json.dumps(FAKE_RIG)):
     """A run whose frames were reached at true angles b, a (encoders read them + enc_offset,
-    commanded = true) and seen by a perfect truth sensor."""
+    commanded = true) and seen by a perfect truth sensor, on the rig of ``rig_text``."""
     rid = log.start_run(scene_path="scenes/fake.toml", scene_text=PLANAR_SCENE,
-                        rig_text=json.dumps(FAKE_RIG), rig_path="rigs/fake.toml")
+                        rig_text=rig_text, rig_path="rigs/fake.toml")
     ew, ns = seen(mirror, b, a)
     recs = []
     for i in range(len(b)):
@@ -233,6 +234,7 @@ def test_calibrated_scan_on_the_simulated_rig(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "126 frames on encoder angles" in text and "normal_tilt_a = -1 alpha0" in text
     assert f"wrote {cal_path}" in text
+    assert "fitted on rig 'sim' (rig_sha256 " in text and "encoder zeros 0 / 0 counts" in text
 
     # the fit against the plant's hidden errors (the default rig: seed 1, home 0, zero 0)
     h = HiddenErrors.draw(DEFAULT_RIG["seed"])
@@ -273,3 +275,70 @@ def test_calibrated_scan_on_the_simulated_rig(tmp_path, capsys):
     ew, ns = seen(m, eb, ea)
     d = np.hypot(ew - [f["truth_ew"] for f in after], ns - [f["truth_ns"] for f in after]) * 1e6
     assert float(np.sqrt(np.mean(d * d))) < 3.0 and float(d.max()) < 6.0
+
+
+# -- frames and provenance of a calibration (fast: fabricated logs) -------------------------------
+
+@pytest.mark.parametrize("angles", ["encoder", "commanded"])
+def test_one_gimbal_in_two_frames(tmp_path, angles):
+    # encoders read 30 / -12 µrad above the commanded angles: whatever the angles fitted on,
+    # the encoder-frame gimbal takes the encoder angles and the commanded-frame one the
+    # commanded angles to the same line of sight, in the fit and in the file
+    nom = Mirror.planar()
+    true = TRUE.copy()
+    true[6:] = 0.0
+    b, a = poses()
+    emc = (30e-6, -12e-6)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        rid = fake_run(log, perturbed_mirror(nom, true), b, a, enc_offset=emc)
+        cal = calibrate_run(log, rid, angles=angles)
+    assert cal.command_offsets == pytest.approx((true[0], true[1]), abs=1e-12)
+    assert cal.encoder_offsets == pytest.approx((true[0] - emc[0], true[1] - emc[1]), abs=1e-12)
+    from bench.calibrate import write_calibration
+
+    loaded = load_calibration(write_calibration(cal, tmp_path / "cal.toml"))
+    assert loaded.encoder_minus_commanded == pytest.approx(emc, abs=1e-15)
+    want = np.asarray(perturbed_mirror(nom, true).forward(b, a).los)
+    for m, (bb, aa) in ((cal.mirror, (b, a)), (cal.encoder_mirror, (b + emc[0], a + emc[1])),
+                        (loaded.mirror, (b, a)), (loaded.encoder_mirror, (b + emc[0], a + emc[1]))):
+        np.testing.assert_allclose(np.asarray(m.forward(bb, aa).los), want, atol=1e-11)
+
+
+def test_the_rig_is_read_back_from_each_way_a_run_log_records_it():
+    import dataclasses
+
+    from bench.calibrate import _run_rig_identity, rig_identity, rig_sha256
+    from bench.config import load_rig, rig_from_dict
+
+    sim = load_rig(ROOT / "rigs" / "sim.toml")
+    want = rig_identity(sim)
+    assert want["encoders.ns.zero_counts"] == 0 and want["axes.ew.steps_per_rev"] == 12800.0
+    assert want["encoders.ew.counts_per_rev"] == 2.0 ** 24 and want["mounting_deg"] == [0.0] * 3
+    # the rig file's text, the built-in rig's JSON (the same rig: the same identity) and the
+    # JSON of a rig config with no file behind it
+    texts = [(ROOT / "rigs" / "sim.toml").read_text(), json.dumps(DEFAULT_RIG, sort_keys=True),
+             json.dumps(dataclasses.asdict(rig_from_dict(DEFAULT_RIG, "built")), default=str)]
+    for text in texts:
+        assert _run_rig_identity({"id": 1, "rig_text": text, "rig_path": "x"}) == want
+    # what the identity holds changes its hash; what it leaves out does not
+    other = {**DEFAULT_RIG, "mounting_deg": [0.0, 0.0, 0.1]}
+    assert rig_sha256(rig_identity(rig_from_dict(other, "o"))) != rig_sha256(want)
+    no_truth = {k: v for k, v in DEFAULT_RIG.items() if k != "truth"}
+    no_truth["axes"] = {r: {**v, "max_speed_steps_s": 20000, "params": {"unit": 9}}
+                        for r, v in DEFAULT_RIG["axes"].items()}
+    assert rig_identity(rig_from_dict(no_truth, "n")) == want
+
+
+def test_a_run_whose_rig_cannot_be_read_is_bad_input(tmp_path, capsys):
+    db = tmp_path / "runlog.sqlite"
+    b, a = poses()
+    with RunLog(db) as log:
+        rid = fake_run(log, Mirror.planar(), b, a, rig_text="not a rig")
+        rid2 = fake_run(log, Mirror.planar(), b, a, rig_text=json.dumps({"name": "x"}))
+    base = ["--log", str(db), "--out", str(tmp_path / "c.toml")]
+    _one_line_exit_2(capsys, ["calibrate", str(rid), *base],
+                     "the run's logged rig text is neither TOML nor JSON")
+    _one_line_exit_2(capsys, ["calibrate", str(rid2), *base],
+                     "the run's logged rig is not a valid rig today: run 2 rig rigs/fake.toml:axes: "
+                     "required key is missing")
+    assert not (tmp_path / "c.toml").exists()

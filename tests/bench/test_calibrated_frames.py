@@ -228,3 +228,17 @@ def test_an_edited_rig_record_is_refused(calibrated, tmp_path, capsys):
     err = _refused(capsys, ["scan", str(_point(tmp_path)), "--out", str(out), "--calibration",
                             str(edited)], out)
     assert "its rig_identity table does not match its rig_sha256 (edited by hand?)" in err, err
+
+
+def test_sweep_refuses_a_calibration_from_another_rig_unless_forced(calibrated, tmp_path, capsys):
+    c = calibrated("sim")
+    point = _point(tmp_path)
+    out = tmp_path / "sweep"
+    args = ["sweep", str(point), "--settle", "0", "--rig", str(ROOT / "rigs" / "sim-can.toml"),
+            "--out", str(out), "--calibration", str(c.cal)]
+    err = _refused(capsys, args, out)
+    assert "was fitted on rig 'sim', not on this one" in err and "seed 1 there, 3 here" in err
+    assert main(args + ["--force-calibration"]) == 0
+    capsys.readouterr()
+    with RunLog(out / "runlog.sqlite") as log:
+        assert "seed 1 there, 3 here" in log.events(1, "calibration_forced")[0]["message"]
