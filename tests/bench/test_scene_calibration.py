@@ -99,6 +99,16 @@ def test_scene_key_errors_name_the_file_and_key(tmp_path, table, key, needle):
         "outer_axis = [", "outer_axis = [-0.5, 0.5, 0.0] #"),
      "rig.toml:mirror: not a valid gimbal: outer and inner axes are parallel"),
     ("[mirror\n", "rig.toml:1: TOML syntax error"),
+    (cal_text(GIMBAL, rig=None) + 'encoder_minus_commanded_urad = { ns = "x", ew = 0.0 }\n',
+     "rig.toml:calibration.encoder_minus_commanded_urad.ns: must be a number, got"),
+    (cal_text(GIMBAL, rig=None) + "encoder_minus_commanded_urad = { ns = 1.0 }\n",
+     "rig.toml:calibration.encoder_minus_commanded_urad.ew: required key is missing"),
+    (cal_text(GIMBAL, rig=None) + "encoder_minus_commanded_urad = { ns = 1.0, ew = 1e9 }\n",
+     "rig.toml:calibration.encoder_minus_commanded_urad.ew: must be in ["),
+    (cal_text(GIMBAL).replace('rig_sha256 = "', 'rig_sha256 = "x'),
+     "rig.toml:calibration.rig_sha256: must be 64 lower-case hex digits"),
+    (cal_text(GIMBAL).split("\n[calibration.rig_identity]")[0],
+     "rig.toml:calibration.rig_identity: required key is missing"),
 ])
 def test_bad_calibration_file_names_both_files_and_key(tmp_path, capsys, cal, needle):
     s = scene_with(tmp_path, 'calibration = "../cal/rig.toml"', cal)
