@@ -10,11 +10,14 @@ Frames. A gimbal model maps mechanical angles to a line of sight, and its index 
 where the angles count from. Commanded angles (steps through the rig's ``home_deg``) and
 encoder angles (counts through the rig's ``zero_counts``) count from different zeros: the
 home switch and the encoder zero are each off by their own amount. So each goes through the
-gimbal of its own frame: :func:`compare_frame` takes the commanded-frame ``mirror`` (the one
-the planner inverts) and the ``encoder_mirror`` (the same gimbal, index offsets in the
-encoder frame). Uncalibrated, the two are the same nominal mirror (the rig's zeros are taken
-at their word); a calibration file knows the mean encoder-minus-commanded angle of its run
-and gives both (:attr:`bench.calibrate.CalibrationFile.encoder_mirror`).
+gimbal in its own frame: two frames of one gimbal differ by their index offsets only, by the
+encoder-minus-commanded angle. :func:`compare_frame` takes the commanded-frame ``mirror``
+(the one the planner inverts) and that angle: the encoder angles less it, through
+``mirror``, are the encoder angles through the encoder-frame gimbal
+(:attr:`bench.calibrate.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
+in) in one vectorised call. Uncalibrated the angle is zero (the rig's zeros are taken at
+their word); a calibration file records its run's mean
+(:attr:`bench.calibrate.CalibrationFile.encoder_minus_commanded`).
 """
 from __future__ import annotations
 
@@ -75,24 +78,22 @@ def ground_error_km(los_a, los_b, sub_lon: float, mounting=None) -> np.ndarray:
 def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float,
                   cmd_alpha: float, enc_beta: float, enc_alpha: float,
                   truth: tuple[float, float] | None = None,
-                  sub_lon: float | None = None, mounting=None, encoder_mirror=None) -> dict:
+                  sub_lon: float | None = None, mounting=None,
+                  encoder_minus_commanded: tuple[float, float] = (0.0, 0.0)) -> dict:
     """One frame's comparison as run-log frame columns (LOS components, errors in µrad,
     ground errors in km when ``sub_lon`` is given, on the Earth as placed by ``mounting``
     (the rig's 3x3; None = default), rotation error in µrad).
 
-    ``mirror`` takes the commanded angles, ``encoder_mirror`` (default: ``mirror``) the
-    encoder angles: the same gimbal with its index offsets in each one's frame (module
-    docstring)."""
-    if encoder_mirror is None or encoder_mirror is mirror:
-        # One vectorised call per model function for all the frame's lines of sight: the
-        # engine does this per frame, and numpy's per-call cost dominates at this size.
-        fw = mirror.forward(np.array([enc_beta, cmd_beta]), np.array([enc_alpha, cmd_alpha]))
-        los = np.asarray(fw.los, dtype=float)
-        rot = np.asarray(fw.rotation, dtype=float)
-    else:
-        fe, fc = encoder_mirror.forward(enc_beta, enc_alpha), mirror.forward(cmd_beta, cmd_alpha)
-        los = np.stack([np.asarray(fe.los, dtype=float), np.asarray(fc.los, dtype=float)])
-        rot = np.array([float(fe.rotation), float(fc.rotation)])
+    ``mirror`` is the gimbal in the commanded frame; ``encoder_minus_commanded`` (rad, β
+    and α) is where the encoder frame's zero lies in it: the encoder angles less it go
+    through ``mirror``, which is the encoder angles through the same gimbal with its index
+    offsets in the encoder frame (module docstring)."""
+    d_b, d_a = encoder_minus_commanded
+    # One vectorised call per model function for all the frame's lines of sight: the
+    # engine does this per frame, and numpy's per-call cost dominates at this size.
+    fw = mirror.forward(np.array([enc_beta - d_b, cmd_beta]), np.array([enc_alpha - d_a, cmd_alpha]))
+    los = np.asarray(fw.los, dtype=float)
+    rot = np.asarray(fw.rotation, dtype=float)
     if truth is not None:
         angles = los_from_angles(np.array([target_ew, truth[0]]), np.array([target_ns, truth[1]]))
         pred, meas = angles[0], angles[1]

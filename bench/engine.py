@@ -190,9 +190,9 @@ class Engine:
         # (kind, message) events logged as the run starts or resumes (a forced calibration)
         self.start_events = list(start_events)
         # encoder angles go through the gimbal in their own frame (bench.compare): a
-        # calibration's encoder-frame gimbal; uncalibrated, the scene's mirror
+        # calibration's frames differ by its encoder-minus-commanded angle; uncalibrated, 0
         cal = getattr(scene, "calibration", None)
-        self._enc_mirror = getattr(cal, "encoder_mirror", None)
+        self._enc_minus_cmd = getattr(cal, "encoder_minus_commanded", None) or (0.0, 0.0)
         self.scene_text, self.rig_text, self.label = scene_text, rig_text, label
         self.opt = options or EngineOptions()
         self.cfg = rig.config
@@ -622,7 +622,7 @@ class Engine:
             self.scene.mirror, target_ew=fr.ew, target_ns=fr.ns, cmd_beta=cmd_beta,
             cmd_alpha=cmd_alpha, enc_beta=enc_beta, enc_alpha=enc_alpha,
             truth=(truth.x, truth.y) if truth is not None else None, sub_lon=self.scene.sub_lon,
-            mounting=getattr(self.cfg, "mounting", None), encoder_mirror=self._enc_mirror))
+            mounting=getattr(self.cfg, "mounting", None), encoder_minus_commanded=self._enc_minus_cmd))
         return rec, samples
 
     def _lost_steps(self, targets, readings) -> tuple[float, float]:

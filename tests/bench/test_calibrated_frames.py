@@ -103,7 +103,7 @@ def test_calibrated_full_disk_encoder_error_agrees_with_the_truth_sensor(calibra
     assert cal.encoder_mirror.alpha0 == pytest.approx(cal.mirror.alpha0 - d_a, abs=1e-15)
     f = c.frames[len(c.frames) // 2]
     los = np.asarray(cal.encoder_mirror.forward(f["enc_beta"], f["enc_alpha"]).los)
-    np.testing.assert_allclose(los, [f["enc_los_x"], f["enc_los_y"], f["enc_los_z"]], atol=1e-15)
+    np.testing.assert_allclose(los, [f["enc_los_x"], f["enc_los_y"], f["enc_los_z"]], atol=1e-14)
 
 
 def test_without_the_truth_sensor_the_same_encoder_figures_and_verdict(calibrated, tmp_path):

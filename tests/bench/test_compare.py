@@ -177,15 +177,19 @@ def test_encoder_angles_go_through_the_encoder_frame_gimbal():
                        beta0=cmd.beta0 - d_b, alpha0=cmd.alpha0 - d_a)
     ew, ns = 4 * DEG, -3 * DEG
     beta, alpha = (float(x) for x in cmd.inverse(ew, ns))
-    kw = dict(target_ew=ew, target_ns=ns, cmd_beta=beta, cmd_alpha=alpha,
+    kw = dict(target_ew=ew, target_ns=ns, cmd_beta=beta + 7e-6, cmd_alpha=alpha - 5e-6,
               enc_beta=beta + d_b, enc_alpha=alpha + d_a)
-    r = compare_frame(cmd, encoder_mirror=enc, **kw)
-    assert r["enc_err_urad"] < 1e-6 and abs(r["rotation_err_urad"]) < 1e-6
+    r = compare_frame(cmd, encoder_minus_commanded=(d_b, d_a), **kw)
+    assert r["enc_err_urad"] < 1e-6
+    # the encoder line of sight is the encoder angles through the encoder-frame gimbal
+    los = np.asarray(enc.forward(beta + d_b, alpha + d_a).los)
+    np.testing.assert_allclose([r["enc_los_x"], r["enc_los_y"], r["enc_los_z"]], los, atol=1e-14)
+    # the rotation error compares the encoders' pose with the commanded one (7 / -5 µrad off)
+    rot = float(enc.forward(beta + d_b, alpha + d_a).rotation) - float(cmd.forward(beta + 7e-6, alpha - 5e-6).rotation)
+    assert r["rotation_err_urad"] == pytest.approx(rot * 1e6, abs=1e-6) and abs(rot) > 1e-6
     # the encoder angles through the commanded-frame gimbal count the zeros twice
     wrong = compare_frame(cmd, **kw)
     assert wrong["enc_err_urad"] > 50.0
-    # the same gimbal given for both is the one-gimbal path, to the last bit
-    assert compare_frame(cmd, encoder_mirror=cmd, **kw) == wrong
 
 
 def test_encoder_curve_note_says_what_the_curve_is_and_why_it_differs():
