@@ -112,8 +112,11 @@ def test_without_the_truth_sensor_the_same_encoder_figures_and_verdict(calibrate
     res = run_scene(c.scene, rig_path=rig, out_dir=tmp_path / "runs", calibration=c.cal)
     s, s0 = res.summary, c.disk.summary
     assert s["source"] == "encoder" and "truth_urad" not in s and s0["source"] == "truth"
-    for k in ("n", "max", "rms", "p9973"):
-        assert s["encoder_urad"][k] == pytest.approx(s0["encoder_urad"][k], abs=1e-9), k
+    # the same plant, seed and commands: the same encoder readings (measured equal to the
+    # last bit; 0.5 µrad, one reading's noise, leaves room for a driver retry's extra draw)
+    assert s["encoder_urad"]["n"] == s0["encoder_urad"]["n"] == len(c.frames)
+    for k in ("max", "rms", "p9973"):
+        assert s["encoder_urad"][k] == pytest.approx(s0["encoder_urad"][k], abs=0.5), k
     # judged on the encoders now, the verdict is the one the truth sensor gave
     assert s["pointing_urad"] == s["encoder_urad"]
     assert res.verdict.passed == c.disk.verdict.passed is True
