@@ -37,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from bench.compare import pointing_source, summarize
+from bench.compare import ENCODER_CURVE_NOTE, pointing_source, summarize
 from bench.errors import InputError
 from bench.runlog import RunLog, RunLogError
 from bench.verdict import (FAIL, FRAME_CRITERIA, NA, PASS, FrameVerdicts, Verdict, judge,
@@ -55,13 +55,6 @@ CSV_HEADER = (f"# scanbench frames.csv format {FORMAT}: one row per logged frame
               "empty (criterion not set)")
 
 # What "encoders vs target" means, said on the page next to the statistics and the plots.
-ENCODER_NOTE = (
-    "\u201cEncoders vs target\u201d is where the encoders say the mirror pointed: the two "
-    "encoder angles put through the scene's mirror model, against the target line of sight. "
-    "It can differ from the truth sensor's curve, which sees where the beam really went: "
-    "backlash and compliance between the encoders and the mirror, the mirror's mounting and "
-    "misalignments the model does not know, and the noise of either sensor all show in one "
-    "and not the other.")
 
 
 def scene_of_run(run: dict):
@@ -774,7 +767,7 @@ figcaption{{max-width:60em}}td.num{{text-align:right}}</style></head><body>
 {stats}</table>
 <p><small>Statistics are of |error| over the logged frames; n/a: not computed (no criterion asks
 for it) or no data.</small></p>
-<p id="encoder-note">{e(ENCODER_NOTE)}</p>
+<p id="encoder-note">{e(ENCODER_CURVE_NOTE)}</p>
 <table id="times"><tr><th>times (s, rig clock)</th><th>n</th><th>max</th><th>mean</th></tr>{times}</table>
 <p>Scan time {e(_fmt(s.get('scan_time_s'), ' s'))} (sum of frame times); frames flagged by the settle rule: {s['settle_flagged']}.
 Files: <a href="summary.json">summary.json</a>, <a href="frames.csv">frames.csv</a> (format {FORMAT}).</p>
