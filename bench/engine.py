@@ -131,9 +131,13 @@ class RunResult:
         """One-line summary for the end of `bench scan`."""
         p = self.summary.get("pointing_urad") or {}
         fmt = lambda v: "n/a" if v is None else f"{v:.2f}"  # noqa: E731
+        src = self.summary.get("source", "?")
+        enc = self.summary.get("encoder_urad") or {}
+        # beside the truth sensor's figure, what the encoders say (through the model)
+        also = f" (encoders: rms {fmt(enc.get('rms'))})" if src == "truth" else ""
         return (f"run {self.run_id} {self.status}: {self.frames_logged}/{self.frames_planned} frames, "
-                f"{self.summary.get('source', '?')} pointing error max {fmt(p.get('max'))} "
-                f"rms {fmt(p.get('rms'))} µrad; {self.verdict.line()}")
+                f"{src} pointing error max {fmt(p.get('max'))} "
+                f"rms {fmt(p.get('rms'))} µrad{also}; {self.verdict.line()}")
 
 
 class Progress:

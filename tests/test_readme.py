@@ -5,7 +5,7 @@ Every ``bench …`` example line in README.md's code blocks (and ``python -m ben
 scratch folder holding copies of scenes/ and rigs/, on the simulated rig. In a block whose
 commands are written ``$ command``, the other lines are that command's output as the README
 shows it: each must be found in what the command printed, with every number within the
-README's stated tolerance (integers exactly; decimals within 2 %: simulated-clock figures are deterministic for a seed,
+README's stated tolerance (integers exactly; decimals within 1 %: simulated-clock figures are deterministic for a seed,
 and the tolerance absorbs platform floating-point differences). A command must exit 0 unless its output shows
 ``(exit N)``. Left out, by rule: install lines and the test
 command (``pip``, ``.ci/run``), long-running servers (``bench sim serve``), benchmarks
@@ -26,8 +26,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-# README.md says so beside its figures: "simulated-clock figures ... reproduce within 2 %"
-REL_TOL = 0.02
+# README.md says so beside its figures: "figures ... reproduce within 1 %"
+REL_TOL = 0.01
 SKIP = ("pip install", ".ci/run", "sim serve", "benchmarks/", "example-lab")
 _NUMBER = re.compile(r"[-+]?\d+(?:[.,]\d+)*(?:\.\d+)?(?:e[-+]?\d+)?")
 
@@ -132,7 +132,7 @@ def test_the_extractor_finds_commands_and_their_output():
     assert got == [("bench plan a.toml --draw p.png", []),
                    ("bench scan a.toml", ["run 1 completed: 98/98 frames, rms 95.97 µrad"])]
     assert matches("rms 95.97 µrad", "x\nrms 96.5 µrad\n")
-    assert not matches("rms 95.97 µrad", "rms 99.0 µrad")          # beyond 2 %
+    assert not matches("rms 95.97 µrad", "rms 99.0 µrad")          # beyond 1 %
     assert not matches("rms 95.97 µrad", "rms 95.97 mrad")         # other words
     assert not matches("98/98 frames", "97/98 frames")             # exact where integers
 
