@@ -175,14 +175,25 @@ def frame_times(frames: Sequence[Mapping]) -> list[float | None]:
             else None for f in frames]
 
 
-def frame_steps(frames: Sequence[Mapping]) -> list[bool]:
+def frame_steps(frames: Sequence[Mapping], resumed: Sequence[float] = ()) -> list[bool]:
     """For each frame: True when it is a frame step (an image frame stepped to from the
     previous image frame), False for an approach slew (the first frame, to or from a space
-    look, after a resume), which is not a frame step and is reported apart, as slew_s."""
+    look, after a resume), which is not a frame step and is reported apart, as slew_s.
+
+    ``resumed``: the wall times of the run's ``resumed`` events; the first frame logged after
+    each is a slew (from wherever homing left the axes). Without them a resume is seen only
+    where the rig clock restarted (a simulated clock does; a real one need not)."""
+    after = set()
+    walls = [f.get("wall_time") for f in frames]
+    for w in resumed:
+        k = next((i for i, fw in enumerate(walls) if fw is not None and fw > w), None)
+        if k is not None:
+            after.add(k)
     out = []
     for i, f in enumerate(frames):
         prev = frames[i - 1] if i else None
-        approach = (prev is None or f.get("kind") != "image" or prev.get("kind") != "image"
+        approach = (prev is None or i in after or f.get("kind") != "image"
+                    or prev.get("kind") != "image"
                     or (f.get("t_start") is not None and prev.get("t_read") is not None
                         and f["t_start"] < prev["t_read"]))
         out.append(not approach)
@@ -201,7 +212,8 @@ def frame_time_judged(frames: Sequence[Mapping], steps=None, times=None) -> list
 
 
 def summarize(frames: Sequence[Mapping], *, ground: bool = False,
-              want: Sequence[str] = ("n", "max", "rms", "p9973")) -> dict:
+              want: Sequence[str] = ("n", "max", "rms", "p9973"),
+              resumed: Sequence[float] = ()) -> dict:
     """Per-run statistics of the logged frames: pointing error of the judged source, of the
     encoders (and the truth sensor), per component, rotation, frame time; ground when asked."""
     src = pointing_source(frames)
@@ -215,7 +227,7 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
     if src == "truth":
         out["truth_urad"] = out["pointing_urad"]
     times = frame_times(frames)
-    steps = frame_steps(frames)
+    steps = frame_steps(frames, resumed)
     judged = frame_time_judged(frames, steps, times)
     out["frame_time_s"] = stats((t for t, j in zip(times, judged) if j), want=("n", "max", "mean"))
     out["slew_s"] = stats((t for t, s in zip(times, steps) if not s), want=("n", "max", "mean"))

@@ -358,7 +358,8 @@ class Engine:
         """Summarise the run's logged frames (all of them, across resumes) and judge them."""
         frames = self.log.frames(self.run_id)
         crit = self.scene.criteria
-        summary = summarize(frames, ground=self.scene.sub_lon is not None,
+        resumed = [e["wall_time"] for e in self.log.events(self.run_id, "resumed")]
+        summary = summarize(frames, ground=self.scene.sub_lon is not None, resumed=resumed,
                             want=sorted(needed_statistics(crit)))
         if self._sign:  # frames that needed an overshoot leg (this process's share of the run)
             summary["approach_moves"] = self.approach_moves

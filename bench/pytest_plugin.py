@@ -82,7 +82,8 @@ def _frame_verdicts(result, scene_path, scene=None):
     criteria = (scene if scene is not None else load_scene(scene_path)).criteria
     with RunLog(result.log_path) as log:
         frames = log.frames(result.run_id)
-    return judge_frames(frames, criteria)
+        resumed = [e["wall_time"] for e in log.events(result.run_id, "resumed")]
+    return judge_frames(frames, criteria, resumed)
 
 
 class BenchRig:

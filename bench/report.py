@@ -181,13 +181,15 @@ def collect(log: RunLog, run_id: int) -> ReportData:
     scene, scene_error = scene_of_run(run)
     criteria = scene.criteria if scene is not None else None
     geo = scene is not None and scene.sub_lon is not None
-    summary = summarize(frames, ground=geo, want=sorted(needed_statistics(criteria)))
+    resumed = [e["wall_time"] for e in events if e["kind"] == "resumed"]
+    summary = summarize(frames, ground=geo, want=sorted(needed_statistics(criteria)),
+                        resumed=resumed)
     verdict = judge(summary, criteria, status=run["status"], reason=run["reason"])
     if scene_error is not None:  # its criteria are unknown: the run cannot be said to pass
         verdict = Verdict(False, verdict.checks, verdict.reasons + (
             f"criteria not judged: the logged scene no longer loads ({scene_error})",))
     return ReportData(run, frames, events, scene, scene_error, rig_of_run(run), summary, verdict,
-                      judge_frames(frames, criteria), _resumes(frames, events))
+                      judge_frames(frames, criteria, resumed), _resumes(frames, events))
 
 
 def _resumes(frames, events) -> list[int]:

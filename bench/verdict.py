@@ -205,7 +205,7 @@ def _abs(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def judge_frames(frames, criteria) -> FrameVerdicts:
+def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
     """Judge each logged frame (run-log dicts, in logged order) against the scene's per-frame
     criteria. The pointing error is the one :func:`bench.compare.summarize` judges (truth
     sensor when any frame has one, else encoders). The time per frame is judged as
@@ -220,7 +220,7 @@ def judge_frames(frames, criteria) -> FrameVerdicts:
     limits = {n: float(getattr(criteria, n)) for n in FRAME_CRITERIA
               if criteria is not None and getattr(criteria, n, None) is not None}
     times = frame_times(frames)
-    steps = frame_steps(frames)
+    steps = frame_steps(frames, resumed)  # resumed: wall times of the resumed events
     judged = frame_time_judged(frames, steps, times)
     out = []
     for f, t, step, jt in zip(frames, times, steps, judged):

@@ -93,3 +93,22 @@ def test_no_per_frame_criteria_and_missing_data():
     assert fv.frames[2].check("max_rotation_urad").result == NA
     assert fv.frames[2].check("max_rotation_urad").why == "no data"
     assert fv.frames[3].result == PASS
+
+
+def test_a_resume_on_a_clock_that_does_not_restart_is_a_slew_too():
+    """A real rig's monotonic clock keeps counting across processes: the resumed event (its
+    wall time) marks the first frame after it as a slew, in the run verdict and per frame."""
+    frames = scan()
+    for i, f in enumerate(frames):
+        f["wall_time"] = 1000.0 + i
+    frames[5].update(t_start=10.0, t_read=13.0)  # no clock restart: 10.0 > frame 4's t_read
+    frames[6].update(t_start=13.0, t_read=13.2)
+    c = crit(max_frame_time_s=0.5)
+    without = judge_frames(frames, c)
+    assert without.frames[5].check("max_frame_time_s").result == FAIL  # taken for a step
+    fv = judge_frames(frames, c, resumed=[1004.5])
+    assert fv.frames[5].check("max_frame_time_s").result == NA
+    s = summarize(frames, resumed=[1004.5])
+    assert s["frame_time_s"]["max"] == pytest.approx(0.7) and s["slew_s"]["n"] == 3
+    assert judge(s, c).passed is False  # frame 3 (0.7 s) still fails; frame 5 is not judged
+    assert summarize(frames)["frame_time_s"]["max"] == pytest.approx(3.0)
