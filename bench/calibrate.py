@@ -408,32 +408,21 @@ def rig_sha256(identity: dict) -> str:
 def _run_rig_identity(run: dict) -> dict:
     """:func:`rig_identity` of the rig a logged run ran on, parsed from its logged text
     (the rig file's TOML, the built-in rig's JSON, or a rig config's JSON)."""
-    import tomllib
+    from bench.config import logged_rig
 
-    from bench.config import rig_from_dict
-
-    text = run.get("rig_text") or ""
     where = f"run {run['id']} rig {run.get('rig_path') or ''}".rstrip()
-    data = None
-    for parse in (tomllib.loads, json.loads):
-        try:
-            data = parse(text)
-            break
-        except ValueError:
-            continue
-    if not isinstance(data, dict):
-        raise InputError("the run's logged rig text is neither TOML nor JSON; cannot record "
-                         "the rig this calibration belongs to", where)
-    if "path" in data and "mounting" in data:  # dataclasses.asdict of a RigConfig
-        try:
-            return rig_identity(data)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"the run's logged rig is incomplete ({exc}); cannot record the "
-                             "rig this calibration belongs to", where) from None
     try:
-        return rig_identity(rig_from_dict(data, where))
+        rig = logged_rig(run.get("rig_text") or "", where)
     except InputError as exc:
+        if exc.where == where:  # neither TOML nor JSON
+            raise InputError("the run's logged rig text is neither TOML nor JSON; cannot record "
+                             "the rig this calibration belongs to", where) from None
         raise InputError(f"the run's logged rig is not a valid rig today: {exc}", "calibrate") from None
+    try:
+        return rig_identity(rig)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"the run's logged rig is incomplete ({exc}); cannot record the "
+                         "rig this calibration belongs to", where) from None
 
 
 def calibrate_run(log, run_id: int, *, angles: str = "encoder",

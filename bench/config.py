@@ -17,6 +17,7 @@ from typing import Any
 
 from bench.errors import InputError
 from drivers import files
+from tomllib import loads as tomllib_loads
 from bench.model import earth as _earth
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
@@ -719,6 +720,38 @@ def load_rig(path=None) -> RigConfig:
         return rig_from_dict(DEFAULT_RIG, DEFAULT_RIG_NAME)
     name, data = _read_toml(path)
     return rig_from_dict(data, name)
+
+
+def logged_rig(text: str, where: str):
+    """The rig a run log recorded (``runs.rig_text``), parsed back: a :class:`RigConfig` from
+    the rig file's TOML or the built-in rig's JSON, or the ``dataclasses.asdict`` dict of a
+    rig built in code (which has no file). InputError naming ``where`` when it is neither."""
+    import json
+
+    data = None
+    for parse in (tomllib_loads, json.loads):
+        try:
+            data = parse(text or "")
+            break
+        except ValueError:
+            continue
+    if not isinstance(data, dict):
+        raise InputError("the logged rig text is neither TOML nor JSON", where)
+    if "path" in data and "mounting" in data:  # dataclasses.asdict of a RigConfig
+        return data
+    return rig_from_dict(data, where)
+
+
+def rig_hash(rig) -> str:
+    """SHA-256 of a parsed rig (a :class:`RigConfig` or its ``asdict``), without its path:
+    what the rig *is*, so that comments, layout and the file's name do not count."""
+    import dataclasses
+    import hashlib
+    import json
+
+    d = dict(rig) if isinstance(rig, dict) else dataclasses.asdict(rig)
+    d.pop("path", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def rig_from_dict(data: dict, name: str) -> RigConfig:

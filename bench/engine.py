@@ -24,6 +24,7 @@ error text, exit code 3. ``resume=RUN`` carries on run RUN, skipping the frames 
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -39,7 +40,7 @@ from typing import Callable, TextIO
 from bench.compare import compare_frame, summarize
 from bench.errors import EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, InputError
 from bench.planner import approach_points, move_time, overshoot_steps
-from bench.runlog import RunLog, RunLogError, content_hash
+from bench.runlog import RunBusy, RunLog, RunLogError, content_hash
 from bench.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, read_encoders
 from drivers.clock import REAL_CLOCK
@@ -288,11 +289,13 @@ class Engine:
         if resume is not None:
             done = self._open_resumed(resume, len(frames))
         else:
-            self.run_id = self.log.start_run(
-                scene_path=str(self.scene.path), scene_text=self.scene_text,
-                rig_text=self.rig_text, rig_path=str(self.cfg.path), planned_frames=len(frames),
-                label=self.label)
-            self.log.claim(self.run_id)
+            try:  # created and claimed in one transaction: one live run per folder
+                self.run_id = self.log.start_run(
+                    scene_path=str(self.scene.path), scene_text=self.scene_text,
+                    rig_text=self.rig_text, rig_path=str(self.cfg.path),
+                    planned_frames=len(frames), label=self.label, claim=True)
+            except RunBusy as exc:
+                raise busy_folder(exc, Path(self.log.path).parent) from None
             done = set()
             self._announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
                            f"log {self.log.path}")
@@ -369,6 +372,21 @@ class Engine:
         return RunResult(self.run_id, status, reason, summary, verdict, code, str(self.log.path),
                          len(frames), len(self.plan.frames), self.timing)
 
+    def _refuse_another_rig(self, run_id: int, row: dict) -> None:
+        """A run's frames are judged together: they must all come from one rig. "Another
+        rig" is another parsed rig (:func:`bench.config.rig_hash`): comments, layout and the
+        file's path do not count; a rig text that cannot be parsed back is compared as text."""
+        from bench.config import logged_rig, rig_hash
+
+        try:
+            same = rig_hash(logged_rig(row["rig_text"], f"run {run_id}")) == rig_hash(self.cfg)
+        except InputError:
+            same = row["rig_text"] == self.rig_text
+        if not same:
+            raise InputError(f"run {run_id} ran on another rig ({row['rig_path']}) than this "
+                             f"one ({self.cfg.path}): its frames and these would be judged "
+                             f"together; resume it with the rig it started on", "--resume")
+
     def _open_resumed(self, run_id: int, planned: int) -> set:
         try:
             row = self.log.run(run_id)
@@ -379,6 +397,7 @@ class Engine:
                              f"({row['scene_path']}, content changed); cannot resume it", "--resume")
         if row["status"] == "completed":
             raise InputError(f"run {run_id} is already completed; nothing to resume", "--resume")
+        self._refuse_another_rig(run_id, row)
         owner = self.log.live_owner(run_id) if row["status"] == "running" else None
         if owner is not None:  # two processes must never drive one bench through one run
             raise InputError(f"run {run_id} is still running in process {owner} on this machine; "
@@ -394,12 +413,13 @@ class Engine:
                 raise InputError(f"run {run_id} logged frame {f['idx']} (repeat {f['repeat']}) at a target "
                                  f"today's plan does not have; the plan changed, cannot resume", "--resume")
         self.run_id = run_id
-        self.log.set_status(run_id, "running", None)
-        self.log.claim(run_id)
-        other_rig = row["rig_text"] != self.rig_text
+        try:  # the liveness check and the claim in one transaction (two resumes at once)
+            self.log.claim(run_id, status="running")
+        except RunBusy as exc:
+            raise (InputError(str(exc), "--resume") if exc.run_id == run_id
+                   else busy_folder(exc, Path(self.log.path).parent)) from None
         self.log.event(run_id, "resumed", f"{len(done)} of {planned} frames already logged; "
-                       f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else "")
-                       + ("; on a different rig than the run started on" if other_rig else ""),
+                       f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else ""),
                        t=self._safe_now())
         self._announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
                        f"log {self.log.path}")
@@ -691,11 +711,50 @@ def rig_text_of(rig_cfg) -> str:
     return json.dumps(dataclasses.asdict(rig_cfg), sort_keys=True, default=str)
 
 
+CONTROL_FILES = ("STOP", "PAUSE")
+
+
+def busy_folder(exc: RunBusy, folder: Path) -> InputError:
+    """A scan into a folder where another live process runs a run: refused, naming both."""
+    return InputError(f"run {exc.run_id} is running in process {exc.pid} on this machine, and "
+                      f"this folder's STOP, PAUSE and 'last' are that run's: give this scan "
+                      f"another --out, or stop that run first (touch {folder / 'STOP'})",
+                      str(folder))
+
+
+def _refuse_busy_folder(out: Path, resume: int | None) -> None:
+    """Before anything is opened: a live run in ``out``'s log refuses this scan (the atomic
+    claim in the run log catches two scans started at the same moment)."""
+    db = out / "runlog.sqlite"
+    if not db.is_file():
+        return
+    with RunLog(db) as log:
+        live = log.live_runs()
+    for rid, pid in live:
+        exc = RunBusy(rid, pid, db)
+        raise InputError(str(exc), "--resume") if rid == resume else busy_folder(exc, out)
+
+
+def _refuse_leftover_control_files(out: Path) -> None:
+    """A STOP or PAUSE file already in the output folder before the run starts (left from an
+    earlier run, or put there by hand) would stop or hold the new run at once: refuse to
+    start, naming the file and how to clear it (exit 2, nothing opened, no run logged)."""
+    for name in CONTROL_FILES:
+        p = out / name
+        if p.exists() or p.is_symlink():
+            when = ""
+            with contextlib.suppress(OSError):
+                when = time.strftime(" (created %Y-%m-%d %H:%M:%S UTC)", time.gmtime(p.lstat().st_mtime))
+            raise InputError(f"a {name} file is already there{when}, before this run started: "
+                             f"it would {'stop' if name == 'STOP' else 'pause'} the run at once; "
+                             f"remove it to start (rm {p})", str(p))
+
+
 def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None = None,
               scene=None, rig_cfg=None, progress: TextIO | None = None,
               announce: Callable[[str], None] | None = None, label: str | None = None,
               options: EngineOptions | None = None, calibration=None,
-              force_calibration: bool = False) -> RunResult:
+              force_calibration: bool = False, start_paused: bool = False) -> RunResult:
     """Load a scene and rig, plan, open the rig and the log ``<out_dir>/runlog.sqlite``, run.
 
     ``scene`` / ``rig_cfg`` override what is loaded from the files (the sweep varies the
@@ -703,6 +762,9 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     `bench calibrate` file) replaces the scene's mirror. A calibration (flag or scene key)
     fitted on another rig, or recording none, is refused (InputError, before any motion)
     unless ``force_calibration``; then the run logs a ``calibration_forced`` event.
+    A STOP or PAUSE file already in ``out_dir`` is refused (InputError): it is not this run's.
+    ``start_paused`` creates ``<out_dir>/PAUSE`` once the rig is open: the run homes, then
+    waits before its first frame until the file is removed.
     """
     from bench.config import load_rig, load_scene
     from bench.planner import make_plan
@@ -732,6 +794,8 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
             forced = f"--force-calibration: scanning with calibration {cal.path}, which {forced}"
         mismatch = approach_mismatch(scene)
     out = Path(out_dir)
+    _refuse_busy_folder(out, resume)
+    _refuse_leftover_control_files(out)
     if resume is not None and not (out / "runlog.sqlite").is_file():
         raise InputError(f"no run log {out / 'runlog.sqlite'} to resume run {resume} from", "--resume")
     try:
@@ -755,6 +819,8 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         ctx = open_rig(rig_cfg, mirror=cal.nominal if cal is not None else scene.mirror)
         rig = ctx.__enter__()  # a device that cannot be opened: DeviceError, no run started
         try:
+            if start_paused:
+                (out / "PAUSE").touch()
             eng = Engine(scene, plan, rig, log, scene_text=scene_text,
                          rig_text=rig_text_of(rig_cfg), options=opt, label=label,
                          start_events=[("calibration_forced", forced)] if forced else ())

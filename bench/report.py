@@ -72,24 +72,13 @@ def scene_of_run(run: dict):
 def rig_of_run(run: dict):
     """The run's rig configuration rebuilt from the rig text in the log, or None (a text
     that is neither the rig's TOML nor its JSON, e.g. a test double's)."""
-    import tomllib
+    from bench.config import logged_rig
 
-    from bench.config import rig_from_dict
-
-    text = run.get("rig_text") or ""
-    data = None
-    for parse in (json.loads, tomllib.loads):
-        try:
-            data = parse(text)
-            break
-        except ValueError:
-            continue
-    if not isinstance(data, dict):
-        return None
     try:
-        return rig_from_dict(data, str(run.get("rig_path") or "rig"))
+        rig = logged_rig(run.get("rig_text") or "", str(run.get("rig_path") or "rig"))
     except (InputError, OSError, ValueError, TypeError):  # the report is drawn without it
         return None
+    return None if isinstance(rig, dict) else rig
 
 
 _CAL_LINE = re.compile(r"^# mirror: calibration (.+) \(sha256 ([0-9a-f]+)\)$", re.M)

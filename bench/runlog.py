@@ -136,6 +136,7 @@ class RunLog:
         # what we say it is (one frame, or one batch).
         self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0,
                                    check_same_thread=False)
+        self._me = _this_process()  # who this log's claims name
         self._db.row_factory = sqlite3.Row
         try:
             # another program's SQLite file is refused before anything is written to it
@@ -194,10 +195,15 @@ class RunLog:
     def start_run(self, *, scene_path: str, scene_text: str, rig_text: str,
                   rig_path: str | None = None, planned_frames: int = 0,
                   label: str | None = None, versions: Mapping[str, str] | None = None,
-                  start: float | None = None) -> int:
-        """Record a new run (status ``running``) and return its id."""
+                  start: float | None = None, claim: bool = False) -> int:
+        """Record a new run (status ``running``) and return its id. With ``claim``, in the same
+        transaction: refuse (:class:`RunBusy`) while another live process runs a run of this
+        log, and record this process as the new run's owner, so that two scans started at once
+        into one folder cannot both start."""
         vers = dict(versions) if versions is not None else software_versions()
         with self._tx():
+            if claim:
+                self._refuse_live_runs()
             cur = self._db.execute(
                 "INSERT INTO runs (scene_path, scene_hash, scene_text, rig_path, rig_text, "
                 "versions, label, planned_frames, start, status) "
@@ -205,6 +211,8 @@ class RunLog:
                 (str(scene_path), content_hash(scene_text), scene_text, rig_path, rig_text,
                  json.dumps(vers, sort_keys=True), label, int(planned_frames),
                  time.time() if start is None else start))
+            if claim:
+                self._write_claim(int(cur.lastrowid))
         return int(cur.lastrowid)
 
     def run(self, run_id: int) -> dict:
@@ -335,11 +343,35 @@ class RunLog:
         return self._db.execute("PRAGMA integrity_check").fetchone()[0]
 
     # -- which process runs a run ------------------------------------------------------------
-    def claim(self, run_id: int) -> None:
-        """Record this process (host, pid, process start time) as the one running ``run_id``."""
+    def claim(self, run_id: int, *, status: str | None = None) -> None:
+        """Record this process (host, pid, process start time) as the one running ``run_id``
+        (and set the run's status to ``status``, when given), in one write transaction that
+        first refuses (:class:`RunBusy`) while another live process runs any run of this log:
+        the check and the claim are one step, so two resumes started together cannot both
+        take the run (BEGIN IMMEDIATE holds the write lock from the check to the commit)."""
         with self._tx():
-            self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                             (f"owner:{int(run_id)}", json.dumps(_this_process())))
+            self._refuse_live_runs()
+            if status is not None:
+                self._db.execute("UPDATE runs SET status = ?, reason = NULL, stop = NULL "
+                                 "WHERE id = ?", (status, int(run_id)))
+            self._write_claim(int(run_id))
+
+    def _write_claim(self, run_id: int) -> None:
+        self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                         (f"owner:{run_id}", json.dumps(self._me)))
+
+    def _refuse_live_runs(self) -> None:
+        for rid, pid in self.live_runs():
+            raise RunBusy(rid, pid, self.path)
+
+    def live_runs(self) -> list[tuple[int, int]]:
+        """(run id, pid) of each ``running`` run another live process on this machine owns."""
+        out = []
+        for (rid,) in self._db.execute("SELECT id FROM runs WHERE status = 'running' ORDER BY id"):
+            pid = self.live_owner(rid)
+            if pid is not None:
+                out.append((int(rid), pid))
+        return out
 
     def live_owner(self, run_id: int) -> int | None:
         """The pid of another process on this machine that still runs ``run_id`` (it claimed
@@ -354,7 +386,7 @@ class RunLog:
             host, pid, started = owner["host"], int(owner["pid"]), owner["started"]
         except (ValueError, KeyError, TypeError):
             return None
-        if host != socket.gethostname() or pid == os.getpid():
+        if host != self._me["host"] or (pid == self._me["pid"] and started == self._me["started"]):
             return None
         return pid if _process_started(pid) == started and started is not None else None
 
@@ -363,13 +395,27 @@ class RunLog:
 
 
 def _process_started(pid: int) -> int | None:
-    """Start time of process ``pid`` in clock ticks since boot (/proc), None if it is gone."""
+    """Start time of process ``pid`` in clock ticks since boot (/proc), None if it is gone
+    (no such process, or a zombie: dead, only not yet reaped by its parent)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    # field 22, counted after the command name, which may itself hold spaces and parentheses
-    return int(stat[stat.rindex(")") + 2:].split()[19])
+    # fields 3 (state) and 22 (start time), counted after the command name, which may itself
+    # hold spaces and parentheses
+    fields = stat[stat.rindex(")") + 2:].split()
+    if fields[0] in ("Z", "X"):
+        return None
+    return int(fields[19])
+
+
+class RunBusy(RunLogError):
+    """Another live process on this machine runs run ``run_id`` of this log."""
+
+    def __init__(self, run_id: int, pid: int, path):
+        self.run_id, self.pid = run_id, pid
+        super().__init__(f"run {run_id} is still running in process {pid} on this machine; "
+                         f"stop it first (touch {Path(path).parent / 'STOP'}) or let it end")
 
 
 def _this_process() -> dict:

@@ -1,11 +1,13 @@
 """``bench scan SCENE [--rig FILE] [--out DIR] [--resume RUN] [--calibration FILE]
-[--force-calibration]``: run a scene and judge it.
+[--force-calibration] [--paused]``: run a scene and judge it.
 
 Prints the run id when the run starts and a one-line summary at the end; the progress bar
 goes to stderr. Exit codes: 0 the scene's criteria hold, 1 they fail, 2 bad input,
 3 device fault (or lost steps), 130 stopped (Ctrl-C, SIGTERM or ``<out>/STOP``).
 Pause with ``touch <out>/PAUSE`` (the run waits after the frame in flight), resume by
-removing it. A calibration (``--calibration`` or the scene's ``[mirror] calibration``)
+removing it; ``--paused`` starts that way (homed, before the first frame). A STOP or PAUSE
+file already in ``<out>`` when the scan starts is refused with exit 2 (it is not this run's:
+remove it). A calibration (``--calibration`` or the scene's ``[mirror] calibration``)
 fitted on another rig, or recording none, is refused with exit 2 naming the difference;
 ``--force-calibration`` scans with it anyway and logs a ``calibration_forced`` event.
 """
@@ -35,6 +37,9 @@ def register(subparsers) -> None:
     p.add_argument("--force-calibration", action="store_true",
                    help="scan with a calibration fitted on another rig (or recording none) "
                         "instead of refusing it; the run log records the override")
+    p.add_argument("--paused", action="store_true",
+                   help="start paused: open the rig, home, then wait before the first frame "
+                        "until <out>/PAUSE (which this creates) is removed")
     p.set_defaults(func=handle)
 
 
@@ -47,6 +52,6 @@ def handle(args) -> int:
 
     result = run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
                        progress=sys.stderr, announce=_say, calibration=args.calibration,
-                       force_calibration=args.force_calibration)
+                       force_calibration=args.force_calibration, start_paused=args.paused)
     _say(result.line())
     return result.exit_code

@@ -33,8 +33,9 @@ def _claimed(db):
 def test_resume_of_a_run_still_running_elsewhere_is_refused(tmp_path, capsys):
     out = tmp_path / "runs"
     out.mkdir()
-    (out / "PAUSE").touch()  # the first process pauses before its first frame and stays alive
-    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(POINT), "--out", str(out)],
+    # the first process pauses before its first frame and stays alive
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(POINT), "--out", str(out),
+                             "--paused"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         db = out / "runlog.sqlite"
@@ -61,8 +62,8 @@ def test_resume_of_a_run_still_running_elsewhere_is_refused(tmp_path, capsys):
 def test_a_killed_run_resumes(tmp_path, capsys):
     out = tmp_path / "runs"
     out.mkdir()
-    (out / "PAUSE").touch()
-    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(POINT), "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(POINT), "--out", str(out),
+                             "--paused"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     db = out / "runlog.sqlite"
     try:

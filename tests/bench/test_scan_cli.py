@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
+from bench.errors import InputError
 from bench.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -163,8 +164,7 @@ def _wait_for(stream, prefix, timeout=60.0):
 
 
 def test_pause_then_ctrl_c_aborts_then_resume_completes(tmp_path):
-    (tmp_path / "PAUSE").touch()  # the run pauses before its first frame
-    p = bench("scan", box(tmp_path, 10000.0), "--out", tmp_path)
+    p = bench("scan", box(tmp_path, 10000.0), "--out", tmp_path, "--paused")  # before frame 1
     try:
         _wait_for(p.stderr, "paused: remove ")
         p.send_signal(signal.SIGINT)
@@ -186,10 +186,32 @@ def test_pause_then_ctrl_c_aborts_then_resume_completes(tmp_path):
     assert lines[-1].startswith("run 1 completed: 15/15 frames")
 
 
+@pytest.mark.parametrize("name", ["STOP", "PAUSE"])
+def test_a_control_file_left_from_before_the_run_is_refused(tmp_path, capsys, name):
+    """A STOP or PAUSE already in the folder is not this run's: exit 2 naming it and how to
+    clear it, before the rig opens and with no run logged (was: a leftover STOP stopped every
+    later scan at once with exit 130 and a 0-frame aborted run)."""
+    (tmp_path / name).touch()
+    assert main(["scan", str(box(tmp_path, 10000.0)), "--out", str(tmp_path)]) == 2
+    cap = capsys.readouterr()
+    line, = cap.err.splitlines()
+    assert line.startswith(f"bench: {tmp_path / name}: a {name} file is already there")
+    assert line.endswith(f"remove it to start (rm {tmp_path / name})") and cap.out == ""
+    assert not (tmp_path / "runlog.sqlite").exists()
+    (tmp_path / name).unlink()
+    assert main(["scan", str(box(tmp_path, 10000.0)), "--out", str(tmp_path)]) == 0
+
+
 def test_stop_file_exits_130(tmp_path, capsys):
-    (tmp_path / "STOP").touch()
-    assert main(["scan", str(box(tmp_path, 10000.0)), "--out", str(tmp_path)]) == 130
-    assert capsys.readouterr().out.splitlines()[-1].startswith("run 1 aborted: 0/15 frames")
+    p = bench("scan", box(tmp_path, 10000.0), "--out", tmp_path, "--paused")
+    try:
+        _wait_for(p.stderr, "paused: remove ")
+        (tmp_path / "STOP").touch()
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill() if p.poll() is None else None
+    assert p.returncode == 130, out + err
+    assert out.splitlines()[-1].startswith("run 1 aborted: 0/15 frames")
     with RunLog(tmp_path / "runlog.sqlite") as log:
         assert log.run(1)["reason"] == f"stopped by STOP file {tmp_path / 'STOP'}"
 
@@ -252,8 +274,9 @@ def test_run_scene_leaves_the_callers_options_alone(tmp_path):
     assert first.status == "completed" and opt.control_dir is None and opt.progress is None
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "STOP").touch()
-    second = run_scene(box(tmp_path, 10000.0), out_dir=tmp_path / "b", options=opt)
-    assert (second.status, second.reason) == ("aborted", f"stopped by STOP file {tmp_path / 'b' / 'STOP'}")
+    with pytest.raises(InputError) as exc:  # b's own STOP file is the one looked at
+        run_scene(box(tmp_path, 10000.0), out_dir=tmp_path / "b", options=opt)
+    assert exc.value.where == str(tmp_path / "b" / "STOP")
 
 
 def test_the_log_records_the_rig_that_ran(tmp_path):

@@ -75,13 +75,21 @@ def test_sweep_bad_input_exits_2(tmp_path, capsys):
     assert exc.value.code == 2
 
 
-def test_sweep_stopped_before_its_first_frame_exits_130_without_a_traceback(tmp_path, capsys):
+def test_sweep_stopped_before_its_first_frame_exits_130_without_a_traceback(tmp_path, capsys,
+                                                                            monkeypatch):
     # was: the plot of a run with no frames (scan time None) raised TypeError in matplotlib
     scene = tmp_path / "sweepbox.toml"
     scene.write_text(BOX)
     out = tmp_path / "runs"
-    out.mkdir()
-    (out / "STOP").touch()
+    from bench.engine import Engine
+
+    real = Engine._prepare
+
+    def home_then_stop(self, **kw):  # the operator stops it while it homes
+        real(self, **kw)
+        (out / "STOP").touch()
+
+    monkeypatch.setattr(Engine, "_prepare", home_then_stop)
     assert main(["sweep", str(scene), "--settle", "0,0.05", "--out", str(out)]) == 130
     text = capsys.readouterr().out.splitlines()
     assert text[2].split() == ["0", "1", "n/a", "n/a", "n/a", "n/a", "aborted", "(criteria", "fail)"]
