@@ -364,7 +364,7 @@ def test_grid_guard_bounds_sectors_by_the_disk_before_planning(tmp_path):
     # the Earth disk's 17.4 deg bounding box in 0.045 deg steps: 387 x 387
     assert str(exc.value) == (f"{tmp_path / 's.toml'}:frame: plan would have about 149769 frames "
                               f"(149769 x 1 repeats), more than the limit of 100000; use larger "
-                              f"frames or a smaller region")
+                              f"frames, a smaller region, fewer repeats or space looks")
 
 
 def test_planner_grid_guard_backs_up_the_estimate(tmp_path, rig, monkeypatch):
