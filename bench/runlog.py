@@ -169,10 +169,33 @@ class RunLog:
             self._db.executescript(
                 "BEGIN IMMEDIATE;\n" + _SCHEMA + "INSERT OR IGNORE INTO meta VALUES "
                 f"('schema_version', '{SCHEMA_VERSION}');\nCOMMIT;\n")
+        self.schema_version = self._check_schema_version()
         cols = ", ".join(("run_id",) + FRAME_COLUMNS)
         marks = ", ".join("?" * (len(FRAME_COLUMNS) + 1))
         # OR IGNORE + UNIQUE(run, repeat, idx): a resumed run logs each frame exactly once.
         self._frame_sql = f"INSERT OR IGNORE INTO frames ({cols}) VALUES ({marks})"
+
+    def _check_schema_version(self) -> int:
+        """The log's schema version; a log from a newer scanbench is refused, never misread.
+        (Older versions are migrated here, in one transaction, when the schema changes: each
+        step of ``_MIGRATIONS`` takes a log from its version to the next.)"""
+        row = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        try:
+            version = int(row[0]) if row is not None else SCHEMA_VERSION
+        except ValueError:
+            self._db.close()
+            raise RunLogError(f"not a run log (schema_version {row[0]!r})", str(self.path)) from None
+        if version > SCHEMA_VERSION:
+            self._db.close()
+            raise RunLogError(f"written by a newer scanbench (run log schema {version}); this one "
+                              f"reads up to schema {SCHEMA_VERSION}: upgrade scanbench to read it",
+                              str(self.path))
+        for v in range(version, SCHEMA_VERSION):
+            with self._tx():
+                _MIGRATIONS[v](self._db)
+                self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
+                                 (str(v + 1),))
+        return SCHEMA_VERSION
 
     # -- lifecycle -----------------------------------------------------------------------
     def close(self) -> None:
@@ -407,6 +430,10 @@ def _process_started(pid: int) -> int | None:
     if fields[0] in ("Z", "X"):
         return None
     return int(fields[19])
+
+
+# schema version v -> the function that migrates a v log to v + 1 (in a transaction)
+_MIGRATIONS: dict = {}
 
 
 class RunBusy(RunLogError):
