@@ -127,18 +127,42 @@ class RunLogError(InputError):
 class RunLog:
     """A run log in one SQLite file; ``RunLog(path)`` creates it (and its folder) if absent."""
 
-    def __init__(self, path: str | Path, *, synchronous: str = "NORMAL"):
+    def __init__(self, path: str | Path, *, synchronous: str = "NORMAL", readonly: bool = False):
+        """Open (or create) the log. ``readonly``: open an existing log without writing to it
+        (reports; a log on read-only storage, or one another process is writing), read as it
+        is (no migration). Either way the file must pass SQLite's ``quick_check`` first: a
+        damaged log is refused with how to recover it, never judged."""
         if synchronous.upper() not in ("NORMAL", "FULL"):
             raise RunLogError(f"synchronous must be NORMAL or FULL, not {synchronous!r}")
         self.path = Path(path)
+        self.readonly = readonly
+        self._me = _this_process()  # who this log's claims name
+        if readonly:
+            self._db = _connect_readonly(self.path)
+            self._db.row_factory = sqlite3.Row
+            try:
+                self._check_integrity()
+                names = {r[0] for r in self._db.execute(
+                    "SELECT name FROM sqlite_master WHERE name NOT LIKE 'sqlite_%'")}
+                if names - _OBJECTS or "runs" not in names:
+                    raise RunLogError("not a run log" + (f" (it holds {sorted(names - _OBJECTS)[0]!r})"
+                                                         if names - _OBJECTS else ""), str(self.path))
+                self.schema_version = self._check_schema_version(migrate=False)
+            except sqlite3.DatabaseError as exc:
+                self._db.close()
+                raise RunLogError(f"not a run log ({exc})", str(self.path)) from None
+            except RunLogError:
+                self._db.close()
+                raise
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # isolation_level=None: we issue BEGIN/COMMIT ourselves, so a transaction is exactly
         # what we say it is (one frame, or one batch).
         self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0,
                                    check_same_thread=False)
-        self._me = _this_process()  # who this log's claims name
         self._db.row_factory = sqlite3.Row
         try:
+            self._check_integrity()
             # another program's SQLite file is refused before anything is written to it
             # (schema, journal mode); a subset of ours is a log whose creation was cut short
             names = {r[0] for r in self._db.execute(
@@ -175,7 +199,25 @@ class RunLog:
         # OR IGNORE + UNIQUE(run, repeat, idx): a resumed run logs each frame exactly once.
         self._frame_sql = f"INSERT OR IGNORE INTO frames ({cols}) VALUES ({marks})"
 
-    def _check_schema_version(self) -> int:
+    def _check_integrity(self) -> None:
+        """``PRAGMA quick_check`` once per open: a damaged file (a torn or overwritten page) is
+        refused, with the way to recover what it still holds."""
+        try:
+            rows = [r[0] for r in self._db.execute("PRAGMA quick_check(5)").fetchall()]
+        except sqlite3.DatabaseError as exc:
+            if getattr(exc, "sqlite_errorname", "") == "SQLITE_NOTADB":
+                raise  # not an SQLite file at all: "not a run log"
+            rows = [str(exc)]
+        if rows != ["ok"]:
+            self._db.close()
+            raise RunLogError(
+                f"damaged: SQLite's integrity check fails ({' '.join(rows[0].split())[:120]}); "
+                f"no verdict can be "
+                f"taken from it. Recover what it holds into a new log: sqlite3 {self.path} "
+                f"'.recover' | sqlite3 recovered.sqlite (then report from recovered.sqlite)",
+                str(self.path))
+
+    def _check_schema_version(self, migrate: bool = True) -> int:
         """The log's schema version; a log from a newer scanbench is refused, never misread.
         (Older versions are migrated here, in one transaction, when the schema changes: each
         step of ``_MIGRATIONS`` takes a log from its version to the next.)"""
@@ -190,6 +232,8 @@ class RunLog:
             raise RunLogError(f"written by a newer scanbench (run log schema {version}); this one "
                               f"reads up to schema {SCHEMA_VERSION}: upgrade scanbench to read it",
                               str(self.path))
+        if not migrate:  # read as it is (reports)
+            return version
         for v in range(version, SCHEMA_VERSION):
             with self._tx():
                 _MIGRATIONS[v](self._db)
@@ -202,7 +246,8 @@ class RunLog:
         """Close the database (a checkpoint folds the WAL back into the main file)."""
         if self._db is not None:
             try:
-                self._db.execute("PRAGMA wal_checkpoint(PASSIVE)")
+                if not self.readonly:
+                    self._db.execute("PRAGMA wal_checkpoint(PASSIVE)")
             except sqlite3.Error:
                 pass  # a checkpoint is an optimisation; the WAL is still valid
             self._db.close()
@@ -434,6 +479,28 @@ def _process_started(pid: int) -> int | None:
 
 # schema version v -> the function that migrates a v log to v + 1 (in a transaction)
 _MIGRATIONS: dict = {}
+
+
+def _connect_readonly(path: Path) -> sqlite3.Connection:
+    """A connection that never writes: ``mode=ro``; where even the WAL index cannot be made
+    (read-only storage), ``immutable=1`` (the file is taken as it stands: what a run on
+    read-only storage is)."""
+    from urllib.parse import quote
+
+    if not path.is_file():
+        raise RunLogError("no such run log", str(path))
+    base = f"file:{quote(str(path.resolve()))}"
+    for query in ("mode=ro", "mode=ro&immutable=1"):
+        db = sqlite3.connect(f"{base}?{query}", uri=True, isolation_level=None, timeout=10.0,
+                             check_same_thread=False)
+        try:
+            db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+            return db
+        except sqlite3.OperationalError:
+            db.close()
+        except sqlite3.DatabaseError:  # not a database at all: the caller's check says so
+            return db
+    raise RunLogError("cannot be opened for reading", str(path))
 
 
 class RunBusy(RunLogError):

@@ -30,7 +30,7 @@ def handle(args) -> int:
     if not log_path.is_file():
         raise InputError("no such run log", str(log_path))
     out = Path(args.out) if args.out else log_path.parent / f"report-{args.run}"
-    with RunLog(log_path) as log:
+    with RunLog(log_path, readonly=True) as log:  # a report never writes to the log
         doc = write_report(log, args.run, out, plots=plots)
     v, fv = doc["verdict"], doc["frame_verdicts"]
     failing = ""
