@@ -11,25 +11,13 @@ EXIT_DEVICE = 3
 EXIT_INTERRUPTED = 130
 
 
-class BenchError(Exception):
-    """Base of the bench's own errors."""
-
-    exit_code = EXIT_BAD_INPUT
-
-
-class InputError(BenchError, ValueError):
-    """Bad input: a file, key or argument that cannot be used. ``where`` names file and key."""
-
-    exit_code = EXIT_BAD_INPUT
-
-    def __init__(self, message: str, where: str | None = None):
-        self.where = where
-        self.message = message
-        super().__init__(f"{where}: {message}" if where else message)
-
-
-class UnreachableError(InputError):
-    """A target the mirror cannot point at (no real solution of the inverse)."""
+# The optics model (bench.model) imports nothing of the application, so its errors are defined
+# there and re-exported here: BenchError is the model's base error, InputError the model's
+# input error (a ValueError), UnreachableError its subclass. Raising them here and catching them
+# anywhere works alike for the model's errors and the application's own.
+from bench.model.errors import ModelError as BenchError  # noqa: E402
+from bench.model.errors import ModelInputError as InputError  # noqa: E402
+from bench.model.errors import UnreachableError  # noqa: E402
 
 
 class RunAborted(BenchError):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.errors import InputError
+from bench.model.errors import ModelInputError as InputError
 
 WGS84_A = 6378137.0                 # m, equatorial radius
 WGS84_F = 1.0 / 298.257223563       # flattening

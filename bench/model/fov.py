@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.errors import InputError, UnreachableError
+from bench.model.errors import ModelInputError as InputError, UnreachableError
 
 
 @dataclass(frozen=True)

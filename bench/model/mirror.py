@@ -26,7 +26,8 @@ from functools import cached_property
 
 import numpy as np
 
-from bench.errors import InputError, UnreachableError
+from bench.model.errors import ModelInputError as InputError
+from bench.model.errors import UnreachableError, real_array, real_scalar
 
 CHUNK = 16384  # elements per chunk: the inverse's ~30 float64 buffers (4 MB) stay near L2; 8-64 K measured within 10%
 
@@ -39,6 +40,7 @@ GRAZING_EPS = {np.dtype(np.float64): 1e-12, np.dtype(np.float32): 1e-6}
 _GAMMA_TOL = {np.dtype(np.float64): 64 * 2.0**-52, np.dtype(np.float32): 64 * 2.0**-23}
 
 _SQ2 = math.sqrt(0.5)
+_HALF_PI = math.pi / 2  # rounds below π/2: cos(_HALF_PI) = 6e-17 > 0
 
 
 def _unit(v, what: str) -> np.ndarray:
@@ -76,11 +78,6 @@ def tilt(u, t) -> np.ndarray:
     p, q = tilt_basis(u)
     d = (a * p + b * q) / ang
     return u * math.cos(ang) + d * math.sin(ang)
-
-
-def _angle(v):
-    """Return v as a numpy array of float64 (for inputs) without copying when possible."""
-    return np.asarray(v, dtype=np.float64)
 
 
 class Mirror:
@@ -206,19 +203,24 @@ class Mirror:
     def forward_los(self, beta, alpha, out=None, *, dtype=np.float64) -> np.ndarray:
         """Unit lines of sight, shape ``(..., 3)``, for ``beta``, ``alpha`` (radians); the
         fast path (writes into ``out`` if given)."""
-        return Forward(self, beta, alpha, dtype)._los(out)
+        dtype = np.dtype(dtype)
+        if dtype not in GRAZING_EPS:
+            raise InputError(f"dtype must be float64 or float32, got {dtype}", where="Mirror.forward_los")
+        return _compute_los(self, _Chunks([beta, alpha], dtype, where="Mirror.forward_los",
+                                          names=("beta", "alpha")), out)
 
     def normal(self, beta, alpha) -> np.ndarray:
         """Mirror normal ``n = C n0``, shape ``(..., 3)``, float64 (not chunked; scalars take
         a pure-Python path, a few µs, for per-reading use such as the fake truth sensor)."""
-        if np.ndim(beta) == 0 and np.ndim(alpha) == 0:
+        beta, alpha = real_array(beta, "Mirror.normal beta"), real_array(alpha, "Mirror.normal alpha")
+        if beta.ndim == 0 and alpha.ndim == 0:
             b, a = float(beta), float(alpha)
             f = (1.0, math.cos(b), math.sin(b))
             g = (1.0, math.cos(a), math.sin(a))
             K = self._K_list
             return np.array([sum(f[i] * (K[k][i][0] + g[1] * K[k][i][1] + g[2] * K[k][i][2])
                                  for i in range(3)) for k in range(3)])
-        b, a = np.broadcast_arrays(_angle(beta), _angle(alpha))
+        b, a = np.broadcast_arrays(beta.astype(np.float64, copy=False), alpha.astype(np.float64, copy=False))
         f = np.stack([np.ones_like(b), np.cos(b), np.sin(b)], -1)
         g = np.stack([np.ones_like(a), np.cos(a), np.sin(a)], -1)
         return np.einsum("kij,...i,...j->...k", self._K, f, g)
@@ -273,9 +275,14 @@ class Mirror:
 class _Chunks:
     """Flattened broadcast inputs and per-chunk buffers for one call."""
 
-    def __init__(self, arrays, dtype):
-        arrays = [np.asarray(x) for x in arrays]
-        self.shape = np.broadcast_shapes(*(x.shape for x in arrays))
+    def __init__(self, arrays, dtype, where="Mirror", names=None):
+        names = names or [f"argument {k}" for k in range(len(arrays))]
+        arrays = [real_array(x, f"{where} {nm}") for x, nm in zip(arrays, names)]
+        try:
+            self.shape = np.broadcast_shapes(*(x.shape for x in arrays))
+        except ValueError:
+            raise InputError("shapes " + ", ".join(f"{nm} {x.shape}" for nm, x in zip(names, arrays))
+                             + " do not broadcast", where=where) from None
         self.size = int(np.prod(self.shape, dtype=np.int64))
         self.dtype = dtype
         flat = []
@@ -313,99 +320,100 @@ def _sx(nx, ny, nz, out, tmp):
     out += tmp
 
 
+def _compute_los(mirror, c, out=None):
+    """Unit lines of sight for the chunked inputs ``c`` (beta, alpha) into ``out`` (..., 3)."""
+    if out is None:
+        out = np.empty(c.shape + (3,), c.dtype)
+    elif not isinstance(out, np.ndarray) or out.shape != c.shape + (3,) or out.dtype != c.dtype:
+        raise InputError(f"out must be an array of shape {c.shape + (3,)} and dtype {c.dtype}",
+                         where="Mirror.forward_los")
+    elif not out.flags.c_contiguous:
+        raise InputError("out must be C-contiguous", where="Mirror.forward_los")
+    flat = out.reshape(-1, 3)
+    cb, sb, ca, sa, nx, ny, nz, t1, t2 = c.buffers(9)
+    b, a = c.flat
+    for i, j in c.ranges():
+        m = j - i
+        v = [x[:m] for x in (cb, sb, ca, sa, nx, ny, nz, t1, t2)]
+        np.cos(b[i:j], out=v[0])
+        np.sin(b[i:j], out=v[1])
+        np.cos(a[i:j], out=v[2])
+        np.sin(a[i:j], out=v[3])
+        mirror._normal_chunk(*v)
+        nx, ny, nz, t = v[4], v[5], v[6], v[7]
+        _sx(nx, ny, nz, flat[i:j, 0], t)
+        np.multiply(nx, -2, out=t)  # -2 n_x
+        np.multiply(t, ny, out=flat[i:j, 1])
+        np.multiply(t, nz, out=flat[i:j, 2])
+    return out
+
+
 class Forward:
-    """Lazily evaluated forward model for arrays ``beta``, ``alpha``. Attributes (radians or
+    """Forward model for arrays ``beta``, ``alpha``: a snapshot. Attributes (radians or
     target-plane units, shape of the broadcast inputs): ``los`` (..., 3), ``trace_x``,
     ``trace_z``, ``ew``, ``ns``, ``rotation``, ``grazing`` (bool: -s_y <= GRAZING_EPS or NaN
-    input; there the trace is ±inf, or NaN when the LOS points away from the target; ew, ns and
-    rotation keep their atan2 definitions) and ``valid`` (= ~grazing).
-    Once ``los`` is read, the others derive from it without trigonometry of the inputs."""
+    input; there the trace is ±inf, or NaN when the LOS points away from the target) and
+    ``valid`` (= ~grazing). ``ew`` and ``ns`` are NaN where -s_y <= 0: such a line of sight has
+    no optical angles (the pair atan2 gives would name another direction).
+
+    ``los`` is computed when the result is made; every other attribute is derived from it
+    alone (on first read, then cached), so values do not depend on the order attributes are
+    read in, and later edits of the caller's ``beta``/``alpha`` arrays change nothing (they
+    are not kept). All arrays returned are read-only."""
 
     def __init__(self, mirror: Mirror, beta, alpha, dtype):
         self.mirror = mirror
         self.dtype = np.dtype(dtype)
         if self.dtype not in GRAZING_EPS:
             raise InputError(f"dtype must be float64 or float32, got {self.dtype}", where="Mirror.forward")
-        self._c = _Chunks([beta, alpha], self.dtype)
-        self.shape = self._c.shape
+        c = _Chunks([beta, alpha], self.dtype, where="Mirror.forward", names=("beta", "alpha"))
+        self.shape = c.shape
+        self._size = c.size
+        los = _compute_los(mirror, c)
+        los.flags.writeable = False
+        self.__dict__["los"] = los
 
-    # the per-chunk machinery: yields (i, j, nx, ny, nz, spare buffers...) or s from los
-    def _normals(self, nspare):
-        c = self._c
-        cb, sb, ca, sa, nx, ny, nz, t1, t2, *spare = c.buffers(9 + nspare)
-        b, a = c.flat
-        mir = self.mirror
-        for i, j in c.ranges():
-            m = j - i
-            v = [x[:m] for x in (cb, sb, ca, sa, nx, ny, nz, t1, t2)]
-            np.cos(b[i:j], out=v[0])
-            np.sin(b[i:j], out=v[1])
-            np.cos(a[i:j], out=v[2])
-            np.sin(a[i:j], out=v[3])
-            mir._normal_chunk(*v)
-            yield (i, j, v[4], v[5], v[6], *[x[:m] for x in spare])
-
-    def _los(self, out=None):
-        c = self._c
-        if "los" in self.__dict__ and out is None:
-            return self.los
-        if out is None:
-            out = np.empty(c.shape + (3,), c.dtype)
-        elif out.shape != c.shape + (3,) or out.dtype != c.dtype:
-            raise InputError(f"out must have shape {c.shape + (3,)} and dtype {c.dtype}", where="Mirror.forward_los")
-        flat = out.reshape(-1, 3)
-        for i, j, nx, ny, nz, m2, t in self._normals(2):
-            _sx(nx, ny, nz, flat[i:j, 0], t)
-            np.multiply(nx, -2, out=t)  # -2 n_x
-            np.multiply(t, ny, out=flat[i:j, 1])
-            np.multiply(t, nz, out=flat[i:j, 2])
-        return out
-
-    @cached_property
-    def los(self) -> np.ndarray:
-        """Unit lines of sight ``s = e1 - 2 n n_x``, shape ``(..., 3)``."""
-        return self._los()
-
-    def _have_los(self):
-        return "los" in self.__dict__
+    los: np.ndarray  # unit lines of sight s = e1 - 2 n n_x, shape (..., 3), read-only
 
     def _s_chunks(self, nspare):
-        """Yield (i, j, sx, nsy, sz, spare...) with nsy = -s_y, from los if cached, else from n."""
-        c = self._c
-        if self._have_los():
-            flat = self.los.reshape(-1, 3)
-            nsy, *spare = c.buffers(1 + nspare)
-            for i, j in c.ranges():
-                m = j - i
-                np.negative(flat[i:j, 1], out=nsy[:m])
-                yield (i, j, flat[i:j, 0], nsy[:m], flat[i:j, 2], *[x[:m] for x in spare])
-        else:
-            for i, j, nx, ny, nz, m2, t, *spare in self._normals(2 + nspare):
-                _sx(nx, ny, nz, m2, t)      # s_x
-                np.multiply(nx, 2, out=t)   # 2 n_x
-                ny *= t                     # -s_y = 2 n_x n_y
-                nz *= t
-                np.negative(nz, out=nz)     # s_z = -2 n_x n_z
-                yield (i, j, m2, ny, nz, *spare)
+        """Yield (i, j, sx, nsy, sz, spare...) with nsy = -s_y, from los."""
+        flat = self.los.reshape(-1, 3)
+        m = max(1, min(self._size, CHUNK))
+        nsy, *spare = [np.empty(m, self.dtype) for _ in range(1 + nspare)]
+        for i in range(0, self._size, CHUNK):
+            j = min(i + CHUNK, self._size)
+            k = j - i
+            np.negative(flat[i:j, 1], out=nsy[:k])
+            yield (i, j, flat[i:j, 0], nsy[:k], flat[i:j, 2], *[x[:k] for x in spare])
+
+    def _out(self, out):
+        r = _finish(out, self.shape)
+        if isinstance(r, np.ndarray):
+            r.flags.writeable = False
+        return r
 
     def _angles(self, which):
-        out = np.empty(self._c.size, self.dtype)
+        out = np.empty(self._size, self.dtype)
         for i, j, sx, nsy, sz in self._s_chunks(0):
-            np.arctan2(sx if which == "ew" else sz, nsy, out=out[i:j])
-        return _finish(out, self.shape)
+            o = out[i:j]
+            np.arctan2(sx if which == "ew" else sz, nsy, out=o)
+            away = ~(nsy > 0)
+            if away.any():  # no optical angles: (tan ew, -1, tan ns) would turn the LOS round
+                o[away] = np.nan
+        return self._out(out)
 
     @cached_property
     def ew(self):
-        """E/W optical angle ``atan2(s_x, -s_y)`` (radians)."""
+        """E/W optical angle ``atan2(s_x, -s_y)`` (radians); NaN where -s_y <= 0."""
         return self._angles("ew")
 
     @cached_property
     def ns(self):
-        """N/S optical angle ``atan2(s_z, -s_y)`` (radians)."""
+        """N/S optical angle ``atan2(s_z, -s_y)`` (radians); NaN where -s_y <= 0."""
         return self._angles("ns")
 
     def _trace(self, which):
-        out = np.empty(self._c.size, self.dtype)
+        out = np.empty(self._size, self.dtype)
         eps = GRAZING_EPS[self.dtype]
         with np.errstate(divide="ignore", invalid="ignore"):
             for i, j, sx, nsy, sz in self._s_chunks(0):
@@ -415,7 +423,7 @@ class Forward:
                 bad = ~(nsy > eps)
                 if bad.any():  # grazing: ±inf; behind the target plane (or NaN input): NaN
                     o[bad] = np.where(nsy[bad] >= 0, np.copysign(np.inf, num[bad]), np.nan)
-        return _finish(out, self.shape)
+        return self._out(out)
 
     @cached_property
     def trace_x(self):
@@ -431,12 +439,12 @@ class Forward:
     def grazing(self):
         """True where the trace is not a point of the target plane: -s_y <= GRAZING_EPS
         (grazing incidence, or looking away from the target) or a NaN input."""
-        out = np.empty(self._c.size, bool)
+        out = np.empty(self._size, bool)
         eps = GRAZING_EPS[self.dtype]
         for i, j, sx, nsy, sz in self._s_chunks(0):
             np.greater(nsy, eps, out=out[i:j])
         np.logical_not(out, out=out)
-        return _finish(out, self.shape)
+        return self._out(out)
 
     @property
     def valid(self):
@@ -445,34 +453,23 @@ class Forward:
 
     @cached_property
     def rotation(self):
-        """Image rotation δ = atan2(v_z, -v_x), ``v = P (0, 1, 0)`` (radians)."""
-        c = self._c
-        out = np.empty(c.size, self.dtype)
-        if self._have_los():
-            # n ∝ e1 - s, so v ∝ (-(1-s_x)(-s_y)·.., ...): δ = atan2(-s_y s_z, -(1 - s_x) s_y)
-            for i, j, sx, nsy, sz, t in self._s_chunks(1):
-                np.subtract(1, sx, out=t)
+        """Image rotation δ = atan2(v_z, -v_x), ``v = P (0, 1, 0)`` (radians), from ``los``:
+        n ∝ e1 - s, so v_z ∝ -s_y s_z and -v_x ∝ -(1 - s_x) s_y, with 1 - s_x taken as
+        (s_y² + s_z²)/(1 + s_x) where s_x > 0 (no cancellation near s = e1)."""
+        out = np.empty(self._size, self.dtype)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for i, j, sx, nsy, sz, t, u in self._s_chunks(2):
+                np.multiply(nsy, nsy, out=t)
+                np.multiply(sz, sz, out=u)
+                t += u
+                np.add(1, sx, out=u)
+                t /= u                          # (s_y² + s_z²)/(1 + s_x)
+                np.subtract(1, sx, out=u)
+                np.copyto(t, u, where=~(sx > 0))  # s_x <= 0: 1 - s_x >= 1 directly
                 t *= nsy
-                np.multiply(sz, nsy, out=nsy)
-                np.arctan2(nsy, t, out=out[i:j])
-        else:
-            # v = e2 - 2 n n_y: v_z = -2 n_y n_z, -v_x = 2 n_x n_y
-            for i, j, nx, ny, nz, t in self._normals(1):
-                np.multiply(ny, nz, out=t)
-                np.negative(t, out=t)
-                nx *= ny
-                np.arctan2(t, nx, out=out[i:j])
-        return _finish(out, self.shape)
-
-    @property
-    def beta(self):
-        """The commanded β (radians, broadcast shape, in the computation's dtype)."""
-        return _finish(self._c.flat[0].copy(), self.shape)
-
-    @property
-    def alpha(self):
-        """The commanded α (radians, broadcast shape, in the computation's dtype)."""
-        return _finish(self._c.flat[1].copy(), self.shape)
+                np.multiply(sz, nsy, out=u)
+                np.arctan2(u, t, out=out[i:j])
+        return self._out(out)
 
 
 # Inverse kernel helpers. Intermediate quantities are arrays (chunk buffers) or Python
@@ -541,19 +538,27 @@ def _wrap(x):
 def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
     if dtype not in GRAZING_EPS:
         raise InputError(f"dtype must be float64 or float32, got {dtype}", where="Mirror.inverse")
-    scalar = np.ndim(ew) == 0 and np.ndim(ns) == 0 and (near is None or np.ndim(near[0]) + np.ndim(near[1]) == 0)
+    ew = real_array(ew, "Mirror.inverse ew")
+    ns = real_array(ns, "Mirror.inverse ns")
+    if near is not None:
+        try:
+            nb_, na_ = near
+        except (TypeError, ValueError):
+            raise InputError("near must be a pair (beta, alpha)", where="Mirror.inverse near") from None
+        near = (real_array(nb_, "Mirror.inverse near beta"), real_array(na_, "Mirror.inverse near alpha"))
+    scalar = ew.ndim == 0 and ns.ndim == 0 and (near is None or near[0].ndim + near[1].ndim == 0)
     if scalar:
         e, n = float(ew), float(ns)
         if not (math.isfinite(e) and math.isfinite(n)):
             raise InputError(f"target ew={e!r}, ns={n!r} (radians) is not finite", where="Mirror.inverse")
     arrays = [ew, ns]
-    near_arr = near is not None and bool(np.ndim(near[0]) or np.ndim(near[1]))
+    near_arr = near is not None and bool(near[0].ndim or near[1].ndim)
     if near_arr:
         arrays += [near[0], near[1]]
         if not (np.all(np.isfinite(near[0])) and np.all(np.isfinite(near[1]))):
             # a NaN distance would silently pick the (+) branch, whatever is nearest
             raise InputError("near pose array holds non-finite values", where="Mirror.inverse")
-    c = _Chunks(arrays, dtype)
+    c = _Chunks(arrays, dtype, where="Mirror.inverse", names=("ew", "ns", "near beta", "near alpha"))
     typ = dtype.type
     eps = GRAZING_EPS[dtype]
     gtol = _GAMMA_TOL[dtype]
@@ -605,9 +610,15 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
             np.multiply(my, my, out=t)
             se += t
             np.divide(se, mx, out=mx)
-            # reachable only in front of the target plane (NaN inputs fail this too)
+            # reachable only in front of the target plane (NaN inputs fail this too), and only
+            # for |ew|, |ns| < 90°: beyond, (sin ew cos ns, ...) is the LOS of another target
+            # (150°, 150° is that of -30°, -30°), and no line of sight has those angles
             np.divide(my, N, out=t)
             np.greater(t, eps, out=bad)
+            np.abs(ew_f[i:j], out=t)
+            bad &= t < typ(_HALF_PI)
+            np.abs(ns_f[i:j], out=t)
+            bad &= t < typ(_HALF_PI)
             np.logical_not(bad, out=bad)
             np.negative(mz, out=mz)
             np.multiply(N, mx, out=t)

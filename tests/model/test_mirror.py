@@ -159,16 +159,76 @@ def test_shapes_and_broadcasting():
     s = m.forward(0.1, 0.2)
     assert s.los.shape == (3,) and np.ndim(s.ew) == 0 and isinstance(s.ew, np.floating)
     assert m.forward(np.zeros(0), np.zeros(0)).los.shape == (0, 3)
-    assert m.forward(b, a).beta.shape == (2, 3)
+    assert not hasattr(m.forward(b, a), "beta")  # a snapshot of the LOS: the inputs are not kept
 
 
-def test_attributes_are_lazy_and_cached():
+def test_los_is_eager_the_rest_lazy_and_cached():
     f = Mirror.planar().forward(np.array([0.1, 0.2]), np.array([0.0, 0.1]))
+    assert "los" in f.__dict__  # computed when the result is made
     ew = f.ew
-    assert "los" not in f.__dict__ and "ns" not in f.__dict__ and "rotation" not in f.__dict__
+    assert "ns" not in f.__dict__ and "rotation" not in f.__dict__
     assert f.ew is ew  # cached
     _ = f.trace_x
-    assert "trace_z" not in f.__dict__ and "los" not in f.__dict__
+    assert "trace_z" not in f.__dict__
+
+
+ATTRS = ("los", "ew", "ns", "trace_x", "trace_z", "rotation", "grazing")
+
+
+def _read(f, order):
+    return {k: np.array(getattr(f, k), copy=True) for k in order}
+
+
+def test_every_reading_order_gives_bit_identical_results():
+    b = np.concatenate([RNG.uniform(-0.4, 0.4, 300), [0.0, math.pi / 2, 1e-12, -0.3]])
+    a = np.concatenate([RNG.uniform(-0.8, 0.8, 300), [0.0, math.pi / 4, -1e-12, math.pi]])
+    for m in (Mirror.planar(), Mirror.y45(), Mirror.x45(), MISALIGNED):
+        ref = _read(m.forward(b, a), ATTRS)
+        # each attribute read first, and each read last (before the fix, rotation read before
+        # los differed from rotation read after it by up to 3e-11 rad), plus 20 shuffles
+        orders = [ATTRS[k:] + ATTRS[:k] for k in range(len(ATTRS))]
+        orders += [o[::-1] for o in orders]
+        orders += [tuple(RNG.permutation(ATTRS)) for _ in range(20)]
+        for order in orders:
+            got = _read(m.forward(b, a), order)
+            for k in ATTRS:
+                assert got[k].tobytes() == ref[k].tobytes(), (m, order, k)
+        # and the same as one point at a time (chunking and broadcasting change nothing)
+        one = m.forward(b[7], a[7])
+        for k in ATTRS:
+            assert np.asarray(getattr(one, k)).tobytes() == ref[k][7].tobytes(), (m, k)
+
+
+def test_result_is_a_snapshot_of_the_inputs():
+    m = MISALIGNED
+    b = RNG.uniform(-0.3, 0.3, 50)
+    a = RNG.uniform(-0.3, 0.3, 50)
+    expect = _read(m.forward(b.copy(), a.copy()), ATTRS)
+    for first in ATTRS:  # edit the inputs after reading one attribute (or none)
+        bb, aa = b.copy(), a.copy()
+        f = m.forward(bb, aa)
+        _ = getattr(f, first)
+        bb[:] = 1.0
+        aa[:] = -1.0
+        got = _read(f, ATTRS)
+        for k in ATTRS:
+            assert got[k].tobytes() == expect[k].tobytes(), (first, k)
+    f = m.forward(b, a)
+    for k in ATTRS:  # the caller cannot edit the snapshot either
+        with pytest.raises(ValueError):
+            getattr(f, k)[...] = 0
+
+
+def test_rotation_from_los_has_no_cancellation_near_the_object_axis():
+    # x45 near α = 45°: s -> e1 and 1 - s_x ~ 1e-12 .. 1e-14. Taken as 1 - s_x it loses up to
+    # 3.5e-9 rad of δ (seen); as (s_y² + s_z²)/(1 + s_x) δ matches v = P e2 from the normal.
+    m = Mirror.x45()
+    for da in (1e-4, 1e-6, 1e-7):
+        for beta in (0.3, -0.7):
+            n = m.normal(beta, math.pi / 4 - da)
+            v = np.array([0.0, 1.0, 0.0]) - 2 * n * n[1]
+            ref = math.atan2(v[2], -v[0])
+            assert float(m.forward(beta, math.pi / 4 - da).rotation) == pytest.approx(ref, abs=1e-14), (da, beta)
 
 
 def test_chunk_boundaries(monkeypatch):
