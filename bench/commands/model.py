@@ -1,7 +1,8 @@
 """``bench model forward|inverse|range|table``: the optics model from the command line.
 
 Angles are taken and printed in degrees. Bad input (unknown mirror, not a number, NaN or
-inf, unreachable target, grazing incidence) is one line on stderr and exit code 2.
+inf, unreachable target, |ew| or |ns| of 90° or more, grazing incidence) is one line on stderr
+and exit code 2; no command prints a result for a direction other than the one asked for.
 """
 from __future__ import annotations
 
@@ -117,9 +118,19 @@ def run_forward(args) -> int:
 def run_inverse(args) -> int:
     from bench.model import Mirror
 
+    from bench.errors import UnreachableError
+    from bench.model import los_from_scan_angles, pointing_error
+
     mirror = Mirror.named(args.mirror)
-    beta, alpha = mirror.inverse(_deg(args.ew, "--ew"), _deg(args.ns, "--ns"))  # UnreachableError: exit 2
-    return _emit(_pose_dict(mirror, beta, alpha), args.json, _print_pose)
+    ew, ns = _deg(args.ew, "--ew"), _deg(args.ns, "--ns")
+    beta, alpha = mirror.inverse(ew, ns)  # UnreachableError (exit 2), e.g. |ew| or |ns| >= 90°
+    d = _pose_dict(mirror, beta, alpha)
+    # never print a pose for another direction than the one asked for
+    err = float(pointing_error(d["los"], los_from_scan_angles(ew, ns)).total)
+    if not err <= 1e-9:
+        raise UnreachableError(f"the pose found points {err:.3g} rad away from ew={args.ew}°, ns={args.ns}°",
+                               where=f"model inverse --mirror {mirror.name}")
+    return _emit(d, args.json, _print_pose)
 
 
 def _print_range(d: dict) -> None:

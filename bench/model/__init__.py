@@ -8,8 +8,14 @@ broadcastable shape.
   ``ew``, ``ns``, ``rotation``, ``grazing``/``valid``); a grazing trace is ±inf, one behind
   the target plane NaN, and both are flagged in ``grazing``.
 - ``Mirror.inverse(ew, ns, near=None, return_mask=False)`` returns ``(beta, alpha)``: a scalar
-  target out of reach raises ``bench.errors.UnreachableError``; arrays hold NaN there, and
-  ``return_mask=True`` adds the boolean ``reachable`` array as a third element.
+  target out of reach (no real solution, |ew| or |ns| >= 90°, grazing) raises
+  ``UnreachableError``; arrays hold NaN there, and ``return_mask=True`` adds the boolean
+  ``reachable`` array as a third element.
+- Errors are the model's own (:mod:`bench.model.errors`, the model imports nothing of the
+  application): ``ModelInputError`` (a ``ValueError``) for bad input (complex, strings, vectors
+  without three components ...), ``UnreachableError`` its subclass; ``bench.errors`` re-exports
+  them as ``InputError`` and ``UnreachableError``.
+- Functions taking lines of sight accept any length (1e-200·v, v, 1e200·v alike).
 - float64 accuracy is absolute, ~1e-16 rad (a unit vector's last bit); float32
   (``dtype=np.float32``) is ~5e-7 rad, see :mod:`bench.model.mirror`.
 """
@@ -22,5 +28,7 @@ __all__ = [
 ]
 from bench.model.earth import DEFAULT_MOUNTING, GEO_HEIGHT, GEO_RADIUS, earth_point  # noqa: E402
 from bench.model.fov import FovRange, fov_range  # noqa: E402
+from bench.model.errors import ModelError, ModelInputError, UnreachableError  # noqa: E402
 
-__all__ += ["DEFAULT_MOUNTING", "GEO_HEIGHT", "GEO_RADIUS", "earth_point", "FovRange", "fov_range"]
+__all__ += ["DEFAULT_MOUNTING", "GEO_HEIGHT", "GEO_RADIUS", "earth_point", "FovRange", "fov_range",
+            "ModelError", "ModelInputError", "UnreachableError"]

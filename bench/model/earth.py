@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.model.errors import ModelInputError as InputError
+from bench.model._blocks import blocks, scaled
+from bench.model.errors import ModelInputError, real_array, real_scalar, vectors
 
 WGS84_A = 6378137.0                 # m, equatorial radius
 WGS84_F = 1.0 / 298.257223563       # flattening
@@ -21,20 +22,20 @@ GEO_RADIUS = WGS84_A + GEO_HEIGHT   # m from the Earth's centre
 DEFAULT_MOUNTING = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
-def earth_point(los, sub_lon: float = 0.0, mounting=None) -> tuple:
-    """Geodetic ``(lat, lon)`` (radians) where lines of sight ``los`` (..., 3, mirror frame,
-    any length) from a geostationary satellite at longitude ``sub_lon`` (radians) land; NaN
-    where they miss the Earth. ``mounting``: 3x3 matrix whose rows map a mirror-frame vector
-    to its (east, north, nadir) components (default ``DEFAULT_MOUNTING``)."""
-    s = np.asarray(los, dtype=np.float64)
-    if s.shape[-1:] != (3,):
-        raise InputError(f"los must have shape (..., 3), got {s.shape}", where="earth_point")
-    M = DEFAULT_MOUNTING if mounting is None else np.asarray(mounting, dtype=np.float64)
+def _check_mounting(mounting):
+    M = DEFAULT_MOUNTING if mounting is None else real_array(mounting, "earth_point mounting").astype(np.float64)
     if M.shape != (3, 3) or not np.all(np.isfinite(M)):
-        raise InputError("mounting must be a finite 3x3 matrix", where="earth_point mounting")
-    sub_lon = float(sub_lon)
-    if not np.isfinite(sub_lon):
-        raise InputError("sub_lon must be finite", where="earth_point")
+        raise ModelInputError(f"mounting must be a finite 3x3 matrix, got shape {M.shape}", where="earth_point mounting")
+    # a matrix that is not a rotation would send the line of sight to another direction
+    dev = float(np.max(np.abs(M @ M.T - np.eye(3))))
+    if dev > 1e-9 or np.linalg.det(M) < 0:
+        raise ModelInputError(f"mounting must be a rotation matrix (orthonormal rows, det +1); "
+                              f"|M Mᵀ - I| = {dev:.3g}, det = {np.linalg.det(M):.6g}", where="earth_point mounting")
+    return M
+
+
+def _block(s, M, sub_lon, lat_out, lon_out):
+    s = scaled(s)  # largest component ±1: same direction, no overflow or underflow below
     loc = s @ M.T
     east, north, nadir = loc[..., 0], loc[..., 1], loc[..., 2]
     # Earth-centred frame turned by sub_lon: X to the sub-satellite point, Z north.
@@ -61,8 +62,27 @@ def earth_point(los, sub_lon: float = 0.0, mounting=None) -> tuple:
         lon = (lon + np.pi) % (2 * np.pi) - np.pi
         # geodetic latitude of a surface point: tan φ = z / ((1 - e²) p), 1 - e² = (b/a)²
         lat = np.arctan2(pz, (WGS84_B / WGS84_A) ** 2 * np.hypot(px, py))
-    lat = np.where(hit, lat, np.nan)
-    lon = np.where(hit, lon, np.nan)
+    np.copyto(lat_out, np.where(hit, lat, np.nan))
+    np.copyto(lon_out, np.where(hit, lon, np.nan))
+
+
+def earth_point(los, sub_lon: float = 0.0, mounting=None) -> tuple:
+    """Geodetic ``(lat, lon)`` (radians) where lines of sight ``los`` (..., 3, mirror frame,
+    any length) from a geostationary satellite at longitude ``sub_lon`` (radians) land; NaN
+    where they miss the Earth (and for zero or non-finite vectors). ``mounting``: rotation
+    matrix whose rows map a mirror-frame vector to its (east, north, nadir) components (default
+    ``DEFAULT_MOUNTING``); a matrix that is not a rotation raises ``ModelInputError``, as do
+    vectors without exactly three real components. Runs in blocks: peak memory is the outputs
+    plus a few MB."""
+    s = vectors(los, "earth_point los")
+    M = _check_mounting(mounting)
+    sub_lon = real_scalar(sub_lon, "earth_point sub_lon")
+    if not np.isfinite(sub_lon):
+        raise ModelInputError("sub_lon must be finite", where="earth_point")
+    S = s.shape[:-1]
+    lat, lon = np.empty(S), np.empty(S)
+    for idx in blocks(S):
+        _block(s[idx], M, sub_lon, lat[idx], lon[idx])
     if lat.ndim == 0:
         return lat[()], lon[()]
     return lat, lon

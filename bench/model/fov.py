@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.model.errors import ModelInputError as InputError, UnreachableError
+from bench.model.errors import ModelInputError as InputError
+from bench.model.errors import UnreachableError, real_scalar
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,10 @@ def fov_range(mirror, fov_ew: float, fov_ns: float, *, n_edge: int = 2001, n_gri
     radians, centred on 0): the boundary densely (``n_edge`` per edge) and the interior
     (``n_grid``²) sampled, then each maximum refined by zooming in. Raises
     ``UnreachableError`` if part of the field is out of reach."""
-    E, N = float(fov_ew) / 2, float(fov_ns) / 2
+    E = real_scalar(fov_ew, "fov_range fov_ew") / 2
+    N = real_scalar(fov_ns, "fov_range fov_ns") / 2
+    n_edge = real_scalar(n_edge, "fov_range n_edge")
+    n_grid = real_scalar(n_grid, "fov_range n_grid")
     if not (math.isfinite(E) and math.isfinite(N)) or E < 0 or N < 0:
         raise InputError(f"field of view must be finite and >= 0, got {fov_ew!r} x {fov_ns!r}", where="fov_range")
     if int(n_edge) != n_edge or int(n_grid) != n_grid or n_edge < 2 or n_grid < 2:
@@ -68,6 +72,7 @@ def fov_range(mirror, fov_ew: float, fov_ns: float, *, n_edge: int = 2001, n_gri
     if E >= math.pi / 2 or N >= math.pi / 2:
         raise UnreachableError(f"field of view {math.degrees(2 * E):.6g}° x {math.degrees(2 * N):.6g}° "
                                "reaches the target plane's horizon (half width >= 90°)", where="fov_range")
+    n_edge, n_grid = int(n_edge), int(n_grid)
     t = np.linspace(-1.0, 1.0, n_edge)
     edges = [(t * E, np.full_like(t, N)), (t * E, np.full_like(t, -N)),
              (np.full_like(t, E), t * N), (np.full_like(t, -E), t * N)]

@@ -38,13 +38,16 @@ GRAZING_EPS = {np.dtype(np.float64): 1e-12, np.dtype(np.float32): 1e-6}
 # gamma^2 of subproblem 2 below -tol means no real solution; in [-tol, 0) it is clamped
 # (the reach boundary is a fold: an error of tol in gamma^2 is sqrt(tol) in angle).
 _GAMMA_TOL = {np.dtype(np.float64): 64 * 2.0**-52, np.dtype(np.float32): 64 * 2.0**-23}
+# |n(pose) - n*| above this flags the target: the pose found would point elsewhere. The line of
+# sight moves by at most 4|dn|: 2e-10 rad (float64), 2e-5 rad (float32) at most off.
+_NORMAL_TOL = {np.dtype(np.float64): 5e-11, np.dtype(np.float32): 5e-6}
 
 _SQ2 = math.sqrt(0.5)
 _HALF_PI = math.pi / 2  # rounds below π/2: cos(_HALF_PI) = 6e-17 > 0
 
 
 def _unit(v, what: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
+    v = real_array(v, f"Mirror {what}").astype(np.float64)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise InputError(f"must be a finite 3-vector, got {v.tolist()!r}", where=f"Mirror {what}")
     n = float(np.linalg.norm(v))
@@ -71,6 +74,9 @@ def tilt(u, t) -> np.ndarray:
     """Unit vector ``u`` tilted by the small rotation ``t = (a, b)`` (radians): rotated by
     ``|t|`` towards ``a·p + b·q`` with ``(p, q) = tilt_basis(u)``; exact for any size."""
     u = _unit(u, "axis")
+    t = real_array(t, "tilt t")
+    if t.shape != (2,) or not np.all(np.isfinite(t)):
+        raise InputError(f"must be a finite pair (a, b) of radians, got {t.tolist()!r}", where="tilt t")
     a, b = (float(x) for x in t)
     ang = math.hypot(a, b)
     if ang == 0.0:
@@ -97,7 +103,8 @@ class Mirror:
         for v in (Q, a, n0):
             v.flags.writeable = False  # the coefficients below are derived from them once
         self._Q, self._a, self._n0 = Q, a, n0
-        self._beta0, self._alpha0 = float(beta0), float(alpha0)
+        self._beta0 = real_scalar(beta0, "Mirror beta0")
+        self._alpha0 = real_scalar(alpha0, "Mirror alpha0")
         if not (math.isfinite(self._beta0) and math.isfinite(self._alpha0)):
             raise InputError("index offsets must be finite", where="Mirror beta0/alpha0")
         self._name = str(name)
@@ -154,8 +161,9 @@ class Mirror:
         must not fit both).
         """
         return Mirror(tilt(self.outer_axis, outer_tilt), tilt(self.inner_axis, inner_tilt),
-                      tilt(self.rest_normal, normal_tilt), beta0=self.beta0 + float(beta0),
-                      alpha0=self.alpha0 + float(alpha0), name="general")
+                      tilt(self.rest_normal, normal_tilt),
+                      beta0=self.beta0 + real_scalar(beta0, "Mirror.perturbed beta0"),
+                      alpha0=self.alpha0 + real_scalar(alpha0, "Mirror.perturbed alpha0"), name="general")
 
     def __repr__(self) -> str:
         if self.name != "general":
@@ -183,6 +191,9 @@ class Mirror:
             c, s = math.cos(x0), math.sin(x0)
             return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
+        K0 = K.copy()
+        K0[np.abs(K0) < 1e-15] = 0.0
+        self._K0 = K0  # without the index offsets: the inverse checks its true angles with it
         K = np.einsum("kij,ia,jb->kab", K, T(self.beta0), T(self.alpha0))
         K[np.abs(K) < 1e-15] = 0.0  # exact zeros of the ideal modes (rounding of √2/2 products)
         self._K = K
@@ -225,9 +236,9 @@ class Mirror:
         g = np.stack([np.ones_like(a), np.cos(a), np.sin(a)], -1)
         return np.einsum("kij,...i,...j->...k", self._K, f, g)
 
-    def _normal_chunk(self, cb, sb, ca, sa, nx, ny, nz, tmp, tmp2):
+    def _normal_chunk(self, cb, sb, ca, sa, nx, ny, nz, tmp, tmp2, K=None):
         """n = Σ f_i(β) g_j(α) K[:, i, j] into nx, ny, nz (chunk buffers), skipping zeros."""
-        K = self._K
+        K = self._K if K is None else K
         typ = nx.dtype.type
         for k, out in enumerate((nx, ny, nz)):
             out[...] = 0
@@ -562,6 +573,7 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
     typ = dtype.type
     eps = GRAZING_EPS[dtype]
     gtol = _GAMMA_TOL[dtype]
+    ntol2 = _NORMAL_TOL[dtype] ** 2
     Q, a, aQ, n0 = mir.outer_axis, mir.inner_axis, mir._aQ, mir.rest_normal
     w, A = mir._w, mir._A
     iw = 1.0 / (1.0 - w * w)
@@ -580,7 +592,7 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
     alpha = np.empty(c.size, dtype)
     mask = np.empty(c.size, bool) if (return_mask or scalar) else None
     names = ("se ce sn cn N mx my mz t B Pa R x y z u1 u2 u3 ya0 yaz xa0 xaz yb0 ybz xb0 xbz "
-             "bm am d1 d2").split()
+             "bm am d1 d2 Ybp Xbp Yap Xap Ybm Xbm Yam Xam").split()
     bufs = dict(zip(names, c.buffers(len(names))))
     bad_buf = np.empty(c.m, bool)
     sel_buf = np.empty(c.m, bool)
@@ -663,11 +675,12 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
             xbz = _prod(v["xbz"], z, R)
             # both branches: (+) into the outputs, (-) into bm, am
             bp, ap, bm, am = beta[i:j], alpha[i:j], v["bm"], v["am"]
-            for op, bo, ao in ((np.add, bp, ap), (np.subtract, bm, am)):
-                op(yb0, ybz, out=v["se"]); op(xb0, xbz, out=v["ce"])
-                np.arctan2(v["se"], v["ce"], out=bo)
-                op(ya0, yaz, out=v["sn"]); op(xa0, xaz, out=v["cn"])
-                np.arctan2(v["sn"], v["cn"], out=ao)
+            for op, bo, ao, sfx in ((np.add, bp, ap, "p"), (np.subtract, bm, am, "m")):
+                Yb, Xb, Ya, Xa = (v[k + sfx] for k in ("Yb", "Xb", "Ya", "Xa"))
+                op(yb0, ybz, out=Yb); op(xb0, xbz, out=Xb)
+                np.arctan2(Yb, Xb, out=bo)
+                op(ya0, yaz, out=Ya); op(xa0, xaz, out=Xa)
+                np.arctan2(Ya, Xa, out=ao)
                 if b0 != 0.0:  # mechanical = true - index offset
                     bo -= typ(b0)
                     _wrap(bo)
@@ -693,12 +706,34 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
             np.less(d2, d1, out=sel)
             np.copyto(bp, bm, where=sel)
             np.copyto(ap, am, where=sel)
+            # check: the normal of the pose chosen (true angles, from the (Y, X) pairs: no
+            # trigonometry) must be n*. Near the reach fold or at large angles from the axis the
+            # closed form can lose accuracy (up to 0.04 rad of LOS seen near grazing on x45):
+            # such a pose would point elsewhere, so it is flagged, not answered.
+            Yb, Xb, Ya, Xa = v["Ybp"], v["Xbp"], v["Yap"], v["Xap"]
+            for k, w_ in (("Yb", Yb), ("Xb", Xb), ("Ya", Ya), ("Xa", Xa)):
+                np.copyto(w_, v[k + "m"], where=sel)
+            for Y, X in ((Yb, Xb), (Ya, Xa)):
+                np.hypot(Y, X, out=t)
+                Y /= t
+                X /= t
+            cx, cy, cz, t1, t2 = v["se"], v["ce"], v["sn"], v["cn"], v["N"]
+            mir._normal_chunk(Xb, Yb, Xa, Ya, cx, cy, cz, t1, t2, K=mir._K0)
+            cx -= mx; cy -= my; cz -= mz
+            cx *= cx; cy *= cy; cz *= cz
+            cx += cy; cx += cz
+            bad |= ~(cx <= typ(ntol2))
             if bad.any():
                 bp[bad] = np.nan
                 ap[bad] = np.nan
             if mask is not None:
                 np.logical_not(bad, out=mask[i:j])
     if scalar:
+        if not mask[0] and not (abs(e) < _HALF_PI and abs(n) < _HALF_PI):
+            raise UnreachableError(
+                f"target ew={math.degrees(e):.6g}°, ns={math.degrees(n):.6g}° is out of reach of the {mir.name} "
+                f"mirror: no line of sight towards the target plane has these angles (|ew| and |ns| must be "
+                f"below 90°)", where="Mirror.inverse")
         if not mask[0]:
             raise UnreachableError(
                 f"target ew={math.degrees(e):.6g}°, ns={math.degrees(n):.6g}° is out of reach of the "

@@ -1,7 +1,10 @@
 """Optical scan angles <-> lines of sight, and the pointing error between two lines of sight.
 
 Angles are computed from cross and dot products with atan2, never an inverse cosine: the errors of
-interest (1e-10 … 1e-3 rad) survive to ~1e-6 relative.
+interest (1e-10 … 1e-3 rad) survive to ~1e-6 relative. Lines of sight may have any length: each
+is divided by its largest component before anything is squared, so 1e-200·v, v and 1e200·v give
+the same answers. Work runs in blocks (bench.model._blocks): the peak memory of a call is its
+outputs plus a few MB.
 """
 from __future__ import annotations
 
@@ -9,17 +12,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bench.model._blocks import blocks, broadcast_vectors, scaled
+from bench.model.errors import real_array, vectors
+
+_HALF_PI = np.pi / 2  # rounds below π/2
+
 
 def los_from_scan_angles(ew, ns) -> np.ndarray:
     """Unit line of sight, shape ``(..., 3)``, for optical angles ``ew``, ``ns`` (radians):
     ``s ∝ (tan ew, -1, tan ns)``, computed as ``(sin ew cos ns, -cos ew cos ns, cos ew sin ns)``.
-    NaN where |ew| or |ns| is beyond 90°: no line of sight has those angles (the formula
-    would turn it round)."""
-    ew, ns = np.broadcast_arrays(np.asarray(ew, dtype=np.float64), np.asarray(ns, dtype=np.float64))
+    NaN where |ew| or |ns| is 90° or more (or NaN): no line of sight has those angles (the
+    formula would give that of another pair: 150°, 150° would come back as -30°, -30°)."""
+    ew = real_array(ew, "los_from_scan_angles ew")
+    ns = real_array(ns, "los_from_scan_angles ns")
+    try:
+        ew, ns = np.broadcast_arrays(ew.astype(np.float64, copy=False), ns.astype(np.float64, copy=False))
+    except ValueError:
+        from bench.model.errors import ModelInputError
+        raise ModelInputError(f"shapes ew {ew.shape}, ns {ns.shape} do not broadcast",
+                              where="los_from_scan_angles") from None
     se, ce, sn, cn = np.sin(ew), np.cos(ew), np.sin(ns), np.cos(ns)
     s = np.stack([se * cn, -ce * cn, ce * sn], axis=-1)
     s /= np.sqrt(cn * cn + (ce * sn) ** 2)[..., None]
-    behind = ~((ce > 0) & (cn > 0))  # NaN inputs too
+    behind = ~((np.abs(ew) < _HALF_PI) & (np.abs(ns) < _HALF_PI))  # NaN inputs too
     if np.any(behind):
         s[behind] = np.nan
     return s
@@ -27,9 +42,22 @@ def los_from_scan_angles(ew, ns) -> np.ndarray:
 
 def scan_angles(los) -> tuple:
     """Optical angles ``(ew, ns)`` (radians) of lines of sight ``los`` (..., 3), any length:
-    ``ew = atan2(s_x, -s_y)``, ``ns = atan2(s_z, -s_y)``."""
-    s = np.asarray(los, dtype=np.float64)
-    return np.arctan2(s[..., 0], -s[..., 1]), np.arctan2(s[..., 2], -s[..., 1])
+    ``ew = atan2(s_x, -s_y)``, ``ns = atan2(s_z, -s_y)``. NaN where -s_y <= 0 (the line of
+    sight does not point into the target half-space: no pair of optical angles names it) and
+    for zero or non-finite vectors."""
+    s = vectors(los, "scan_angles los")
+    with np.errstate(invalid="ignore"):
+        front = -s[..., 1] > 0   # NaN: False
+    ew = np.arctan2(s[..., 0], -s[..., 1])
+    ns = np.arctan2(s[..., 2], -s[..., 1])
+    fin = np.all(np.isfinite(s), axis=-1)
+    ok = front & fin
+    if not np.all(ok):
+        ew = np.where(ok, ew, np.nan)
+        ns = np.where(ok, ns, np.nan)
+    if np.ndim(ew) == 0:
+        return ew[()], ns[()]
+    return ew, ns
 
 
 @dataclass(frozen=True)
@@ -47,19 +75,38 @@ def _plane_diff(ya, xa, yb, xb):
     return np.arctan2(xb * ya - yb * xa, xa * xb + ya * yb)
 
 
+def _error_block(a, b, tot, ew, ns):
+    a = scaled(a)
+    b = scaled(b)
+    cr = np.cross(a, b)
+    np.arctan2(np.sqrt(np.einsum("...i,...i->...", cr, cr)), np.einsum("...i,...i->...", a, b), out=tot)
+    ax, nay, az = a[..., 0], -a[..., 1], a[..., 2]
+    bx, nby, bz = b[..., 0], -b[..., 1], b[..., 2]
+    np.copyto(ew, _plane_diff(ax, nay, bx, nby))
+    np.copyto(ns, _plane_diff(az, nay, bz, nby))
+    # optical angles exist only for -s_y > 0 (NaN vectors fail this too)
+    with np.errstate(invalid="ignore"):
+        noangle = ~((nay > 0) & (nby > 0))
+    if noangle.any():
+        ew[noangle] = np.nan
+        ns[noangle] = np.nan
+    bad = np.isnan(a[..., 0]) | np.isnan(b[..., 0])  # zero or non-finite vector: no direction
+    if bad.any():
+        tot[bad] = np.nan
+
+
 def pointing_error(los_a, los_b) -> PointingError:
     """Pointing error of lines of sight ``los_a`` against ``los_b`` (..., 3, any length,
     broadcastable): ``total = atan2(|a×b|, a·b)``; ``ew``/``ns`` = differences of the optical
-    angles of a and b, each from the cross/dot product in its own plane. A zero vector has no
-    direction: all three are NaN there (atan2(0, 0) would say 0, a perfect hit)."""
-    a = np.asarray(los_a, dtype=np.float64)
-    b = np.asarray(los_b, dtype=np.float64)
-    cr = np.cross(a, b)
-    total = np.arctan2(np.sqrt(np.einsum("...i,...i->...", cr, cr)), np.einsum("...i,...i->...", a, b))
-    ew = _plane_diff(a[..., 0], -a[..., 1], b[..., 0], -b[..., 1])
-    ns = _plane_diff(a[..., 2], -a[..., 1], b[..., 2], -b[..., 1])
-    zero = ~(np.any(a != 0, axis=-1) & np.any(b != 0, axis=-1))
-    if np.any(zero):
-        total, ew, ns = (np.where(zero, np.nan, x) for x in (total, ew, ns))
-    f = (lambda v: v[()]) if total.ndim == 0 else (lambda v: v)
-    return PointingError(f(total), f(ew), f(ns))
+    angles of a and b, each from the cross/dot product in its own plane. NaN where a vector
+    has no direction (zero or non-finite; atan2(0, 0) would say 0, a perfect hit), and
+    ``ew``/``ns`` NaN where either line of sight has no optical angles (-s_y <= 0).
+    Raises ``ModelInputError`` for vectors without exactly three real components."""
+    a = vectors(los_a, "pointing_error los_a")
+    b = vectors(los_b, "pointing_error los_b")
+    (ba, bb), S = broadcast_vectors([a, b], ("los_a", "los_b"), "pointing_error")
+    tot, ew, ns = (np.empty(S) for _ in range(3))
+    for idx in blocks(S):
+        _error_block(ba[idx], bb[idx], tot[idx], ew[idx], ns[idx])
+    f = (lambda v: v[()]) if tot.ndim == 0 else (lambda v: v)
+    return PointingError(f(tot), f(ew), f(ns))
