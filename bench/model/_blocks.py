@@ -27,9 +27,10 @@ def broadcast_vectors(arrays, names, where):
     return [np.broadcast_to(a, S + (3,)) for a in arrays], S
 
 
-def blocks(shape, chunk: int = CHUNK):
+def blocks(shape, chunk: int | None = None):
     """Index tuples covering ``shape`` in C order, each block at most ``chunk`` elements (at
     least one index of the axis being cut)."""
+    chunk = CHUNK if chunk is None else chunk
     d = len(shape)
     k = 0
     while k < d and math.prod(shape[k:]) > chunk:
