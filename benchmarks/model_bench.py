@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from bench import paper  # noqa: E402
-from bench.model import Mirror, los_from_scan_angles, pointing_error  # noqa: E402
+from bench.model import Mirror, earth_point, los_from_scan_angles, pointing_error  # noqa: E402
 
 FIELD_EW = math.radians(23.0) / 2
 FIELD_NS = math.radians(21.0) / 2
@@ -41,7 +41,58 @@ UR = 1e6  # rad -> µrad
 FWD_MIN_RATE = 20e6
 FWD_MAX_VS_SINCOS = 3.0
 INV_MAX_VS_FWD = 2.0
-MEM_MAX_VS_OUTPUT = 2.0
+MEM_MAX_VS_OUTPUT = 1.1  # tracemalloc peak during the call / bytes returned
+
+# The single-pass libm floor: one C loop calling sincos() for β and α per point and writing a
+# 3-vector, built at benchmark time with the system compiler into a temporary directory and
+# loaded with ctypes (nothing is committed or installed). numpy's sin+cos is four passes over
+# memory (sin β, cos β, sin α, cos α), each through numpy's own SIMD kernels.
+_FLOOR_C = r"""
+#define _GNU_SOURCE
+#include <math.h>
+void floor_sincos(const double *b, const double *a, double *out, long n) {
+    for (long i = 0; i < n; i++) {
+        double sb, cb, sa, ca;
+        sincos(b[i], &sb, &cb);
+        sincos(a[i], &sa, &ca);
+        out[3 * i] = sb * ca;
+        out[3 * i + 1] = cb * sa;
+        out[3 * i + 2] = cb * ca;
+    }
+}
+"""
+
+
+def build_floor():
+    """(callable(beta, alpha, out), description) of the single-pass C loop, or (None, reason)."""
+    import ctypes
+    import shutil
+    import subprocess
+    import tempfile
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        return None, "not measured: no C compiler on PATH (set CC)"
+    tmp = tempfile.mkdtemp(prefix="model_bench_floor_")
+    src, lib = os.path.join(tmp, "floor.c"), os.path.join(tmp, "floor.so")
+    with open(src, "w") as fh:
+        fh.write(_FLOOR_C)
+    flags = ["-O2", "-fPIC", "-shared", "-fno-math-errno"]
+    try:
+        subprocess.run([cc, *flags, src, "-o", lib, "-lm"], check=True, capture_output=True, text=True)
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+        dll = ctypes.CDLL(lib)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return None, f"not measured: {cc} failed ({str(exc).splitlines()[0]})"
+    shutil.rmtree(tmp, ignore_errors=True)  # the loaded library stays mapped
+    fn = dll.floor_sincos
+    ptr = ctypes.POINTER(ctypes.c_double)
+    fn.argtypes = [ptr, ptr, ptr, ctypes.c_long]
+    fn.restype = None
+
+    def call(b, a, out):
+        fn(b.ctypes.data_as(ptr), a.ctypes.data_as(ptr), out.ctypes.data_as(ptr), b.size)
+    return call, f"C loop, glibc sincos, built now with {version} {' '.join(flags)}"
 
 
 def pin_one_core() -> str:
@@ -262,11 +313,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small N and few repeats (smoke test)")
     ap.add_argument("--n", type=int, default=None, help="points for the timings (default 4e6; quick 2e4)")
-    ap.add_argument("--mem-n", type=int, default=None, help="points for the memory check (default 1e7)")
+    ap.add_argument("--mem-n", type=int, default=None, help="points for the memory checks (default 1e7; quick 1e6)")
     ap.add_argument("--repeats", type=int, default=None, help="best of this many (default 5; quick 2)")
     args = ap.parse_args(argv)
     n = args.n or (20_000 if args.quick else 4_000_000)
-    mem_n = args.mem_n or (100_000 if args.quick else 10_000_000)
+    mem_n = args.mem_n or (1_000_000 if args.quick else 10_000_000)
     reps = args.repeats or (2 if args.quick else 5)
     n_err = 20_000 if args.quick else 400_000
     n_loop = 2_000 if args.quick else 20_000
@@ -292,9 +343,14 @@ def main(argv=None) -> int:
 
     tew = rng.uniform(-FIELD_EW, FIELD_EW, n)
     tns = rng.uniform(-FIELD_NS, FIELD_NS, n)
-    t = best_times({"sc": sincos_alloc, "sc_out": sincos_out, "fwd": lambda: planar.forward(beta, alpha).los,
-                    "inv": lambda: planar.inverse(tew, tns), "paper": lambda: los_paper("planar", beta, alpha)},
-                   reps)
+    floor_fn, floor_what = build_floor()
+    fns = {"sc": sincos_alloc, "sc_out": sincos_out, "fwd": lambda: planar.forward(beta, alpha).los,
+           "inv": lambda: planar.inverse(tew, tns), "paper": lambda: los_paper("planar", beta, alpha)}
+    if floor_fn is not None:
+        floor_out = np.empty((n, 3))
+        fns["floor"] = lambda: floor_fn(beta, alpha, floor_out)
+    t = best_times(fns, reps)
+    t_floor = t.get("floor")
     t_sc, t_sc_out, t_fwd, t_inv, t_paper = t["sc"], t["sc_out"], t["fwd"], t["inv"], t["paper"]
     n_mat = min(n, 1_000_000)  # the (N, 3, 3) temporaries are large; per-point cost is flat
     t_mat = best_time(lambda: los_matrix_product(q_planar, beta[:n_mat], alpha[:n_mat]), reps) * n / n_mat
@@ -314,10 +370,16 @@ def main(argv=None) -> int:
 
     lines.append(frow("numpy sin+cos of beta and alpha (allocating)", t_sc, None).replace("reference", "-"))
     lines.append(frow("numpy sin+cos of beta and alpha (out=)", t_sc_out, None).replace("reference", "-"))
+    if t_floor is not None:
+        lines.append(frow("libm sincos, single pass (compiled C loop)", t_floor, None).replace("reference", "-"))
+    else:
+        lines.append(f"  {'libm sincos, single pass (compiled C loop)':<46}{'-':>9}  ({floor_what})")
     lines.append(frow("model: Mirror.forward(beta, alpha).los", t_fwd, None))
     lines.append(frow("paper closed form, corrected (naive numpy)", t_paper, d_paper))
     lines.append(frow(f"per-point P = C M Cᵀ, 3x3 matmul ({n_mat:,} pts)", t_mat, d_mat))
     lines.append(frow(f"plain Python loop ({n_loop:,} points, scaled)", t_loop, d_loop))
+    lines.append("  floors: numpy sin+cos = four passes (sin β, cos β, sin α, cos α), what the target compares")
+    lines.append(f"  with; the single-pass libm floor is the real limit of this arithmetic: {floor_what}")
 
     # ---- memory (10 M points) ------------------------------------------------------------
     mb = rng.uniform(-FIELD_NS, FIELD_NS, mem_n)
@@ -335,7 +397,24 @@ def main(argv=None) -> int:
     peak_i = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     out_i = np.asarray(ib).nbytes + np.asarray(ia).nbytes
-    del ib, ia, mb, ma
+    del ib, ia
+    los_a = planar.forward(mb, ma).los
+    los_b = planar.forward(mb + 1e-6, ma).los
+    del mb, ma
+    gc.collect()
+    tracemalloc.start()
+    pe = pointing_error(los_a, los_b)
+    peak_p = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    out_p = pe.total.nbytes + pe.ew.nbytes + pe.ns.nbytes
+    del pe, los_b
+    gc.collect()
+    tracemalloc.start()
+    lat, lon = earth_point(los_a, 0.0)
+    peak_e = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    out_e = lat.nbytes + lon.nbytes
+    del lat, lon, los_a
 
     lines.append("")
     lines.append("Targets")
@@ -350,6 +429,13 @@ def main(argv=None) -> int:
                  f"{out_f / 2**20:.0f} MiB = {peak_f / out_f:.2f}x {verdict(peak_f <= MEM_MAX_VS_OUTPUT * out_f)}")
     lines.append(f"  memory, inverse of {mem_n:,} points: peak {peak_i / 2**20:.0f} MiB vs outputs beta, alpha "
                  f"{out_i / 2**20:.0f} MiB = {peak_i / out_i:.2f}x {verdict(peak_i <= MEM_MAX_VS_OUTPUT * out_i)}")
+    lines.append(f"  memory, pointing_error of {mem_n:,} points: peak {peak_p / 2**20:.0f} MiB vs outputs total, ew, "
+                 f"ns {out_p / 2**20:.0f} MiB = {peak_p / out_p:.2f}x {verdict(peak_p <= MEM_MAX_VS_OUTPUT * out_p)}")
+    lines.append(f"  memory, earth_point of {mem_n:,} points: peak {peak_e / 2**20:.0f} MiB vs outputs lat, lon "
+                 f"{out_e / 2**20:.0f} MiB = {peak_e / out_e:.2f}x {verdict(peak_e <= MEM_MAX_VS_OUTPUT * out_e)}")
+    if t_floor is not None:
+        lines.append(f"  (not a target) forward against the single-pass libm floor: {t_fwd / t_floor:.2f}x; "
+                     f"numpy sin+cos against it: {t_sc / t_floor:.2f}x")
 
     # ---- inverse: error against run time -------------------------------------------------
     ew, ns = field_targets(n_err, rng)

@@ -14,7 +14,9 @@ ROWS = [
     "model: Mirror.forward(beta, alpha).los", "paper closed form, corrected (naive numpy)",
     "per-point P = C M Cᵀ, 3x3 matmul", "plain Python loop",
     "forward >= 20 M LOS/s on one core", "forward within 3x of numpy sin+cos", "inverse within 2x of forward",
-    "memory, forward of 100,000 points", "memory, inverse of 100,000 points",
+    "memory, forward of 1,000,000 points", "memory, inverse of 1,000,000 points",
+    "memory, pointing_error of 1,000,000 points", "memory, earth_point of 1,000,000 points",
+    "libm sincos, single pass (compiled C loop)", "floors: numpy sin+cos = four passes",
     "closed form: Mirror.inverse", "double angle (mech = optical/2)", "first-order linearisation (J at 0)",
     "lookup table 11x11, bilinear", "lookup table 41x41, bilinear", "lookup table 161x161, bilinear",
     "Newton from double angle, 1 iter", "Newton from double angle, 2 iter", "Newton from double angle, 3 iter",
@@ -33,7 +35,27 @@ def test_prints_every_row_and_the_machine(output):
         assert row in output, row
     assert output.startswith("machine: ")
     assert "numpy " in output and "BLAS " in output
-    assert len(re.findall(r"\b(PASS|FAIL)\b", output)) == 5
+    assert len(re.findall(r"\b(PASS|FAIL)\b", output)) == 7
+
+
+def test_single_pass_floor_is_measured_or_says_why(output):
+    line = next(ln for ln in output.splitlines() if "libm sincos, single pass" in ln)
+    if "not measured" in line:
+        assert "compiler" in line or "failed" in line
+        return
+    ns_pt = float(line.split(")")[1].split()[0])
+    assert 0 < ns_pt < 1e4
+    assert "built now with" in output and "glibc sincos" in output
+    assert "forward against the single-pass libm floor:" in output
+
+
+def test_memory_is_bounded_by_the_outputs(output):
+    # 1e6 points in quick mode: the fixed chunk buffers (a few MB) still show, so the bound here
+    # is looser than the 1.1x target of the 1e7 run; unchunked, these calls peaked at 4-9x
+    for what in ("forward", "inverse", "pointing_error", "earth_point"):
+        line = next(ln for ln in output.splitlines() if f"memory, {what} of" in ln)
+        ratio = float(re.search(r"= ([0-9.]+)x", line).group(1))
+        assert 1.0 <= ratio < 1.6, line
 
 
 def _errors(output, row):
