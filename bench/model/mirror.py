@@ -711,12 +711,17 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
             # closed form can lose accuracy (up to 0.04 rad of LOS seen near grazing on x45):
             # such a pose would point elsewhere, so it is flagged, not answered.
             Yb, Xb, Ya, Xa = v["Ybp"], v["Xbp"], v["Yap"], v["Xap"]
+            t1_ = v["se"]
             for k, w_ in (("Yb", Yb), ("Xb", Xb), ("Ya", Ya), ("Xa", Xa)):
                 np.copyto(w_, v[k + "m"], where=sel)
-            for Y, X in ((Yb, Xb), (Ya, Xa)):
-                np.hypot(Y, X, out=t)
-                Y /= t
-                X /= t
+            for Y, X in ((Yb, Xb), (Ya, Xa)):  # Y, X are O(1): no overflow, so sqrt, not hypot
+                np.multiply(Y, Y, out=t)
+                np.multiply(X, X, out=t1_)
+                t += t1_
+                np.sqrt(t, out=t)
+                np.divide(1, t, out=t)
+                Y *= t
+                X *= t
             cx, cy, cz, t1, t2 = v["se"], v["ce"], v["sn"], v["cn"], v["N"]
             mir._normal_chunk(Xb, Yb, Xa, Ya, cx, cy, cz, t1, t2, K=mir._K0)
             cx -= mx; cy -= my; cz -= mz
