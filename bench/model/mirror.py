@@ -9,6 +9,9 @@ buffers and ``out=`` ufunc calls; sin and cos are taken once per input array; th
 arrays the size of the input are the outputs. The normal is a bilinear form in
 ``(1, cos β, sin β) x (1, cos α, sin α)`` whose 27 coefficients are fixed per mirror
 (index offsets folded in); zero coefficients are skipped, so the ideal modes cost less.
+``Forward`` computes ``los`` when it is made and derives everything else from ``los`` alone:
+a snapshot, the same bits whatever order its attributes are read in, and it keeps no input.
+The inverse checks the normal of every pose it returns (see ``Mirror.inverse``).
 
 float32: pass ``dtype=np.float32`` to compute in float32 throughout (embedded controllers).
 Largest error against float64 seen over β, α in ±20° (four samples of 10^6 random points
@@ -275,9 +278,14 @@ class Mirror:
 
         Of the two solutions, the one nearest zero, or nearest ``near=(beta0, alpha0)`` (a
         previous pose, finite, broadcastable): least ``Δβ² + Δα²``, differences wrapped to [-π, π]. Unreachable
-        targets (no real solution, or ``-s_y`` at or below the grazing limit): a scalar target
-        raises ``UnreachableError`` naming it in degrees; arrays get NaN there. With
-        ``return_mask=True`` returns ``(beta, alpha, reachable)``.
+        targets: no real solution; ``-s_y`` at or below the grazing limit; |ew| or |ns| of 90° or
+        more (no line of sight towards the target plane has those angles: 150°, 150° would give
+        the pose for -30°, -30°); or a pose whose normal, checked against the one the target
+        needs, is more than 5e-11 off in float64 (5e-6 in float32), so that its line of sight
+        would be more than 2e-10 rad (2e-5) from the target (seen near grazing, up to 0.04 rad
+        on x45, before the check). A scalar target raises ``UnreachableError`` naming it in
+        degrees; arrays get NaN there. With ``return_mask=True`` returns ``(beta, alpha, reachable)``.
+        Real numbers only: complex, strings and the like raise ``ModelInputError``.
         """
         return _inverse(self, ew, ns, near, return_mask, np.dtype(dtype))
 
