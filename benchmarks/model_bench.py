@@ -313,11 +313,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small N and few repeats (smoke test)")
     ap.add_argument("--n", type=int, default=None, help="points for the timings (default 4e6; quick 2e4)")
-    ap.add_argument("--mem-n", type=int, default=None, help="points for the memory checks (default 1e7; quick 1e6)")
+    ap.add_argument("--mem-n", type=int, default=None, help="points for the memory checks (default 1e7; quick 5e5)")
     ap.add_argument("--repeats", type=int, default=None, help="best of this many (default 5; quick 2)")
     args = ap.parse_args(argv)
     n = args.n or (20_000 if args.quick else 4_000_000)
-    mem_n = args.mem_n or (1_000_000 if args.quick else 10_000_000)
+    mem_n = args.mem_n or (500_000 if args.quick else 10_000_000)
     reps = args.repeats or (2 if args.quick else 5)
     n_err = 20_000 if args.quick else 400_000
     n_loop = 2_000 if args.quick else 20_000

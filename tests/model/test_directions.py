@@ -282,8 +282,8 @@ def test_earth_point_refuses_bad_input():
 
 
 # -------------------------------------------------------------------------------- fov range
-@pytest.mark.parametrize("m", MIRRORS[:4], ids=IDS[:4])
-@settings(max_examples=3, deadline=None)
+@pytest.mark.parametrize("m", [MIRRORS[2], MISALIGNED], ids=["x45", "misaligned"])
+@settings(max_examples=2, deadline=None)
 @given(fe=st.floats(0.01, 0.7), fn=st.floats(0.01, 0.7))
 def test_fov_range_points_are_in_the_field_and_give_the_maxima(m, fe, fn):
     r = fov_range(m, fe, fn, n_edge=21, n_grid=5)

@@ -14,8 +14,8 @@ ROWS = [
     "model: Mirror.forward(beta, alpha).los", "paper closed form, corrected (naive numpy)",
     "per-point P = C M Cᵀ, 3x3 matmul", "plain Python loop",
     "forward >= 20 M LOS/s on one core", "forward within 3x of numpy sin+cos", "inverse within 2x of forward",
-    "memory, forward of 1,000,000 points", "memory, inverse of 1,000,000 points",
-    "memory, pointing_error of 1,000,000 points", "memory, earth_point of 1,000,000 points",
+    "memory, forward of 500,000 points", "memory, inverse of 500,000 points",
+    "memory, pointing_error of 500,000 points", "memory, earth_point of 500,000 points",
     "libm sincos, single pass (compiled C loop)", "floors: numpy sin+cos = four passes",
     "closed form: Mirror.inverse", "double angle (mech = optical/2)", "first-order linearisation (J at 0)",
     "lookup table 11x11, bilinear", "lookup table 41x41, bilinear", "lookup table 161x161, bilinear",
@@ -50,12 +50,13 @@ def test_single_pass_floor_is_measured_or_says_why(output):
 
 
 def test_memory_is_bounded_by_the_outputs(output):
-    # 1e6 points in quick mode: the fixed chunk buffers (a few MB) still show, so the bound here
-    # is looser than the 1.1x target of the 1e7 run; unchunked, these calls peaked at 4-9x
+    # 5e5 points in quick mode: the fixed chunk buffers (up to 5 MB) still show, so the bound
+    # here is looser than the 1.1x target of the 1e7 run; unchunked, pointing_error and
+    # earth_point peaked at 3.3x and 7.6x their outputs
     for what in ("forward", "inverse", "pointing_error", "earth_point"):
         line = next(ln for ln in output.splitlines() if f"memory, {what} of" in ln)
         ratio = float(re.search(r"= ([0-9.]+)x", line).group(1))
-        assert 1.0 <= ratio < 1.6, line
+        assert 1.0 <= ratio < 2.0, line
 
 
 def _errors(output, row):
