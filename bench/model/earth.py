@@ -6,8 +6,11 @@ quadratic is solved in its stable form, so landing points stay accurate up to th
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from bench.model import _blocks
 from bench.model._blocks import blocks, scaled
 from bench.model.errors import ModelInputError, real_array, real_scalar, vectors
 
@@ -23,18 +26,23 @@ DEFAULT_MOUNTING = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
 
 
 def _check_mounting(mounting):
-    M = DEFAULT_MOUNTING if mounting is None else real_array(mounting, "earth_point mounting").astype(np.float64)
+    if mounting is None:
+        return DEFAULT_MOUNTING
+    M = real_array(mounting, "earth_point mounting").astype(np.float64)
     if M.shape != (3, 3) or not np.all(np.isfinite(M)):
         raise ModelInputError(f"mounting must be a finite 3x3 matrix, got shape {M.shape}", where="earth_point mounting")
     # a matrix that is not a rotation would send the line of sight to another direction
-    dev = float(np.max(np.abs(M @ M.T - np.eye(3))))
-    if dev > 1e-9 or np.linalg.det(M) < 0:
+    r = M.tolist()
+    dev = max(abs(sum(r[i][k] * r[j][k] for k in range(3)) - (i == j)) for i in range(3) for j in range(3))
+    det = (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+           + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
+    if not (dev <= 1e-9 and det > 0):
         raise ModelInputError(f"mounting must be a rotation matrix (orthonormal rows, det +1); "
-                              f"|M Mᵀ - I| = {dev:.3g}, det = {np.linalg.det(M):.6g}", where="earth_point mounting")
+                              f"|M Mᵀ - I| = {dev:.3g}, det = {det:.6g}", where="earth_point mounting")
     return M
 
 
-def _block(s, M, sub_lon, lat_out, lon_out):
+def _block(s, M, sub_lon):
     s = scaled(s)  # largest component ±1: same direction, no overflow or underflow below
     loc = s @ M.T
     east, north, nadir = loc[..., 0], loc[..., 1], loc[..., 2]
@@ -62,8 +70,7 @@ def _block(s, M, sub_lon, lat_out, lon_out):
         lon = (lon + np.pi) % (2 * np.pi) - np.pi
         # geodetic latitude of a surface point: tan φ = z / ((1 - e²) p), 1 - e² = (b/a)²
         lat = np.arctan2(pz, (WGS84_B / WGS84_A) ** 2 * np.hypot(px, py))
-    np.copyto(lat_out, np.where(hit, lat, np.nan))
-    np.copyto(lon_out, np.where(hit, lon, np.nan))
+    return np.where(hit, lat, np.nan), np.where(hit, lon, np.nan)
 
 
 def earth_point(los, sub_lon: float = 0.0, mounting=None) -> tuple:
@@ -80,9 +87,12 @@ def earth_point(los, sub_lon: float = 0.0, mounting=None) -> tuple:
     if not np.isfinite(sub_lon):
         raise ModelInputError("sub_lon must be finite", where="earth_point")
     S = s.shape[:-1]
-    lat, lon = np.empty(S), np.empty(S)
-    for idx in blocks(S):
-        _block(s[idx], M, sub_lon, lat[idx], lon[idx])
+    if math.prod(S) <= _blocks.CHUNK:  # one block: no output buffers to copy into
+        lat, lon = _block(s, M, sub_lon)
+    else:
+        lat, lon = np.empty(S), np.empty(S)
+        for idx in blocks(S):
+            lat[idx], lon[idx] = _block(s[idx], M, sub_lon)
     if lat.ndim == 0:
         return lat[()], lon[()]
     return lat, lon

@@ -44,6 +44,7 @@ _GAMMA_TOL = {np.dtype(np.float64): 64 * 2.0**-52, np.dtype(np.float32): 64 * 2.
 # |n(pose) - n*| above this flags the target: the pose found would point elsewhere. The line of
 # sight moves by at most 4|dn|: 2e-10 rad (float64), 2e-5 rad (float32) at most off.
 _NORMAL_TOL = {np.dtype(np.float64): 5e-11, np.dtype(np.float32): 5e-6}
+_SMALL = 4  # chunks of at most this many points check their poses with Python floats
 
 _SQ2 = math.sqrt(0.5)
 _HALF_PI = math.pi / 2  # rounds below π/2: cos(_HALF_PI) = 6e-17 > 0
@@ -197,6 +198,7 @@ class Mirror:
         K0 = K.copy()
         K0[np.abs(K0) < 1e-15] = 0.0
         self._K0 = K0  # without the index offsets: the inverse checks its true angles with it
+        self._K0_list = K0.tolist()
         K = np.einsum("kij,ia,jb->kab", K, T(self.beta0), T(self.alpha0))
         K[np.abs(K) < 1e-15] = 0.0  # exact zeros of the ideal modes (rounding of √2/2 products)
         self._K = K
@@ -718,6 +720,26 @@ def _inverse(mir: Mirror, ew, ns, near, return_mask, dtype):
             # trigonometry) must be n*. Near the reach fold or at large angles from the axis the
             # closed form can lose accuracy (up to 0.04 rad of LOS seen near grazing on x45):
             # such a pose would point elsewhere, so it is flagged, not answered.
+            if m <= _SMALL:  # a few points (the planner's per-target calls): plain floats
+                K0 = mir._K0_list
+                for q in range(m):
+                    if bad[q]:
+                        continue
+                    tb, ta = float(bp[q]) + b0, float(ap[q]) + a0
+                    f3 = (1.0, math.cos(tb), math.sin(tb))
+                    g3 = (1.0, math.cos(ta), math.sin(ta))
+                    r2 = 0.0
+                    for comp, target in enumerate((mx, my, mz)):
+                        nk = sum(f3[ii] * g3[jj] * K0[comp][ii][jj] for ii in range(3) for jj in range(3))
+                        r2 += (nk - float(target[q])) ** 2
+                    if not r2 <= ntol2:
+                        bad[q] = True
+                if bad.any():
+                    bp[bad] = np.nan
+                    ap[bad] = np.nan
+                if mask is not None:
+                    np.logical_not(bad, out=mask[i:j])
+                continue
             Yb, Xb, Ya, Xa = v["Ybp"], v["Xbp"], v["Yap"], v["Xap"]
             t1_ = v["se"]
             for k, w_ in (("Yb", Yb), ("Xb", Xb), ("Ya", Ya), ("Xa", Xa)):

@@ -8,10 +8,12 @@ outputs plus a few MB.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from bench.model import _blocks
 from bench.model._blocks import blocks, broadcast_vectors, scaled
 from bench.model.errors import real_array, vectors
 
@@ -75,24 +77,22 @@ def _plane_diff(ya, xa, yb, xb):
     return np.arctan2(xb * ya - yb * xa, xa * xb + ya * yb)
 
 
-def _error_block(a, b, tot, ew, ns):
+def _errors(a, b):
+    """(total, ew, ns) of broadcastable (..., 3) blocks a, b, as new arrays."""
     a = scaled(a)
     b = scaled(b)
     cr = np.cross(a, b)
-    np.arctan2(np.sqrt(np.einsum("...i,...i->...", cr, cr)), np.einsum("...i,...i->...", a, b), out=tot)
+    tot = np.arctan2(np.sqrt(np.einsum("...i,...i->...", cr, cr)), np.einsum("...i,...i->...", a, b))
     ax, nay, az = a[..., 0], -a[..., 1], a[..., 2]
     bx, nby, bz = b[..., 0], -b[..., 1], b[..., 2]
-    np.copyto(ew, _plane_diff(ax, nay, bx, nby))
-    np.copyto(ns, _plane_diff(az, nay, bz, nby))
+    ew = _plane_diff(ax, nay, bx, nby)
+    ns = _plane_diff(az, nay, bz, nby)
     # optical angles exist only for -s_y > 0 (NaN vectors fail this too)
     with np.errstate(invalid="ignore"):
         noangle = ~((nay > 0) & (nby > 0))
     if noangle.any():
-        ew[noangle] = np.nan
-        ns[noangle] = np.nan
-    bad = np.isnan(a[..., 0]) | np.isnan(b[..., 0])  # zero or non-finite vector: no direction
-    if bad.any():
-        tot[bad] = np.nan
+        ew, ns = np.where(noangle, np.nan, ew), np.where(noangle, np.nan, ns)
+    return tot, ew, ns  # zero or non-finite vectors: NaN from scaled() throughout
 
 
 def pointing_error(los_a, los_b) -> PointingError:
@@ -104,9 +104,17 @@ def pointing_error(los_a, los_b) -> PointingError:
     Raises ``ModelInputError`` for vectors without exactly three real components."""
     a = vectors(los_a, "pointing_error los_a")
     b = vectors(los_b, "pointing_error los_b")
-    (ba, bb), S = broadcast_vectors([a, b], ("los_a", "los_b"), "pointing_error")
-    tot, ew, ns = (np.empty(S) for _ in range(3))
-    for idx in blocks(S):
-        _error_block(ba[idx], bb[idx], tot[idx], ew[idx], ns[idx])
+    try:
+        S = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    except ValueError:
+        S = None
+    if S is not None and math.prod(S) <= _blocks.CHUNK:  # one block: no output buffers to copy into
+        tot, ew, ns = _errors(a, b)
+    else:
+        (ba, bb), S = broadcast_vectors([a, b], ("los_a", "los_b"), "pointing_error")  # raises if S is None
+        tot, ew, ns = (np.empty(S) for _ in range(3))
+        for idx in blocks(S):
+            for out, r in zip((tot, ew, ns), _errors(ba[idx], bb[idx])):
+                out[idx] = r
     f = (lambda v: v[()]) if tot.ndim == 0 else (lambda v: v)
     return PointingError(f(tot), f(ew), f(ns))
