@@ -374,8 +374,10 @@ class Forward:
     target-plane units, shape of the broadcast inputs): ``los`` (..., 3), ``trace_x``,
     ``trace_z``, ``ew``, ``ns``, ``rotation``, ``grazing`` (bool: -s_y <= GRAZING_EPS or NaN
     input; there the trace is ±inf, or NaN when the LOS points away from the target) and
-    ``valid`` (= ~grazing). ``ew`` and ``ns`` are NaN where -s_y <= 0: such a line of sight has
-    no optical angles (the pair atan2 gives would name another direction).
+    ``valid`` (= ~grazing). ``ew`` and ``ns`` keep their atan2 definitions everywhere: where
+    -s_y <= 0 at least one of them is ±90° or beyond, a pair that names no target-plane
+    direction and that ``inverse`` and ``los_from_scan_angles`` refuse; NaN where the angle has
+    no definition (s_x = s_y = 0 for ew, s_z = s_y = 0 for ns: atan2(0, 0) would say 0).
 
     ``los`` is computed when the result is made; every other attribute is derived from it
     alone (on first read, then cached), so values do not depend on the order attributes are
@@ -418,19 +420,20 @@ class Forward:
         for i, j, sx, nsy, sz in self._s_chunks(0):
             o = out[i:j]
             np.arctan2(sx if which == "ew" else sz, nsy, out=o)
-            away = ~(nsy > 0)
-            if away.any():  # no optical angles: (tan ew, -1, tan ns) would turn the LOS round
-                o[away] = np.nan
+            num = sx if which == "ew" else sz
+            undefined = (num == 0) & (nsy == 0)
+            if undefined.any():  # atan2(0, 0) = 0 would name a direction
+                o[undefined] = np.nan
         return self._out(out)
 
     @cached_property
     def ew(self):
-        """E/W optical angle ``atan2(s_x, -s_y)`` (radians); NaN where -s_y <= 0."""
+        """E/W optical angle ``atan2(s_x, -s_y)`` (radians); NaN where s_x = s_y = 0."""
         return self._angles("ew")
 
     @cached_property
     def ns(self):
-        """N/S optical angle ``atan2(s_z, -s_y)`` (radians); NaN where -s_y <= 0."""
+        """N/S optical angle ``atan2(s_z, -s_y)`` (radians); NaN where s_z = s_y = 0."""
         return self._angles("ns")
 
     def _trace(self, which):

@@ -44,19 +44,20 @@ def los_from_scan_angles(ew, ns) -> np.ndarray:
 
 def scan_angles(los) -> tuple:
     """Optical angles ``(ew, ns)`` (radians) of lines of sight ``los`` (..., 3), any length:
-    ``ew = atan2(s_x, -s_y)``, ``ns = atan2(s_z, -s_y)``. NaN where -s_y <= 0 (the line of
-    sight does not point into the target half-space: no pair of optical angles names it) and
-    for zero or non-finite vectors."""
+    ``ew = atan2(s_x, -s_y)``, ``ns = atan2(s_z, -s_y)``. Where -s_y <= 0 (no target-plane
+    direction) at least one of them is ±90° or beyond: a pair that ``los_from_scan_angles`` and
+    ``Mirror.inverse`` refuse. NaN for zero or non-finite vectors, and for an angle without a
+    definition (s_x = s_y = 0 for ew, s_z = s_y = 0 for ns: atan2(0, 0) would say 0)."""
     s = vectors(los, "scan_angles los")
-    with np.errstate(invalid="ignore"):
-        front = -s[..., 1] > 0   # NaN: False
     ew = np.arctan2(s[..., 0], -s[..., 1])
     ns = np.arctan2(s[..., 2], -s[..., 1])
     fin = np.all(np.isfinite(s), axis=-1)
-    ok = front & fin
-    if not np.all(ok):
-        ew = np.where(ok, ew, np.nan)
-        ns = np.where(ok, ns, np.nan)
+    flat = s[..., 1] == 0
+    bad_ew = ~fin | (flat & (s[..., 0] == 0))
+    bad_ns = ~fin | (flat & (s[..., 2] == 0))
+    if np.any(bad_ew) or np.any(bad_ns):
+        ew = np.where(bad_ew, np.nan, ew)
+        ns = np.where(bad_ns, np.nan, ns)
     if np.ndim(ew) == 0:
         return ew[()], ns[()]
     return ew, ns
@@ -87,11 +88,12 @@ def _errors(a, b):
     bx, nby, bz = b[..., 0], -b[..., 1], b[..., 2]
     ew = _plane_diff(ax, nay, bx, nby)
     ns = _plane_diff(az, nay, bz, nby)
-    # optical angles exist only for -s_y > 0 (NaN vectors fail this too)
-    with np.errstate(invalid="ignore"):
-        noangle = ~((nay > 0) & (nby > 0))
-    if noangle.any():
-        ew, ns = np.where(noangle, np.nan, ew), np.where(noangle, np.nan, ns)
+    # an angle without a definition (its plane projection is zero): NaN, not atan2(0, 0) = 0
+    flat = (nay == 0) | (nby == 0)
+    if flat.any():
+        no_ew = flat & (((ax == 0) & (nay == 0)) | ((bx == 0) & (nby == 0)))
+        no_ns = flat & (((az == 0) & (nay == 0)) | ((bz == 0) & (nby == 0)))
+        ew, ns = np.where(no_ew, np.nan, ew), np.where(no_ns, np.nan, ns)
     return tot, ew, ns  # zero or non-finite vectors: NaN from scaled() throughout
 
 
@@ -100,7 +102,8 @@ def pointing_error(los_a, los_b) -> PointingError:
     broadcastable): ``total = atan2(|a×b|, a·b)``; ``ew``/``ns`` = differences of the optical
     angles of a and b, each from the cross/dot product in its own plane. NaN where a vector
     has no direction (zero or non-finite; atan2(0, 0) would say 0, a perfect hit), and
-    ``ew``/``ns`` NaN where either line of sight has no optical angles (-s_y <= 0).
+    ``ew``/``ns`` NaN where either line of sight's angle has no definition (zero projection
+    on that plane).
     Raises ``ModelInputError`` for vectors without exactly three real components."""
     a = vectors(los_a, "pointing_error los_a")
     b = vectors(los_b, "pointing_error los_b")

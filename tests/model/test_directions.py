@@ -93,6 +93,15 @@ def test_inverse_refuses_complex_and_strings():
 
 
 # ---------------------------------------------------------------------------------- forward
+def _assert_names_no_direction(m, ew, ns):
+    assert np.isnan(ew) or np.isnan(ns) or max(abs(ew), abs(ns)) >= math.pi / 2, (ew, ns)
+    assert np.isnan(los_from_scan_angles(ew, ns)).all()
+    if np.isfinite(ew) and np.isfinite(ns):
+        with pytest.raises(UnreachableError):
+            m.inverse(ew, ns)
+
+
+
 @pytest.mark.parametrize("m", MIRRORS, ids=IDS)
 @settings_
 @given(beta=st.floats(-7.0, 7.0), alpha=st.floats(-7.0, 7.0))
@@ -103,8 +112,8 @@ def test_forward_angles_and_trace_name_the_los_or_are_flagged(m, beta, alpha):
     if -s[1] > 0:
         # (ew, ns) -> s is ill-conditioned as -s_y -> 0: a 1-ulp angle moves s by ~1e-16/(-s_y)
         assert _angle(los_from_scan_angles(f.ew[0], f.ns[0]), s) <= 4e-15 / -s[1]
-    else:  # no optical angles: NaN, never the pair that names another direction
-        assert np.isnan(f.ew[0]) and np.isnan(f.ns[0])
+    else:  # no target-plane direction: a pair that names none (NaN or beyond ±90°), refused
+        _assert_names_no_direction(m, f.ew[0], f.ns[0])
     if not f.grazing[0]:
         assert _angle((f.trace_x[0], -1.0, f.trace_z[0]), s) <= 4e-15
     else:
@@ -143,8 +152,11 @@ def test_scan_angles_name_the_los_or_are_nan(v, k):
     v0 = np.array(v)
     v = v0 * 2.0 ** k
     ew, ns = scan_angles(v)
-    if np.all(v == 0) or not -v[1] > 0:
+    if np.all(v == 0):
         assert np.isnan(ew) and np.isnan(ns)
+    elif not -v[1] > 0:
+        _assert_names_no_direction(Mirror.planar(), ew, ns)
+        assert np.array_equal((ew, ns), scan_angles(v * 2.0 ** -k), equal_nan=True)
     else:
         assert _angle(los_from_scan_angles(ew, ns), v) <= 4e-15 * np.linalg.norm(v0) / -v0[1]
         assert (ew, ns) == scan_angles(v * 2.0 ** -k)  # any length: exactly the same
@@ -211,9 +223,17 @@ def test_pointing_error_refuses_wrong_shapes_complex_and_strings():
         pointing_error(np.zeros((4, 3)), np.zeros((5, 3)))
 
 
-def test_optical_angle_differences_are_nan_without_optical_angles():
-    e = pointing_error([0.1, 0.5, 0.0], [0.1, -1.0, 0.0])  # first LOS points away from the plane
-    assert np.isfinite(e.total) and np.isnan(e.ew) and np.isnan(e.ns)
+def test_angles_without_a_definition_are_nan_not_zero():
+    # (0, 0, 1) has no E/W angle (atan2(0, 0) said 0: the same as the target's)
+    e = pointing_error([0.0, 0.0, 1.0], [0.0, -1.0, 0.0])
+    assert e.total == pytest.approx(math.pi / 2, abs=1e-15) and np.isnan(e.ew) and e.ns == pytest.approx(math.pi / 2)
+    assert np.isnan(scan_angles([0.0, 0.0, 1.0])[0]) and scan_angles([0.0, 0.0, 1.0])[1] == math.pi / 2
+    assert np.isnan(scan_angles([1.0, 0.0, 0.0])[1]) and np.isnan(scan_angles([0.0, 0.0, 0.0])).all()
+    f = Mirror.planar().forward(0.0, -math.pi / 4)  # normal along x: s = -e1, s_y = s_z = 0
+    assert np.isnan(f.ns) and np.isnan(scan_angles(f.los)[1])
+    assert f.ew == -math.pi / 2 and bool(f.grazing)
+    e = pointing_error([0.1, 0.5, 0.0], [0.1, -1.0, 0.0])  # behind the plane: angles beyond 90°
+    assert np.isfinite(e.total) and abs(e.ew) > 0 and np.isfinite(e.ns)
 
 
 # ------------------------------------------------------------------------------ earth point
