@@ -139,6 +139,8 @@ class AxisConfig:
     home: float = 0.0
     max_speed: float = 40_000.0     # steps/s
     accel: float = 400_000.0        # steps/s^2
+    resonance_hz: float = 120.0     # mirror resonance on this axis (undamped natural frequency)
+    damping_ratio: float = 0.01     # ... and its damping ratio (the planner's settle model)
 
     @property
     def steps_per_rad(self) -> float:
@@ -167,6 +169,7 @@ class EncoderConfig:
     params: dict
     counts_per_rad: float
     zero_counts: int = 0
+    noise_counts: float = 1.3   # reading noise, RMS counts (the planner's settle model)
 
     def to_angle(self, counts):
         """Encoder counts -> mechanical angle (rad)."""
@@ -205,8 +208,8 @@ class RigConfig:
     faults: dict = field(default_factory=dict)
     bus: str = "tcp"                 # simulated Modbus transport: "tcp" | "rtu"
     sim_mirror: str = "planar"       # the simulated plant's mirror mode
-    frame_overhead_s: float = 0.005  # planner's estimate of per-frame controller + I/O time
-    settle_estimate_s: float = 0.02  # planner's estimate of an encoder settle
+    frame_overhead_s: float = 0.0    # planner's per-frame controller + I/O time on the rig clock
+    settle_estimate_s: float | None = None  # override of the planner's encoder-settle model
     mounting_deg: tuple = (0.0, 0.0, 0.0)  # [roll, pitch, yaw] of the imager on the satellite
     mounting: tuple = DEFAULT_MOUNTING       # 3x3 rows: mirror vector -> (east, north, nadir)
 
@@ -683,10 +686,12 @@ def _axis_from(t: _Table) -> AxisConfig:
     home = t.number("home_deg", 0.0, lo=-180.0, hi=180.0)
     vmax = t.number("max_speed_steps_s", 40_000.0, lo=0.0, hi=1e9, lo_open=True)
     acc = t.number("accel_steps_s2", 400_000.0, lo=0.0, hi=1e12, lo_open=True)
+    f_res = t.number("resonance_hz", 120.0, lo=0.0, hi=1e6, lo_open=True)
+    zeta = t.number("damping_ratio", 0.01, lo=0.0, hi=1.0, hi_open=True)
     params = t.raw_table("params")
     t.done()
     return AxisConfig(driver, params, spr, gear, (lim[0] * _DEG, lim[1] * _DEG), home * _DEG,
-                      vmax, acc)
+                      vmax, acc, f_res, zeta)
 
 
 def _encoder_from(t: _Table) -> EncoderConfig:
@@ -699,9 +704,10 @@ def _encoder_from(t: _Table) -> EncoderConfig:
         t.used.add("counts_per_rad")  # for did-you-mean
         cpr = t.number("counts_per_rev", lo=0.0, hi=1e13, lo_open=True) / (2 * math.pi)
     zero = t.number("zero_counts", 0, lo=-(2**62), hi=2**62, integer=True)
+    noise = t.number("noise_counts", 1.3, lo=0.0, hi=1e6)
     params = t.raw_table("params")
     t.done()
-    return EncoderConfig(driver, params, cpr, zero)
+    return EncoderConfig(driver, params, cpr, zero, noise)
 
 
 def _driver_name(t: _Table, kind: str) -> str:
@@ -730,8 +736,10 @@ def rig_from_dict(data: dict, name: str) -> RigConfig:
     sim_mirror = top.string("sim_mirror", "planar", choices=("planar", "y45", "x45"))
     if not simulated and top.has("bus"):
         top.fail("bus", "only a simulated rig chooses its bus; a real rig's drivers name their ports")
-    overhead = top.number("frame_overhead_s", 0.005, lo=0.0, hi=60.0)
-    settle_est = top.number("settle_estimate_s", 0.02, lo=0.0, hi=60.0)
+    # a simulated clock does not move while a driver talks to an emulator: no per-frame
+    # overhead there; a real bus costs time (a guess of 5 ms a frame unless the rig says)
+    overhead = top.number("frame_overhead_s", 0.0 if clock == "sim" else 0.005, lo=0.0, hi=60.0)
+    settle_est = top.number("settle_estimate_s", None, lo=0.0, hi=60.0)
     mounting_deg = _mounting_deg(top)
 
     at = top.table("axes", required=True)

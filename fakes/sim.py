@@ -171,7 +171,10 @@ class SimulatedBench:
             cpr = e.counts_per_rad * 2.0 * math.pi
             axes[r] = AxisConfig(steps_per_rev=a.steps_per_rev, gear_ratio=a.gear_ratio,
                                  max_speed=a.max_speed, accel=a.accel,
-                                 encoder_counts_per_rev=max(1, round(cpr)))
+                                 resonance_hz=getattr(a, "resonance_hz", 120.0),
+                                 damping=getattr(a, "damping_ratio", 0.01),
+                                 encoder_counts_per_rev=max(1, round(cpr)),
+                                 encoder_noise_counts=getattr(e, "noise_counts", 1.3))
             setattr(hidden, f"{r}_zero", getattr(hidden, f"{r}_zero") + a.home)
             setattr(hidden, f"{r}_encoder_zero",
                     getattr(hidden, f"{r}_encoder_zero") + e.zero_counts / e.counts_per_rad)

@@ -226,11 +226,14 @@ def test_plan_duration_counts_the_overshoot_legs(tmp_path):
     back = float(move_time(18, 40_000.0, 400_000.0))  # the short way back: 13.4 ms
     assert back == pytest.approx(2 * math.sqrt(18 / 400_000.0))
     grow = plans["positive"].slew_s - plans["direct"].slew_s
-    # each approach frame: the way back, plus the 18 steps further on the way out
-    assert n * back < grow < n * (back + 2e-3), (grow, n)
+    # each approach frame: the way back, plus the 18 steps further on the way out, plus up to
+    # one status poll (2 ms) for each of the two legs
+    assert n * back < grow < n * (back + 2 * 2e-3), (grow, n)
+    settle_grow = plans["positive"].settle_s - plans["direct"].settle_s
     assert plans["positive"].estimated_duration_s - plans["direct"].estimated_duration_s == \
-        pytest.approx(grow, abs=1e-12)
-    assert plans["positive"].settle_s == plans["direct"].settle_s
+        pytest.approx(grow + settle_grow, abs=1e-12)
+    # the short way back rings the mirror up just before it arrives: longer encoder settles
+    assert settle_grow > 0
 
 
 def _rig_with_ns_low_limit(tmp_path, low_deg: float) -> Path:

@@ -31,8 +31,8 @@ def test_full_disk_plan_output(capsys):
     assert lines[3] == "left out: 4 (sees only space: 4)"
     assert lines[4] == ("coverage: complete, uncovered 0 deg^2 of 237.934 deg^2, grid step "
                         "1.7280 x 1.7280 deg (ew x ns) after 2 iterations")
-    assert lines[5].startswith("estimated duration: 21.52 s (slews 19.07 s, settle 1.96 s, "
-                               "overhead 0.49 s)")
+    assert lines[5] == ("estimated duration: 21.08 s (slews 19.12 s, settle 1.96 s, "
+                        "overhead 0.00 s)")
     assert lines[6] == "soft limits: ok"
     rows = lines[8:]
     assert len(rows) == 98
@@ -52,7 +52,8 @@ def test_full_disk_plan_json(capsys):
     assert d["coverage"]["complete"] is True and d["coverage"]["iterations"] == 2
     assert d["coverage"]["step_ew_deg"] == pytest.approx(1.728, abs=1e-12)
     assert d["estimated_duration_s"] == pytest.approx(d["slew_s"] + d["settle_s"] + d["overhead_s"])
-    assert d["estimated_duration_s"] == pytest.approx(21.515, abs=0.001)
+    assert d["estimated_duration_s"] == pytest.approx(21.085, abs=0.001)
+    assert d["settle_sd_s"] == 0.0 and d["estimate_note"] is None
     f = d["frame_list"][2]
     assert f["ew_deg"] == pytest.approx(-6.048, abs=1e-9) and f["ns_deg"] == pytest.approx(7.776, abs=1e-9)
     assert f["steps_ns"] == 18500 and f["steps_ew"] == -11542

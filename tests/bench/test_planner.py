@@ -2,6 +2,7 @@
 through the model's mirror normal), frames left out, order, branch continuity, timing, limits."""
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -315,16 +316,45 @@ def test_trapezoidal_move_times():
                                [0.0, 0.1, 0.2, 1.2, 1.2], rtol=1e-12)
 
 
+def _seen_done(t, opt=None):
+    """When the engine sees a move of profile time t done: it sleeps predict_margin of it,
+    then polls every poll_s (EngineOptions); 0 for no move."""
+    from bench.engine import EngineOptions
+
+    o = opt or EngineOptions()
+    t = np.asarray(t, dtype=float)
+    first = o.predict_margin * t
+    return np.where(t > 0, first + o.poll_s * np.ceil((t - first) / o.poll_s - 1e-9), 0.0)
+
+
 def test_duration_is_slews_plus_settle_plus_overhead(disk_plan, rig):
     fr = disk_plan.frames
     sn = np.array([0] + [f.steps_ns for f in fr])
     se = np.array([0] + [f.steps_ew for f in fr])
-    slew = np.maximum(move_time(np.diff(sn), 40000, 400000), move_time(np.diff(se), 40000, 400000)).sum()
+    profile = np.maximum(move_time(np.diff(sn), 40000, 400000), move_time(np.diff(se), 40000, 400000))
+    slew = _seen_done(profile).sum()
     assert disk_plan.slew_s == pytest.approx(slew, rel=1e-12)
-    assert disk_plan.settle_s == pytest.approx(98 * 0.02, rel=1e-12)
-    assert disk_plan.overhead_s == pytest.approx(98 * 0.005, rel=1e-12)
-    assert disk_plan.estimated_duration_s == pytest.approx(slew + 1.96 + 0.49, rel=1e-12)
+    # polls add at most one poll interval per move, never less than the profile
+    assert profile.sum() < disk_plan.slew_s <= profile.sum() + 0.002 * len(fr)
+    assert disk_plan.settle_s == pytest.approx(98 * 0.02, rel=1e-12)  # the dwell rule
+    assert disk_plan.settle_sd_s == 0.0
+    assert disk_plan.overhead_s == 0.0  # a simulated clock does not move during transactions
+    assert disk_plan.estimated_duration_s == pytest.approx(slew + 1.96, rel=1e-12)
     assert 15.0 < disk_plan.estimated_duration_s < 30.0
+
+
+def test_frame_overhead_defaults_by_clock_and_is_counted(tmp_path):
+    real = copy.deepcopy(DEFAULT_RIG)
+    real.update(simulated=False, clock="real")
+    real.pop("bus")
+    assert rig_from_dict(real, "real.toml").frame_overhead_s == 0.005
+    assert load_rig(None).frame_overhead_s == 0.0
+    sc = load_scene(ROOT / "scenes" / "full_disk.toml")
+    given = copy.deepcopy(DEFAULT_RIG)
+    given["frame_overhead_s"] = 0.01
+    p0, p1 = make_plan(sc, load_rig(None)), make_plan(sc, rig_from_dict(given, "o.toml"))
+    assert p1.overhead_s == pytest.approx(0.01 * len(p1.frames))
+    assert p1.estimated_duration_s - p0.estimated_duration_s == pytest.approx(p1.overhead_s)
 
 
 def test_sweep_settles_only_at_row_starts_and_is_faster(tmp_path, rig):
@@ -386,8 +416,9 @@ def test_point_and_grid_frames_sit_on_their_targets(rig):
     assert ns == [round(-9.5 + 19 / 6 * i, 9) for i in range(7)]
     pt = make_plan(load_scene(ROOT / "scenes" / "point.toml"), rig)
     assert {(round(math.degrees(f.ew), 12), round(math.degrees(f.ns), 12)) for f in pt.frames} == {(3.0, -4.5)}
-    assert pt.slew_s == pytest.approx(float(max(move_time(pt.frames[0].steps_ns, 4e4, 4e5),
-                                                move_time(pt.frames[0].steps_ew, 4e4, 4e5))))
+    # one move to the point, then 19 repeats standing on it (no move, seen at once)
+    assert pt.slew_s == pytest.approx(float(_seen_done(max(move_time(pt.frames[0].steps_ns, 4e4, 4e5),
+                                                           move_time(pt.frames[0].steps_ew, 4e4, 4e5)))))
 
 
 def _sequential(mirror, ew, ns, start):
