@@ -70,9 +70,17 @@ def format_plan(plan, rig) -> str:
                      f"{c.region_area / (math.pi / 180) ** 2:.3f} deg^2, grid step "
                      f"{d(c.step_ew):.4f} x {d(c.step_ns):.4f} deg (ew x ns) after "
                      f"{c.iterations} iteration{'s' if c.iterations != 1 else ''}")
+    spread = (f" +- {plan.settle_sd_s:.2f} s (1 sd over encoder noise)"
+              if plan.settle_sd_s > 0 else "")
     lines.append(f"estimated duration: {plan.estimated_duration_s:.2f} s (slews "
-                 f"{plan.slew_s:.2f} s, settle {plan.settle_s:.2f} s, overhead "
+                 f"{plan.slew_s:.2f} s, settle {plan.settle_s:.2f} s{spread}, overhead "
                  f"{plan.overhead_s:.2f} s)")
+    if plan.settle_timeouts >= 0.5:
+        lines.append(f"settle: the encoder rule is expected to time out on about "
+                     f"{plan.settle_timeouts:.0f} frame{'s' if round(plan.settle_timeouts) != 1 else ''}"
+                     f" ({sc.path}:settle.timeout_s)")
+    if plan.estimate_note:
+        lines.append(f"note: {plan.estimate_note}")
     lines.append("soft limits: ok")
     lines.append(f"{'#':>5} {'rep':>3} {'kind':<5} {'row':>3} {'ew_deg':>9} {'ns_deg':>9} "
                  f"{'beta_deg':>9} {'alpha_deg':>9} {'steps_ns':>9} {'steps_ew':>9} {'rot_deg':>8}")
