@@ -141,6 +141,8 @@ class AxisConfig:
     accel: float = 400_000.0        # steps/s^2
     resonance_hz: float = 120.0     # mirror resonance on this axis (undamped natural frequency)
     damping_ratio: float = 0.01     # ... and its damping ratio (the planner's settle model)
+    home_speed: float = 4_000.0     # homing's final approach to the switch: speed, steps/s
+    home_approach_steps: int = 2_000  # ... and length (the ring homing leaves), steps
 
     @property
     def steps_per_rad(self) -> float:
@@ -688,10 +690,12 @@ def _axis_from(t: _Table) -> AxisConfig:
     acc = t.number("accel_steps_s2", 400_000.0, lo=0.0, hi=1e12, lo_open=True)
     f_res = t.number("resonance_hz", 120.0, lo=0.0, hi=1e6, lo_open=True)
     zeta = t.number("damping_ratio", 0.01, lo=0.0, hi=1.0, hi_open=True)
+    v_home = t.number("home_speed_steps_s", 4_000.0, lo=0.0, hi=1e9, lo_open=True)
+    d_home = t.number("home_approach_steps", 2_000, lo=1, hi=10**9, integer=True)
     params = t.raw_table("params")
     t.done()
     return AxisConfig(driver, params, spr, gear, (lim[0] * _DEG, lim[1] * _DEG), home * _DEG,
-                      vmax, acc, f_res, zeta)
+                      vmax, acc, f_res, zeta, v_home, d_home)
 
 
 def _encoder_from(t: _Table) -> EncoderConfig:

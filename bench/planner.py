@@ -23,12 +23,15 @@ Duration estimate (step-stare), frame by frame as the engine runs it on the rig'
   samples of both axes within ``counts``; given up at the first sample at or after
   ``timeout_s``) on the modelled encoder signal: the mirror resonance of each axis
   (``resonance_hz``, ``damping_ratio``) driven by the shaft's acceleration through every
-  planned leg and carried over from frame to frame, in encoder counts (``counts_per_rev``),
-  plus Gaussian reading noise (``noise_counts`` RMS) rounded to whole counts. The noise
-  decides on which sample a window first fits, which shifts the ringing's phase at the next
-  frame: the model runs ``SETTLE_PATHS`` noise realisations through the whole plan (a fixed
-  draw: the estimate is reproducible) and takes their mean; their spread is
-  ``settle_sd_s``, what one run may differ by. A rig's ``settle_estimate_s``, when given,
+  planned leg and carried over from frame to frame, starting from the ring the homing leaves
+  (its final approach: ``home_approach_steps`` at ``home_speed_steps_s``, seen done at a poll
+  up to ``poll_s`` later), in encoder counts (``counts_per_rev``), plus Gaussian reading
+  noise (``noise_counts`` RMS) rounded to whole counts. The noise decides on which sample a
+  window first fits, which shifts the ringing's phase at the next frame: the model runs
+  ``SETTLE_PATHS`` noise realisations through the whole plan (a fixed draw: the estimate is
+  reproducible) and takes their mean; their spread is ``settle_sd_s``, what one run may
+  differ by (and a ``timeout_s`` on the sample grid is a float tie in the engine, which may
+  take one sample more per timed-out frame). A rig's ``settle_estimate_s``, when given,
   overrides the model with that time per encoder settle (clamped to [dwell_s, timeout_s]);
 * overhead: ``frame_overhead_s`` per frame, the rig clock spent in driver transactions
   (default 0 on a simulated clock, which does not move while a driver talks to an emulator;
@@ -110,6 +113,7 @@ class Plan:
     approach_moves: int = 0                     # frames with an overshoot leg, as planned
     mounting: object = None                     # the rig's 3x3 mounting (None: the default)
     settle_sd_s: float = 0.0                    # spread (1 sd) of the settle total over noise
+    settle_range_s: tuple = (0.0, 0.0)          # its least and greatest over the realisations
     settle_timeouts: float = 0.0                # frames expected to time out the settle rule
 
     @property
@@ -180,7 +184,8 @@ class Plan:
                 "iterations": c.iterations, "step_ew_deg": d(c.step_ew), "step_ns_deg": d(c.step_ns)},
             "estimated_duration_s": self.estimated_duration_s,
             "slew_s": self.slew_s, "settle_s": self.settle_s, "overhead_s": self.overhead_s,
-            "settle_sd_s": self.settle_sd_s, "settle_timeouts": self.settle_timeouts,
+            "settle_sd_s": self.settle_sd_s, "settle_range_s": list(self.settle_range_s),
+            "settle_timeouts": self.settle_timeouts,
             "estimate_note": self.estimate_note,
             "approach": getattr(self.scene, "approach", "direct"),
             "approach_moves": self.approach_moves,
@@ -376,8 +381,8 @@ def approach_points(prev, target, sign: int, overshoot, unknown=None):
 
 def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing):
     """Totals over the frames as the engine would run them (the module docstring's model):
-    (move s, expected settle s, its spread s, overhead s, frames with an overshoot leg,
-    expected settle timeouts)."""
+    (move s, expected settle s, its spread s, its (least, greatest) s, overhead s, frames
+    with an overshoot leg, expected settle timeouts)."""
     ax_ns, ax_ew = rig.axes["ns"], rig.axes["ew"]
     sn = np.array([0] + [f.steps_ns for f in frames], dtype=float)  # start at home (step 0)
     se = np.array([0] + [f.steps_ew for f in frames], dtype=float)
@@ -397,6 +402,15 @@ def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing):
     if model:
         res = [_Resonance(rig.axes[r], rig.encoders[r], SETTLE_PATHS) for r in ("ns", "ew")]
         rng = np.random.default_rng(0)  # a fixed draw: the same plan gives the same estimate
+        # the run starts after homing: the ring of its final approach (earlier legs have
+        # decayed over it), seen done at some poll after the profile's end
+        for role, r in zip(("ns", "ew"), res):
+            ax = rig.axes[role]
+            for dur, a in move_phases(ax.home_approach_steps, ax.home_speed, ax.accel):
+                r.run(a, dur)
+        seen = rng.uniform(0.0, pace.poll_s, SETTLE_PATHS)
+        for r in res:
+            r.run(0.0, seen)
     sweep = scene.pattern == "sweep"
     move_s = 0.0
     settle_paths = np.zeros(SETTLE_PATHS if model else 1)
@@ -424,6 +438,7 @@ def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing):
             for r in res:
                 r.run(0.0, t)
     return (float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
+            (float(settle_paths.min()), float(settle_paths.max())),
             len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()))
 
 
@@ -665,10 +680,11 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
                                 float(alpha[i]), int(s_ns[i]), int(s_ew[i]), rep, "image",
                                 int(rows[i]), bool(settle), float(rot[i])))
             fps.append(polys[i])
-    slew, settle_s, settle_sd, overhead, n_approach, timeouts = _timing(
+    slew, settle_s, settle_sd, settle_range, overhead, n_approach, timeouts = _timing(
         frames, scene, rig_cfg, Pacing.of(options))
     return Plan(scene, rig_cfg.name, frames, candidates, left_out, dict(why), coverage,
-                slew, settle_s, overhead, region, fps, n_approach, mounting, settle_sd, timeouts)
+                slew, settle_s, overhead, region, fps, n_approach, mounting, settle_sd,
+                settle_range, timeouts)
 
 
 def _order_looks(looks, rig: RigConfig, home, first):

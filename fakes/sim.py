@@ -173,6 +173,8 @@ class SimulatedBench:
                                  max_speed=a.max_speed, accel=a.accel,
                                  resonance_hz=getattr(a, "resonance_hz", 120.0),
                                  damping=getattr(a, "damping_ratio", 0.01),
+                                 home_speed=getattr(a, "home_speed", 4000.0),
+                                 home_approach_steps=getattr(a, "home_approach_steps", 2000),
                                  encoder_counts_per_rev=max(1, round(cpr)),
                                  encoder_noise_counts=getattr(e, "noise_counts", 1.3))
             setattr(hidden, f"{r}_zero", getattr(hidden, f"{r}_zero") + a.home)
