@@ -134,3 +134,69 @@ def test_draw_into_a_missing_folder_exits_2(capsys, tmp_path):
     code, out, err = run(capsys, FULL_DISK, "--draw", str(png))
     assert code == 2 and out == ""
     assert err == f"bench: --draw {png}: cannot write: No such file or directory\n"
+
+
+SECTOR = str(ROOT / "scenes" / "sector.toml")
+
+
+def test_encoder_settle_estimate_prints_its_spread(capsys):
+    from bench.config import load_rig, load_scene
+    from bench.planner import make_plan
+
+    plan = make_plan(load_scene(SECTOR), load_rig(None))
+    assert plan.settle_sd_s > 0.0
+    code, out, _ = run(capsys, SECTOR)
+    assert code == 0
+    line = next(ln for ln in out.splitlines() if ln.startswith("estimated duration: "))
+    assert line == (f"estimated duration: {plan.estimated_duration_s:.2f} s (slews "
+                    f"{plan.slew_s:.2f} s, settle {plan.settle_s:.2f} s +- "
+                    f"{plan.settle_sd_s:.2f} s (1 sd over encoder noise), overhead 0.00 s)")
+    assert "note:" not in out
+
+
+def test_sweep_plan_says_its_estimate_is_not_yet_reliable(capsys, tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -3\n'
+                 'ew_max_deg = 3\nns_min_deg = -2\nns_max_deg = 2\n[frame]\new_deg = 2\n'
+                 'ns_deg = 2\n[scan]\npattern = "sweep"\n')
+    code, out, _ = run(capsys, str(p))
+    assert code == 0
+    lines = out.splitlines()
+    i = next(i for i, ln in enumerate(lines) if ln.startswith("estimated duration: "))
+    assert lines[i + 1] == ("note: a sweep estimate is not yet reliable: it counts cruising "
+                            "through each row, the engine steps a sweep frame to frame")
+    code, out, _ = run(capsys, str(p), "--json")
+    assert json.loads(out)["estimate_note"].startswith("a sweep estimate is not yet reliable")
+
+
+def test_settle_timeouts_expected_are_said(capsys, tmp_path):
+    # 1 count within 4 ms of a ringing mirror: the rule cannot be met, every frame times out
+    p = tmp_path / "strict.toml"
+    p.write_text('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -1\n'
+                 'ew_max_deg = 1\nns_min_deg = -1\nns_max_deg = 1\n[frame]\new_deg = 1\n'
+                 'ns_deg = 1\n[settle]\nkind = "encoder"\ncounts = 1\ntimeout_s = 0.05\n')
+    code, out, _ = run(capsys, str(p))
+    assert code == 0
+    frames = int(out.splitlines()[2].split()[1])
+    assert (f"settle: the encoder rule is expected to time out on about {frames} frames "
+            f"({p}:settle.timeout_s)") in out.splitlines()
+
+
+@pytest.mark.parametrize("old, new, key, message", [
+    ("gear_ratio = 100", "gear_ratio = 100\nresonance_hz = 0", "axes.ns.resonance_hz",
+     "must be in (0, 1e+06], got 0"),
+    ("gear_ratio = 100", "gear_ratio = 100\ndamping_ratio = 1.0", "axes.ns.damping_ratio",
+     "must be in [0, 1), got 1"),
+    ("gear_ratio = 100", "gear_ratio = 100\nhome_approach_steps = 0.5",
+     "axes.ns.home_approach_steps", "must be an integer, got 0.5"),
+    ("zero_counts = 0", "zero_counts = 0\nnoise_counts = -1", "encoders.ns.noise_counts",
+     "must be in [0, 1e+06], got -1"),
+    ("seed = 1", "seed = 1\nsettle_estimate_s = -0.1", "settle_estimate_s",
+     "must be in [0, 60], got -0.1"),
+])
+def test_bad_dynamics_key_exits_2(capsys, tmp_path, old, new, key, message):
+    p = tmp_path / "rig.toml"
+    p.write_text((ROOT / "rigs" / "sim.toml").read_text().replace(old, new, 1))
+    code, out, err = run(capsys, FULL_DISK, "--rig", str(p))
+    assert code == 2 and out == ""
+    assert err == f"bench: {p}:{key}: {message}\n"
