@@ -42,6 +42,7 @@ engine steps a sweep frame to frame: that estimate is not yet reliable (``SWEEP_
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -105,16 +106,29 @@ class Plan:
     left_out: int
     left_out_why: dict
     coverage: Coverage | None
-    slew_s: float
-    settle_s: float
-    overhead_s: float
     region: object = None                       # shapely geometry of the region, (ew, ns) rad
     footprints: list = field(default_factory=list)  # shapely polygon per frame (same order)
-    approach_moves: int = 0                     # frames with an overshoot leg, as planned
     mounting: object = None                     # the rig's 3x3 mounting (None: the default)
-    settle_sd_s: float = 0.0                    # spread (1 sd) of the settle total over noise
-    settle_range_s: tuple = (0.0, 0.0)          # its least and greatest over the realisations
-    settle_timeouts: float = 0.0                # frames expected to time out the settle rule
+    rig: RigConfig | None = None                # the rig planned on (its dynamics time the plan)
+    pacing: object = None                       # Pacing of the estimate (None: the engine's)
+
+    @functools.cached_property
+    def estimate(self) -> "Estimate":
+        """The duration estimate (module docstring), worked out when first asked for: a run
+        needs the frames, not the estimate, and the encoder-settle model costs ms a frame."""
+        return _timing(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
+
+    slew_s = property(lambda self: self.estimate.slew_s, doc="moves, as the engine sees them (s)")
+    settle_s = property(lambda self: self.estimate.settle_s, doc="expected settles (s)")
+    settle_sd_s = property(lambda self: self.estimate.settle_sd_s,
+                           doc="spread (1 sd) of the settle total over encoder noise (s)")
+    settle_range_s = property(lambda self: self.estimate.settle_range_s,
+                              doc="least and greatest settle total over the realisations (s)")
+    settle_timeouts = property(lambda self: self.estimate.settle_timeouts,
+                               doc="frames expected to time out the settle rule")
+    overhead_s = property(lambda self: self.estimate.overhead_s, doc="per-frame overhead (s)")
+    approach_moves = property(lambda self: self.estimate.approach_moves,
+                              doc="frames with an overshoot leg, as planned")
 
     @property
     def estimated_duration_s(self) -> float:
@@ -334,8 +348,12 @@ def _encoder_settle(res, settle, pace: Pacing, rng):
         for i, r in enumerate(res):
             c = np.concatenate([tail[i], r.counts(t, rng)], axis=1)
             tail[i] = c[:, -(k - 1):]
-            win = np.lib.stride_tricks.sliding_window_view(c, k, axis=1)
-            spread = win.max(axis=2) - win.min(axis=2)   # windows ending at each new sample
+            m = c.shape[1] - (k - 1)                     # windows ending at each new sample
+            hi, lo = c[:, k - 1:].copy(), c[:, k - 1:].copy()
+            for back in range(1, k):
+                np.maximum(hi, c[:, k - 1 - back:k - 1 - back + m], out=hi)
+                np.minimum(lo, c[:, k - 1 - back:k - 1 - back + m], out=lo)
+            spread = hi - lo
             full = np.zeros((paths, len(j)), dtype=bool)
             full[:, len(j) - spread.shape[1]:] = spread <= settle.counts
             ok &= full
@@ -379,10 +397,21 @@ def approach_points(prev, target, sign: int, overshoot, unknown=None):
     return np.where(need, target - sign * np.asarray(overshoot), target), need
 
 
-def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing):
-    """Totals over the frames as the engine would run them (the module docstring's model):
-    (move s, expected settle s, its spread s, its (least, greatest) s, overhead s, frames
-    with an overshoot leg, expected settle timeouts)."""
+@dataclass(frozen=True)
+class Estimate:
+    """A plan's duration estimate, totals over its frames (s unless said)."""
+
+    slew_s: float                 # moves (overshoot legs included), as the engine sees them
+    settle_s: float               # expected settles
+    settle_sd_s: float            # spread (1 sd) of the settle total over encoder noise
+    settle_range_s: tuple         # least and greatest settle total over the realisations
+    overhead_s: float             # frame_overhead_s per frame
+    approach_moves: int           # frames with an overshoot leg
+    settle_timeouts: float        # frames expected to time out the settle rule
+
+
+def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing) -> Estimate:
+    """The estimate over the frames as the engine would run them (module docstring)."""
     ax_ns, ax_ew = rig.axes["ns"], rig.axes["ew"]
     sn = np.array([0] + [f.steps_ns for f in frames], dtype=float)  # start at home (step 0)
     se = np.array([0] + [f.steps_ew for f in frames], dtype=float)
@@ -437,9 +466,9 @@ def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing):
         if res is not None:
             for r in res:
                 r.run(0.0, t)
-    return (float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
-            (float(settle_paths.min()), float(settle_paths.max())),
-            len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()))
+    return Estimate(float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
+                    (float(settle_paths.min()), float(settle_paths.max())),
+                    len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()))
 
 
 # --------------------------------------------------------------------------- regions
@@ -680,11 +709,8 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
                                 float(alpha[i]), int(s_ns[i]), int(s_ew[i]), rep, "image",
                                 int(rows[i]), bool(settle), float(rot[i])))
             fps.append(polys[i])
-    slew, settle_s, settle_sd, settle_range, overhead, n_approach, timeouts = _timing(
-        frames, scene, rig_cfg, Pacing.of(options))
     return Plan(scene, rig_cfg.name, frames, candidates, left_out, dict(why), coverage,
-                slew, settle_s, overhead, region, fps, n_approach, mounting, settle_sd,
-                settle_range, timeouts)
+                region, fps, mounting, rig_cfg, None if options is None else Pacing.of(options))
 
 
 def _order_looks(looks, rig: RigConfig, home, first):
