@@ -188,3 +188,47 @@ def test_generated_scene_estimate_agrees_with_the_run(tmp_path_factory, text, ri
     res = run_scene(path, rig_cfg=rig_cfg, out_dir=out)
     assert res.status == "completed", res.reason
     _agrees(plan, res.summary["scan_time_s"])
+
+
+# ----------------------------------------------------------------------------- rig keys
+
+SMALL = ('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = 2\new_max_deg = 5\n'
+         'ns_min_deg = -3\nns_max_deg = -1\n[frame]\new_deg = 1\nns_deg = 1\n[settle]\n'
+         'kind = "encoder"\ncounts = 15\ndwell_s = 0.002\ntimeout_s = 0.4\n')
+
+
+@pytest.mark.parametrize("dynamics", [{"resonance_hz": 60.0}, {"damping_ratio": 0.05}])
+def test_dynamics_keys_drive_both_the_plant_and_the_model(tmp_path, dynamics):
+    """A rig stating other dynamics changes the simulated scan time, and the estimate follows
+    it: the keys reach the plant and the model alike."""
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    scene = load_scene(path)
+    d = copy.deepcopy(DEFAULT_RIG)
+    for role in ("ns", "ew"):
+        d["axes"][role].update(dynamics)
+    base, other = load_rig(None), rig_from_dict(d, "other.toml")
+    plans = [make_plan(scene, r) for r in (base, other)]
+    times = [run_scene(path, scene=scene, rig_cfg=r, out_dir=tmp_path / str(i))
+             .summary["scan_time_s"] for i, r in enumerate((base, other))]
+    for plan, t in zip(plans, times):
+        _agrees(plan, t)
+    # the change is far beyond either estimate's spread: the test sees it
+    gap = abs(plans[1].settle_s - plans[0].settle_s)
+    assert gap > 4 * (plans[0].settle_sd_s + plans[1].settle_sd_s)
+    assert (times[1] - times[0]) * (plans[1].settle_s - plans[0].settle_s) > 0
+
+
+def test_settle_estimate_s_overrides_the_model(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    scene = load_scene(path)
+    d = copy.deepcopy(DEFAULT_RIG)
+    d["settle_estimate_s"] = 0.03
+    plan = make_plan(scene, rig_from_dict(d, "override.toml"))
+    model = make_plan(scene, load_rig(None))
+    assert plan.settle_s == pytest.approx(0.03 * len(plan.frames), rel=1e-12)
+    assert plan.settle_sd_s == 0.0 and plan.slew_s == model.slew_s
+    d["settle_estimate_s"] = 5.0  # beyond the rule's timeout: the timeout bounds it
+    assert make_plan(scene, rig_from_dict(d, "o.toml")).settle_s == \
+        pytest.approx(0.4 * len(plan.frames), rel=1e-12)
