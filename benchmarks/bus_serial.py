@@ -4,13 +4,18 @@ fakes, beside plain pyserial writes/reads of the same requests against the same 
 Wire-time bound: 10 bits per byte (8N1) at the configured baud rate for the request and
 the reply bytes, no device turnaround: Zaber at 115 200 baud, ELCOMAT at 9 600 baud. A
 PTY has no baud rate, so "vs bound" above 1 means the software would keep up with the wire.
-The raw client is pyserial's own ``write`` + ``read_until`` (it reads byte by byte); the
-drivers read whatever is waiting, which is why they can beat it. Before each row the bytes
-each side writes are compared (Zaber: without message id and checksum) and the emulator's
-request count is checked per call; then both are timed in alternating slices (:mod:`bus_measure`).
+The raw client is pyserial's ``write`` + ``read(in_waiting or 1)`` (what is waiting, as the
+drivers read) with the framing checks a correct client must make (:func:`_zaber_raw`,
+:func:`_elcomat_raw`: checksum, device/axis/message id, reply and fault flags, answer
+format and validity), and no more: no retries, no typed errors, no status objects. Before
+each row the bytes each side writes are compared (Zaber: without message id and checksum)
+and the emulator's request count is checked per call; then both are timed in alternating
+slices (:mod:`bus_measure`).
 """
 from __future__ import annotations
 
+import math
+import re
 import sys
 from pathlib import Path
 
@@ -30,6 +35,7 @@ from bus_measure import same_work, side_by_side  # noqa: E402
 
 ZABER_BAUD = 115_200
 ELCOMAT_BAUD = 9_600
+RAW_NOTE = "reads what waits, checks as the driver"
 ROUNDS, SLICE_S = 60, 0.025   # per row: driver and raw alternating in 25 ms slices, 60 rounds
 
 
@@ -83,16 +89,95 @@ def _bound(request: bytes, reply: bytes, baud: int) -> float:
     return baud / (10.0 * (len(request) + len(reply)))
 
 
-def _zaber_raw(port, command: str):
-    body = f"{command}".encode()
-    msg = b"/" + body + b":%02X\n" % lrc(body)
+def _read_line(port, buf: bytearray, end: bytes) -> bytes:
+    """One line ended by ``end`` from ``port``, reading what is waiting (at least one byte,
+    blocking up to the port's timeout for it), as the drivers read; bytes after the line
+    stay in ``buf``. RuntimeError when the port times out."""
+    while True:
+        i = buf.find(end)
+        if i >= 0:
+            line = bytes(buf[:i + len(end)])
+            del buf[:i + len(end)]
+            return line
+        chunk = port.read(port.in_waiting or 1)
+        if not chunk:
+            raise RuntimeError("raw client: no reply within the port timeout")
+        buf += chunk
+
+
+def _zaber_raw(port, device: int, axis: int, command: str, n_values: int):
+    """A plain pyserial Zaber client doing what a correct one must: a message id cycling
+    0..99 and an LRC checksum on every request; a reply read as it waits (up to its LF);
+    info/alert lines skipped; the reply's checksum verified; device, axis and message id
+    matched (a reply to another request is skipped); ``OK`` required, ``BUSY``/``IDLE`` and
+    a two-letter flag checked; ``n_values`` integer positions parsed. Returns (fn, the first
+    request it sends)."""
+    buf = bytearray()
+    state = {"id": 0}
+    prefix = f"{device} {axis} ".encode()
+    cmd = f" {command}".encode()
+
+    def message(mid: int) -> bytes:
+        body = prefix + str(mid).encode() + cmd
+        return b"/" + body + b":%02X\n" % lrc(body)
 
     def fn():
-        port.write(msg)
-        line = port.read_until(b"\n")
-        if not line.startswith(b"@"):
-            raise RuntimeError(f"raw client: bad reply {line!r}")
-    return fn, msg
+        mid = state["id"]
+        state["id"] = (mid + 1) % 100
+        port.write(message(mid))
+        while True:
+            line = _read_line(port, buf, b"\n").rstrip(b"\r\n")
+            if line[:1] in (b"#", b"!"):
+                continue                                  # info / alert: not a reply
+            if line[:1] != b"@" or line[-3:-2] != b":":
+                raise RuntimeError(f"raw client: bad reply {line!r}")
+            body = line[1:-3]
+            if (sum(body) + int(line[-2:], 16)) & 0xFF:
+                raise RuntimeError(f"raw client: checksum mismatch {line!r}")
+            f = body.split(b" ")
+            if int(f[0]) != device or int(f[1]) != axis or int(f[2]) != mid:
+                continue                                  # a reply to another request
+            if f[3] != b"OK" or f[4] not in (b"IDLE", b"BUSY") or len(f[5]) != 2:
+                raise RuntimeError(f"raw client: bad reply {line!r}")
+            if f[5][:1] == b"F":
+                raise RuntimeError(f"raw client: fault flag in {line!r}")
+            values = [int(v) for v in f[6:]]
+            if len(values) != n_values:
+                raise RuntimeError(f"raw client: {len(values)} positions in {line!r}")
+            return values
+    return fn, message(0)
+
+
+_NUM = rb"[-+]?(?:\d+\.?\d*|\.\d+)"
+_ELCOMAT_ABS = re.compile(rb"^4 (0)0([0-3]) (" + _NUM + rb") (" + _NUM + rb")$")
+
+
+def _elcomat_raw(port):
+    """A plain pyserial ELCOMAT client doing what a correct one must: the input flushed
+    before each ``a`` (the format has no request id, so a stale answer must not be taken
+    for this one), the answer read as it waits (up to its CR), its format checked (an
+    absolute measurement, status digits, two numbers), both axes required valid, the
+    numbers parsed and required finite."""
+    buf = bytearray()
+
+    def fn():
+        port.reset_input_buffer()
+        buf.clear()
+        port.write(b"a\r\n")
+        while True:
+            line = _read_line(port, buf, b"\r")[:-1].strip(b"\n ")
+            if line:
+                break
+        m = _ELCOMAT_ABS.match(line)
+        if m is None:
+            raise RuntimeError(f"raw client: bad answer {line!r}")
+        if m.group(2) != b"3":
+            raise RuntimeError(f"raw client: invalid axis in {line!r}")
+        x, y = float(m.group(3)), float(m.group(4))
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise RuntimeError(f"raw client: out of range {line!r}")
+        return x, y
+    return fn
 
 
 def zaber_rows() -> list[dict]:
@@ -109,16 +194,16 @@ def zaber_rows() -> list[dict]:
         raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=1.0)
         try:
             both = lambda: axis_statuses([ns, ew])  # noqa: E731
-            raw_fn, msg = _zaber_raw(raw_port, "1 0 12 get pos")
+            raw_fn, msg = _zaber_raw(raw_port, 1, 0, "get pos", 2)
             work = _compare("zaber both axes", emu, ns.link._ser, both, raw_port, raw_fn, _zaber_norm)
             reply = b"@01 0 12 OK IDLE -- 0 0:XX\r\n"
             rows.append(_row("zaber both axes' positions (1 request)", both, raw_fn, work,
-                             _bound(msg, reply, ZABER_BAUD), "/1 0 get pos, checksum + id; raw: read_until"))
-            raw_fn, msg = _zaber_raw(raw_port, "1 1 12 get pos")
+                             _bound(msg, reply, ZABER_BAUD), "/1 0 get pos, checksum + id; raw: " + RAW_NOTE))
+            raw_fn, msg = _zaber_raw(raw_port, 1, 1, "get pos", 1)
             work = _compare("zaber one axis", emu, ns.link._ser, ns.status, raw_port, raw_fn, _zaber_norm)
             reply = b"@01 1 12 OK IDLE -- 0:XX\r\n"
             rows.append(_row("zaber one axis status", ns.status, raw_fn, work,
-                             _bound(msg, reply, ZABER_BAUD), "/1 1 get pos; raw: read_until"))
+                             _bound(msg, reply, ZABER_BAUD), "/1 1 get pos; raw: " + RAW_NOTE))
         finally:
             raw_port.close()
             ns.close()
@@ -133,14 +218,11 @@ def elcomat_rows() -> list[dict]:
         sensor = ElcomatSensor(emu.address, baudrate=ELCOMAT_BAUD, clock=plant.clock)
         raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=1.0)
         try:
-            def raw_fn():
-                raw_port.write(b"a\r\n")
-                if not raw_port.read_until(b"\r").startswith(b"4 "):
-                    raise RuntimeError("raw client: bad answer")
+            raw_fn = _elcomat_raw(raw_port)
             work = _compare("elcomat", emu, sensor._ser, sensor.read, raw_port, raw_fn)
             reply = (b"4 003 %.3f %.3f\r" % tuple(sensor.read_arcsec()[:2]))
             row = _row("elcomat one reading (x, y)", sensor.read, raw_fn, work,
-                       _bound(b"a\r\n", reply, ELCOMAT_BAUD), f"'a' at {ELCOMAT_BAUD} baud; raw: read_until")
+                       _bound(b"a\r\n", reply, ELCOMAT_BAUD), f"'a' at {ELCOMAT_BAUD} baud; raw: " + RAW_NOTE)
         finally:
             raw_port.close()
             sensor.close()
