@@ -191,7 +191,7 @@ def zaber_rows() -> list[dict]:
             ax.home()
         while any(s.moving for s in axis_statuses([ns, ew])):
             plant.clock.sleep(0.1)
-        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=1.0)
+        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=1.0, write_timeout=1.0)
         try:
             both = lambda: axis_statuses([ns, ew])  # noqa: E731
             raw_fn, msg = _zaber_raw(raw_port, 1, 0, "get pos", 2)
@@ -216,7 +216,7 @@ def elcomat_rows() -> list[dict]:
     plant = Plant(PlantConfig(), clock=SimClock(), seed=1)
     with ElcomatEmulator(plant).start() as emu:
         sensor = ElcomatSensor(emu.address, baudrate=ELCOMAT_BAUD, clock=plant.clock)
-        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=1.0)
+        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=1.0, write_timeout=1.0)
         try:
             raw_fn = _elcomat_raw(raw_port)
             work = _compare("elcomat", emu, sensor._ser, sensor.read, raw_port, raw_fn)

@@ -46,6 +46,7 @@ from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
+from drivers.serial_io import read_line, slack_s
 
 ARCSEC = math.pi / 648000.0
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
@@ -92,6 +93,7 @@ class ElcomatSensor(TruthSensor):
         self._buf = bytearray()
         self._dead: str | None = None
         self.transactions = 0
+        self._slack = slack_s(self.timeout)
         try:
             self._ser = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
                                               timeout=self.timeout, write_timeout=self.timeout)
@@ -140,28 +142,20 @@ class ElcomatSensor(TruthSensor):
             raise DeviceDisconnected(self.name, self._dead, where) from None
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
         while True:
-            i = self._buf.find(b"\r")
-            if i >= 0:
-                line = bytes(self._buf[:i])
-                del self._buf[:i + 1]
-                line = line.strip(b"\n ")
-                if not line:
-                    continue
-                try:
-                    return line.decode("ascii")
-                except UnicodeDecodeError:
-                    raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
             try:
-                waiting = self._ser.in_waiting
-                if not waiting:             # block for the first byte, at most until the deadline
-                    self._ser.timeout = remaining
-                self._buf += self._ser.read(waiting or 1)
+                line = read_line(self._ser, self._buf, b"\r", deadline, self._slack)
             except (serial.SerialException, OSError) as exc:
                 self._dead = f"port lost: {exc}"
                 raise DeviceDisconnected(self.name, self._dead, where) from None
+            if line is None:
+                raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
+            line = line.strip(b"\n ")
+            if not line:
+                continue
+            try:
+                return line.decode("ascii")
+            except UnicodeDecodeError:
+                raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
 
     def _query_retried(self, command: bytes, parse):
         for attempt in range(1 + self.retries):

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import serial
 
@@ -56,6 +56,7 @@ from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
+from drivers.serial_io import read_line, slack_s
 
 VELOCITY_DATA_PER_USTEP_S = 1.6384
 ACCEL_DATA_PER_USTEP_S2 = 1.6384 / 10000.0
@@ -73,9 +74,12 @@ def lrc(body: bytes) -> int:
     return (-sum(body)) & 0xFF
 
 
-@dataclass(frozen=True)
-class Reply:
-    """One decoded reply message."""
+_DIGIT_SUM = [sum(str(i).encode()) for i in range(100)]   # byte sum of each message id's text
+
+
+class Reply(NamedTuple):
+    """One decoded reply message (a named tuple: immutable, and built in a fraction of a
+    frozen dataclass's time, which mattered on the polling path)."""
 
     device: int
     axis: int
@@ -93,15 +97,16 @@ class Reply:
 def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = None) -> Reply | None:
     """Decode ``@dd a [id] OK|RJ BUSY|IDLE FLAG data[:CC]``; None for info/alert lines.
 
-    Raises ProtocolError for a malformed line or a wrong checksum.
+    Raises ProtocolError for a malformed line or a wrong checksum. (Works on the bytes and
+    decodes the flag and data only: a non-ASCII byte anywhere else fails the same checks.)
     """
     line = line.strip(b"\r\n")
-    if not line or line[:1] in (b"#", b"!", b"/"):
-        return None     # info / alert messages, or a command echoed by a half-duplex adapter
     if line[:1] != b"@":
+        if not line or line[:1] in (b"#", b"!", b"/"):
+            return None     # info / alert messages, or a command echoed by a half-duplex adapter
         raise ProtocolError(device_name, f"unexpected reply {line[:60]!r}", where)
     body = line[1:]
-    if len(body) >= 3 and body[-3:-2] == b":":
+    if len(body) >= 3 and body[-3] == 0x3A:          # ":CC"
         body, cc = body[:-3], body[-2:]
         try:
             good = (sum(body) + int(cc, 16)) & 0xFF == 0
@@ -109,21 +114,28 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
             good = False
         if not good:
             raise ProtocolError(device_name, f"checksum mismatch in reply {line[:60]!r}", where)
+    tokens = body.split(b" ", 6)
     try:
-        tokens = body.decode("ascii").split(" ")
         device, axis = int(tokens[0]), int(tokens[1])
-        rest = tokens[2:]
-        msg_id = None
-        if rest and rest[0].isdigit():
-            msg_id = int(rest.pop(0))
-        flag_ok, status, flag = rest[0], rest[1], rest[2]
-        data = " ".join(rest[3:])
+        if tokens[2].isdigit():
+            msg_id = int(tokens[2])
+            flag_ok, status, flag, data = tokens[3], tokens[4], tokens[5], tokens[6]
+        else:
+            msg_id = None
+            flag_ok, status, flag = tokens[2], tokens[3], tokens[4]
+            data = b" ".join(tokens[5:])
+        data = data.decode("ascii")
     except (UnicodeDecodeError, ValueError, IndexError):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where) from None
-    if (flag_ok not in ("OK", "RJ") or status not in ("BUSY", "IDLE") or len(flag) != 2
-            or not (flag == "--" or flag.isalpha() and flag.isupper()) or not data):
+    if (flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or len(flag) != 2
+            or not (flag == b"--" or flag.isalpha() and flag.isupper()) or not data):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
-    return Reply(device, axis, msg_id, flag_ok == "OK", status == "BUSY", flag, data)
+    return Reply(device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", _FLAG_TEXT.get(flag) or flag.decode(),
+                 data)
+
+
+_FLAG_TEXT = {f.encode(): f for f in ("--", *FAULT_NAMES, "FD", "WR", "NI", "NC", "WL", "WS", "WH", "WT",
+                                      "WV", "WM", "WP", "ND", "NU", "NJ")}
 
 
 def _position(text: str) -> int:
@@ -156,6 +168,9 @@ class ZaberLink:
         self._users = 0
         self._dead: str | None = None
         self.transactions = 0
+        self._slack = slack_s(self.timeout)
+        self._requests: dict[tuple, tuple[bytes, bytes, int]] = {}
+        self._who: dict[int, str] = {}
         try:
             self._ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N",
                                               stopbits=1, timeout=self.timeout, write_timeout=self.timeout)
@@ -208,41 +223,61 @@ class ZaberLink:
         ``retry``: the command is safe to repeat after a lost or garbled reply.
         """
         who = who or f"{self.name} {device}/{axis}"
-        attempts = 1 + self.retries
         with self.lock:
-            last: Exception | None = None
-            for attempt in range(attempts):
-                try:
-                    reply = self._exchange(device, axis, command, who)
-                except (DeviceTimeout, ProtocolError) as exc:
-                    last = exc
-                    if retry and attempt + 1 < attempts:
-                        note_retry(self, exc)
-                        continue
-                    if not retry:
-                        raise type(exc)(exc.device, exc.message + " (not retried: the command may have run)",
-                                        exc.where) from None
-                    raise
-                if not reply.ok:
-                    if reply.data == "AGAIN" and attempt + 1 < attempts:
-                        note_retry(self, f"{who} [{command}]: rejected AGAIN")
-                        continue    # rejected, so not executed: always safe to send again
+            try:                # the first attempt, on its own: the polling path is this line
+                reply = self._exchange(device, axis, command, who)
+            except (DeviceTimeout, ProtocolError) as exc:
+                reply, first = None, exc
+            if reply is not None and reply.ok:
+                return reply
+            return self._request_again(device, axis, command, retry, who, reply, first if reply is None else None)
+
+    def _request_again(self, device: int, axis: int, command: str, retry: bool, who: str,
+                       reply: Reply | None, error: Exception | None) -> Reply:
+        """The rest of :meth:`request` once its first attempt returned ``reply`` (not OK) or
+        raised ``error`` (lock held): each outcome judged, and the request sent again while
+        that is allowed."""
+        attempts = 1 + self.retries
+        attempt = 0
+        while True:
+            if error is not None:
+                if not retry:
+                    raise type(error)(error.device, error.message + " (not retried: the command may have run)",
+                                      error.where) from None
+                if attempt + 1 >= attempts:
+                    raise error
+                note_retry(self, error)
+            elif not reply.ok:
+                if reply.data != "AGAIN" or attempt + 1 >= attempts:
                     hint = REJECT_HINTS.get(reply.data, "rejected")
                     raise DeviceFault(who, f"rejected {reply.data}: {hint}", command)
+                note_retry(self, f"{who} [{command}]: rejected AGAIN")  # not executed: safe to resend
+            else:
                 return reply
-            raise last  # pragma: no cover - loop always returns or raises
+            attempt += 1
+            try:
+                reply, error = self._exchange(device, axis, command, who), None
+            except (DeviceTimeout, ProtocolError) as exc:
+                reply, error = None, exc
 
     def _exchange(self, device: int, axis: int, command: str, who: str) -> Reply:
-        if self._ser is None or self._dead:
+        ser = self._ser
+        if ser is None or self._dead:
             raise DeviceDisconnected(who, self._dead or "port closed", command)
         msg_id = self._next_id
-        self._next_id = (self._next_id + 1) % 100
-        body = f"{device} {axis} {msg_id} {command}".encode("ascii")
-        if self.checksum:
-            body += b":%02X" % lrc(body)
+        self._next_id = (msg_id + 1) % 100
+        key = (device, axis, command)
+        parts = self._requests.get(key)
+        if parts is None:
+            parts = self._request_parts(key)
+        head, tail, total = parts
+        if self.checksum:       # the LRC of "dev axis id command": its fixed part's sum plus the id's
+            msg = b"/%s%d%s:%02X\n" % (head, msg_id, tail, -(total + _DIGIT_SUM[msg_id]) & 0xFF)
+        else:
+            msg = b"/%s%d%s\n" % (head, msg_id, tail)
         self.transactions += 1
         try:
-            self._ser.write(b"/" + body + b"\n")
+            ser.write(msg)
         except serial.SerialTimeoutException:
             # pyserial also says this when the write went out but the thread got the CPU back
             # only after write_timeout: a slow moment, not a lost port
@@ -252,7 +287,11 @@ class ZaberLink:
             raise DeviceDisconnected(who, self._dead, command) from None
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
         while True:
-            line = self._readline(deadline, who, command)
+            try:
+                line = read_line(ser, self._buf, b"\n", deadline, self._slack)
+            except (serial.SerialException, OSError) as exc:
+                self._dead = f"port lost: {exc}"
+                raise DeviceDisconnected(who, self._dead, command) from None
             if line is None:
                 raise DeviceTimeout(who, f"no reply within {self.timeout:g} s", command)
             try:
@@ -266,6 +305,16 @@ class ZaberLink:
                 continue        # a late reply to an earlier request: not ours
             return reply
 
+    def _request_parts(self, key) -> tuple[bytes, bytes, int]:
+        """(``b"dev axis "``, ``b" command"``, their byte sum) for ``key``, remembered (a
+        bench sends a handful of distinct commands; the cache is bounded all the same)."""
+        device, axis, command = key
+        head, tail = f"{device} {axis} ".encode("ascii"), f" {command}".encode("ascii")
+        if len(self._requests) >= 256:
+            self._requests.clear()
+        parts = self._requests[key] = (head, tail, sum(head) + sum(tail))
+        return parts
+
     def _flush(self) -> None:
         self._buf.clear()
         try:
@@ -273,57 +322,56 @@ class ZaberLink:
         except (serial.SerialException, OSError):
             pass  # a dead port shows itself on the next read or write
 
-    def _readline(self, deadline: float, who: str, command: str) -> bytes | None:
-        while True:
-            i = self._buf.find(b"\n")
-            if i >= 0:
-                line = bytes(self._buf[:i + 1])
-                del self._buf[:i + 1]
-                return line
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            try:
-                waiting = self._ser.in_waiting
-                if not waiting:             # block for the first byte, at most until the deadline
-                    self._ser.timeout = remaining
-                chunk = self._ser.read(waiting or 1)
-            except (serial.SerialException, OSError) as exc:
-                self._dead = f"port lost: {exc}"
-                raise DeviceDisconnected(who, self._dead, command) from None
-            self._buf += chunk
-
     # -- batching hook for drivers.base.axis_statuses -----------------------------
     def axis_statuses(self, axes) -> list[AxisStatus]:
         """Status of several axes on this port, one ``get pos`` per device where unambiguous."""
+        if len(axes) > 1:
+            device = axes[0].device
+            for ax in axes:
+                if ax.device != device:
+                    break
+            else:                       # the usual case: every axis on one device
+                with self.lock:
+                    return self._device_statuses(device, axes)
         out: dict[int, AxisStatus] = {}
         by_device: dict[int, list] = {}
         for ax in axes:
             by_device.setdefault(ax.device, []).append(ax)
         with self.lock:
             for device, group in by_device.items():
-                if len(group) == 1:
-                    out[id(group[0])] = group[0].status()
-                    continue
-                reply = self.request(device, 0, "get pos", retry=True, who=f"{self.name} {device}")
-                t = self.clock.now()
-                values = reply.values
-                clean = reply.flag == "--" or reply.flag.startswith("N")
-                for ax in group:
-                    try:
-                        pos = _position(values[ax.axis - 1])
-                    except (IndexError, ValueError):
-                        raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
-                                            "get pos") from None
-                    if clean and not reply.busy:
-                        moving = False
-                    elif clean and ax._target is not None and pos != ax._target:
-                        moving = True    # short of the target it was sent to: still on its way
-                    else:                # at its target, or unknown: only its own reply can tell
-                        out[id(ax)] = ax.status()
-                        continue
-                    out[id(ax)] = AxisStatus(pos, moving, True, True, None, t)
+                for ax, st in zip(group, self._device_statuses(device, group)):
+                    out[id(ax)] = st
         return [out[id(ax)] for ax in axes]
+
+    def _device_statuses(self, device: int, group) -> list[AxisStatus]:
+        """Status of the axes ``group`` of one device, in order (lock held)."""
+        if len(group) == 1:
+            return [group[0].status()]
+        who = self._who.get(device)
+        if who is None:
+            who = self._who[device] = f"{self.name} {device}"
+        reply = self.request(device, 0, "get pos", retry=True, who=who)
+        t = self.clock.now()
+        values = reply.values
+        flag = reply.flag
+        clean = flag == "--" or flag[0] == "N"
+        idle = clean and not reply.busy
+        out = []
+        for ax in group:
+            try:
+                pos = _position(values[ax.axis - 1])
+            except (IndexError, ValueError):
+                raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
+                                    "get pos") from None
+            if idle:
+                moving = False
+            elif clean and ax._target is not None and pos != ax._target:
+                moving = True    # short of the target it was sent to: still on its way
+            else:                # at its target, or unknown: only its own reply can tell
+                out.append(ax.status())
+                continue
+            out.append(AxisStatus(pos, moving, True, True, None, t))
+        return out
 
 
 class ZaberAxis(Axis):
@@ -445,7 +493,9 @@ class ZaberAxis(Axis):
         except ValueError:
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
                                 "get pos") from None
-        flags = [reply.flag] if reply.flag != "--" else []
+        if reply.flag == "--":              # nothing to report: the usual reply
+            return AxisStatus(position, reply.busy, True, True, None, t)
+        flags = [reply.flag]
         if reply.flag[0] in "FW" and reply.flag != "WR":
             flags = self.warnings()
         fault = next((FAULT_NAMES.get(f, f"flag {f}") for f in flags if f.startswith("F") and f != "FD"), None)
