@@ -98,6 +98,27 @@ CREATE INDEX IF NOT EXISTS events_by_run ON events (run_id);
 # every table and index the schema creates
 _OBJECTS = frozenset(re.findall(r"CREATE (?:TABLE|INDEX) IF NOT EXISTS (\w+)", _SCHEMA))
 
+_FRAME_KEYS = frozenset(FRAME_COLUMNS)
+# WAL pages between automatic checkpoints (SQLite's default: 1000). A checkpoint runs inside
+# the commit that crosses the mark and, with synchronous=NORMAL, syncs the WAL and the
+# database file: a few ms every ~250 frames at the default. At 8000 pages (32 MB of WAL at
+# most; the file is truncated back on close) the syncs come 8x less often. Durability is
+# unchanged: every commit is in the WAL before log_frame returns.
+WAL_AUTOCHECKPOINT_PAGES = 8000
+_SAMPLE_ROW = "(?, ?, ?, ?, ?, ?)"
+_SAMPLES_SQL: dict[int, str] = {}
+
+
+def _samples_sql(n: int) -> str:
+    """One INSERT of ``n`` sample rows (the text is the statement cache's key: one per ``n``)."""
+    sql = _SAMPLES_SQL.get(n)
+    if sql is None:
+        if n > 150:    # SQLite's 999 host parameters at most in older builds: 6 per row
+            return "INSERT INTO samples VALUES " + ", ".join([_SAMPLE_ROW] * n)
+        sql = _SAMPLES_SQL[n] = "INSERT INTO samples VALUES " + ", ".join([_SAMPLE_ROW] * n)
+    return sql
+
+
 STATUSES = ("running", "completed", "aborted", "failed")
 _VERSIONED = ("scanbench", "numpy", "pymodbus", "python-can", "canopen")
 
@@ -156,6 +177,7 @@ class RunLog:
             self._db.close()
             raise RunLogError(f"cannot switch to WAL mode (got {mode!r})", str(self.path))
         self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
+        self._db.execute(f"PRAGMA wal_autocheckpoint={WAL_AUTOCHECKPOINT_PAGES}")
         self._db.execute("PRAGMA foreign_keys=ON")
         # Only a new file is written to on open, so opening a log another process is
         # writing to (a live run, for `bench report`) never waits for its lock.
@@ -242,24 +264,35 @@ class RunLog:
 
     # -- frames ----------------------------------------------------------------------------
     def _frame_row(self, run_id: int, rec: Mapping) -> tuple:
-        unknown = set(rec) - set(FRAME_COLUMNS)
-        if unknown:
+        if not _FRAME_KEYS.issuperset(rec.keys()):
+            unknown = set(rec) - _FRAME_KEYS
             raise RunLogError(f"unknown frame field(s): {', '.join(sorted(unknown))}")
-        return (int(run_id),) + tuple(rec.get(c) for c in FRAME_COLUMNS)
+        return (int(run_id), *map(rec.get, FRAME_COLUMNS))
 
     def log_frame(self, run_id: int, rec: Mapping,
                   samples: Sequence[tuple[float, int, int]] = ()) -> bool:
         """Log one frame (and its settle samples ``(t, counts_ns, counts_ew)``) in its own
-        transaction. Returns False if that (repeat, idx) was already logged for the run."""
+        transaction. Returns False if that (repeat, idx) was already logged for the run.
+
+        The engine's path, once per frame: the frame row and all its samples go in as one
+        INSERT each (one multi-row statement for the samples, prepared once per count), in
+        one BEGIN IMMEDIATE ... COMMIT."""
         row = self._frame_row(run_id, rec)
-        with self._tx():
-            cur = self._db.execute(self._frame_sql, row)
-            new = cur.rowcount == 1
+        db = self._db
+        if samples:
+            rid, rep, idx = int(run_id), rec["repeat"], rec["idx"]
+            values = []
+            for t, a, b in samples:
+                values += (rid, rep, idx, float(t), int(a), int(b))
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            new = db.execute(self._frame_sql, row).rowcount == 1
             if new and samples:
-                self._db.executemany(
-                    "INSERT INTO samples VALUES (?, ?, ?, ?, ?, ?)",
-                    [(int(run_id), rec["repeat"], rec["idx"], float(t), int(a), int(b))
-                     for t, a, b in samples])
+                db.execute(_samples_sql(len(samples)), values)
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
         return new
 
     def log_frames(self, run_id: int, recs: Iterable[Mapping]) -> int:
