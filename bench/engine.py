@@ -41,7 +41,7 @@ from bench.errors import EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, In
 from bench.planner import approach_points, move_time, overshoot_steps
 from bench.runlog import RunLog, RunLogError, content_hash
 from bench.verdict import Verdict, judge, needed_statistics
-from drivers.base import axis_statuses, drain_retries, read_encoders
+from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders
 from drivers.clock import REAL_CLOCK
 from drivers.errors import DeviceError, DeviceFault, DeviceTimeout
 
@@ -89,6 +89,16 @@ class Timing:
     frames: int = 0
     cpu_s: float | None = None         # engine thread's CPU time (EngineOptions.cpu_timing)
     device_cpu_s: float | None = None  # ... of which inside driver calls
+    device_calls: int = 0              # driver calls the engine made (each timed one)
+    # requests sent on each link during the run (drivers.base.link_requests: a request and
+    # its replies is one bus transaction, retries included); None for a link that keeps no count
+    link_requests: dict[str, int | None] = field(default_factory=dict)
+
+    @property
+    def bus_transactions(self) -> int | None:
+        """Requests sent on all links (None when no link counts them)."""
+        counted = [n for n in self.link_requests.values() if n is not None]
+        return sum(counted) if counted else None
 
     @property
     def overhead_s(self) -> float:
@@ -216,6 +226,7 @@ class Engine:
 
     # -- instrumentation: every device call and clock wait is timed --------------------------
     def _dev(self, fn, *args):
+        self.timing.device_calls += 1
         t = time.perf_counter()
         if self._cpu:
             c = time.thread_time()
@@ -259,6 +270,7 @@ class Engine:
                             self.opt.progress_every)
         status, reason, code = "completed", None, EXIT_OK
         restore = self._trap_signals()
+        requests0 = link_requests(self._devices)
         wall0 = time.perf_counter()
         cpu0 = time.thread_time()
         try:
@@ -301,6 +313,9 @@ class Engine:
             self.timing.wall_s += time.perf_counter() - wall0
             if self._cpu:
                 self.timing.cpu_s += time.thread_time() - cpu0
+            for name, n in link_requests(self._devices).items():
+                n0 = requests0.get(name)
+                self.timing.link_requests[name] = None if n is None or n0 is None else n - n0
         self._log_retries()
         if status != "completed":
             progress.note(f"run {rid} aborted: {reason}")

@@ -163,3 +163,26 @@ def drain_retries(devices) -> list[str]:
             while notes:
                 out.append(notes.popleft())
     return out
+
+
+def link_requests(devices) -> dict[str, int | None]:
+    """Requests sent so far on each link the ``devices`` use: ``{link name: count}``.
+
+    The count is the link's own ``transactions``, taken where each request is written (a
+    request and its replies being one bus transaction, a retry another): a Zaber or Modbus
+    link, an ELCOMAT. A device whose link keeps no such count is listed with None. Each
+    link once, however many devices share it."""
+    out: dict[str, int | None] = {}
+    seen: set[int] = set()
+    for dev in devices:
+        link = getattr(dev, "link", None)
+        owner = dev if link is None else link
+        if id(owner) in seen:
+            continue
+        seen.add(id(owner))
+        n = getattr(owner, "transactions", None)
+        name = str(getattr(owner, "name", None) or getattr(owner, "port", None) or type(owner).__name__)
+        if name in out:
+            name = f"{name} #{len(out)}"
+        out[name] = n if isinstance(n, int) else None
+    return out

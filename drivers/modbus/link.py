@@ -87,6 +87,11 @@ class ModbusLink:
                                              stopbits=settings.stopbits, timeout=settings.timeout,
                                              retries=0, trace_packet=self._trace)
 
+    @property
+    def transactions(self) -> int:
+        """Requests sent on this link so far (retries included): ``stats["transactions"]``."""
+        return self.stats["transactions"]
+
     # -- sharing -------------------------------------------------------------------------
     @classmethod
     def shared(cls, settings: LinkSettings) -> "ModbusLink":

@@ -1,6 +1,7 @@
 """Smoke test of benchmarks/scan_bench.py (quick mode): it runs and reports; timings are not asserted."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,14 @@ def test_scan_bench_quick_reports_both_targets():
     assert lines[0].startswith("machine: ") and "CPUs" in lines[0]
     assert lines[1].startswith("run 1 of full_disk.toml: 98 frames, completed")
     over = next(ln for ln in lines if ln.startswith("controller overhead: "))
-    log = next(ln for ln in lines if ln.startswith("logging, batched "))
+    cpu = next(ln for ln in lines if ln.startswith("  engine thread CPU: "))
+    assert re.search(r"inside driver calls \d+\.\d+ ms/frame", cpu)
+    counts = next(ln for ln in lines if ln.startswith("  per frame: "))
+    m = re.search(r"(\d+\.\d+) driver calls, (\d+\.\d+) bus transactions", counts)
+    assert m and float(m.group(1)) > 0 and float(m.group(2)) >= 1   # the sim rig's links count
+    log = next(ln for ln in lines if ln.startswith("logging, one transaction per frame "))
+    assert "the engine's path" in log and "5000 frames" in log
+    batched = next(ln for ln in lines if ln.startswith("logging, batched "))
+    assert "not the engine's path" in batched and not batched.endswith(("PASS", "FAIL"))
     assert over.split()[-1] in ("PASS", "FAIL") and log.split()[-1] in ("PASS", "FAIL")
-    assert "5000 frames" in log
     assert p.returncode == (0 if over.endswith("PASS") and log.endswith("PASS") else 1), p.stderr

@@ -273,3 +273,33 @@ def test_socket_url_is_accepted_by_the_opener():
     # with the driver's ConfigurationError naming the port (and no traffic leaves 127.0.0.1)
     with pytest.raises(ConfigurationError, match=r"cannot open port 'socket://127.0.0.1:9'"):
         ZaberLink("socket://127.0.0.1:9", name="sock")
+
+
+def test_link_requests_counts_each_request_on_the_shared_link_once(pair, emu):
+    from drivers.base import link_requests
+
+    ns, ew = pair
+    before = link_requests([ns, ew])
+    assert list(before.values()) == [ns.link.transactions]       # one link, listed once
+    n0 = emu.requests
+    axis_statuses([ns, ew])              # not homed: get pos, then each axis's own and warnings
+    ns.status()
+    after = link_requests([ns, ew])
+    name = next(iter(after))
+    assert after[name] - before[name] == emu.requests - n0 >= 2
+
+
+def test_parse_reply_bytes_rules():
+    def line(body: bytes) -> bytes:
+        return b"@" + body + b":%02X\r\n" % lrc(body)
+    r = parse_reply(line(b"01 0 12 OK BUSY FS 5 -7"))
+    assert (r.device, r.axis, r.msg_id, r.ok, r.busy, r.flag, r.data) == (1, 0, 12, True, True, "FS", "5 -7")
+    assert r.values == ["5", "-7"]
+    r = parse_reply(b"@01 1 RJ IDLE -- BADDATA\r\n")               # no id, no checksum
+    assert (r.msg_id, r.ok, r.data) == (None, False, "BADDATA")
+    assert parse_reply(b"#01 1 info\r\n") is None and parse_reply(b"\r\n") is None
+    for bad in (line(b"01 0 12 OK IDLE -- 0 \xe9"), line(b"01 0 12 OK IDLE f- 0"),
+                line(b"01 0 12 OK IDLE --"), line(b"01 0 12 OK IDLE -- "), line(b"\xd9 0 12 OK IDLE -- 0"),
+                line(b"01 0 12 YES IDLE -- 0"), b"@01 0 12 OK IDLE -- 0:00\r\n", b"x01\r\n"):
+        with pytest.raises(ProtocolError):
+            parse_reply(bad)
