@@ -7,16 +7,17 @@ PTY has no baud rate, so "vs bound" above 1 means the software would keep up wit
 The raw client is pyserial's ``write`` + ``read(in_waiting or 1)`` (what is waiting, as the
 drivers read) with the framing checks a correct client must make (:func:`_zaber_raw`,
 :func:`_elcomat_raw`: checksum, device/axis/message id, reply and fault flags, answer
-format and validity), and no more: no retries, no typed errors, no status objects. Before
-each row the bytes each side writes are compared (Zaber: without message id and checksum)
-and the emulator's request count is checked per call; then both are timed in alternating
-slices (:mod:`bus_measure`).
+format and validity) and a deadline on each exchange, and no more: no retries, no typed
+errors, no status objects, no timestamps, no lock. Before each row the bytes each side
+writes are compared (Zaber: without message id and checksum) and the emulator's request
+count is checked per call; then both are timed in alternating slices (:mod:`bus_measure`).
 """
 from __future__ import annotations
 
 import math
 import re
 import sys
+import time
 from pathlib import Path
 
 import serial
@@ -36,6 +37,7 @@ from bus_measure import same_work, side_by_side  # noqa: E402
 ZABER_BAUD = 115_200
 ELCOMAT_BAUD = 9_600
 RAW_NOTE = "reads what waits, checks as the driver"
+RAW_TIMEOUT_S = 1.0          # the raw clients' exchange deadline and port timeouts
 ROUNDS, SLICE_S = 60, 0.025   # per row: driver and raw alternating in 25 ms slices, 60 rounds
 
 
@@ -89,16 +91,20 @@ def _bound(request: bytes, reply: bytes, baud: int) -> float:
     return baud / (10.0 * (len(request) + len(reply)))
 
 
-def _read_line(port, buf: bytearray, end: bytes) -> bytes:
+def _read_line(port, buf: bytearray, end: bytes, deadline: float) -> bytes:
     """One line ended by ``end`` from ``port``, reading what is waiting (at least one byte,
     blocking up to the port's timeout for it), as the drivers read; bytes after the line
-    stay in ``buf``. RuntimeError when the port times out."""
+    stay in ``buf``. RuntimeError when ``deadline`` (``time.monotonic()``) passes first (a
+    correct client bounds the exchange, not only each read: a device that trickles bytes
+    without a line end would hold it forever)."""
     while True:
         i = buf.find(end)
         if i >= 0:
             line = bytes(buf[:i + len(end)])
             del buf[:i + len(end)]
             return line
+        if time.monotonic() > deadline:
+            raise RuntimeError("raw client: no whole reply within the timeout")
         chunk = port.read(port.in_waiting or 1)
         if not chunk:
             raise RuntimeError("raw client: no reply within the port timeout")
@@ -125,8 +131,9 @@ def _zaber_raw(port, device: int, axis: int, command: str, n_values: int):
         mid = state["id"]
         state["id"] = (mid + 1) % 100
         port.write(message(mid))
+        deadline = time.monotonic() + RAW_TIMEOUT_S
         while True:
-            line = _read_line(port, buf, b"\n").rstrip(b"\r\n")
+            line = _read_line(port, buf, b"\n", deadline).rstrip(b"\r\n")
             if line[:1] in (b"#", b"!"):
                 continue                                  # info / alert: not a reply
             if line[:1] != b"@" or line[-3:-2] != b":":
@@ -164,8 +171,9 @@ def _elcomat_raw(port):
         port.reset_input_buffer()
         buf.clear()
         port.write(b"a\r\n")
+        deadline = time.monotonic() + RAW_TIMEOUT_S
         while True:
-            line = _read_line(port, buf, b"\r")[:-1].strip(b"\n ")
+            line = _read_line(port, buf, b"\r", deadline)[:-1].strip(b"\n ")
             if line:
                 break
         m = _ELCOMAT_ABS.match(line)
@@ -191,7 +199,7 @@ def zaber_rows() -> list[dict]:
             ax.home()
         while any(s.moving for s in axis_statuses([ns, ew])):
             plant.clock.sleep(0.1)
-        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=1.0, write_timeout=1.0)
+        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=RAW_TIMEOUT_S, write_timeout=RAW_TIMEOUT_S)
         try:
             both = lambda: axis_statuses([ns, ew])  # noqa: E731
             raw_fn, msg = _zaber_raw(raw_port, 1, 0, "get pos", 2)
@@ -216,7 +224,7 @@ def elcomat_rows() -> list[dict]:
     plant = Plant(PlantConfig(), clock=SimClock(), seed=1)
     with ElcomatEmulator(plant).start() as emu:
         sensor = ElcomatSensor(emu.address, baudrate=ELCOMAT_BAUD, clock=plant.clock)
-        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=1.0, write_timeout=1.0)
+        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=RAW_TIMEOUT_S, write_timeout=RAW_TIMEOUT_S)
         try:
             raw_fn = _elcomat_raw(raw_port)
             work = _compare("elcomat", emu, sensor._ser, sensor.read, raw_port, raw_fn)

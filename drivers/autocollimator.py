@@ -41,7 +41,7 @@ import time
 
 import serial
 
-from drivers.base import TruthReading, TruthSensor, note_retry
+from drivers.base import TruthReading, TruthSensor, make_truth, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -87,6 +87,7 @@ class ElcomatSensor(TruthSensor):
                 raise ConfigurationError(name, f"{key} must be a positive number, got {k!r}", key)
         self.mode, self.timeout, self.retries = mode, float(timeout), int(retries)
         self.command = b"a" if mode == "absolute" else b"r"
+        self._where = self.command.decode()
         self.kind = 4 if mode == "absolute" else 2
         self.scale, self.sign, self.offset, self.swap_xy = tuple(scale), tuple(sign), tuple(offset), swap_xy
         self.clock = clock or REAL_CLOCK
@@ -124,15 +125,16 @@ class ElcomatSensor(TruthSensor):
                    swap_xy=cfg_bool(name, cfg, "swap_xy", False), name=name, clock=clock)
 
     # -- transport -------------------------------------------------------------------
-    def _query(self, command: bytes) -> str:
-        where = command.decode()
-        if self._ser is None or self._dead:
+    def _query(self, command: bytes, where: str | None = None) -> str:
+        where = where or command.decode()
+        ser = self._ser
+        if ser is None or self._dead:
             raise DeviceDisconnected(self.name, self._dead or "port closed", where)
         self.transactions += 1
         try:
-            self._ser.reset_input_buffer()   # no request ids: drop anything stale first
+            ser.reset_input_buffer()   # no request ids: drop anything stale first
             self._buf.clear()
-            self._ser.write(command + b"\r\n")
+            ser.write(command + b"\r\n")
         except serial.SerialTimeoutException:
             # pyserial also says this when the write went out but the thread got the CPU back
             # only after write_timeout: a slow moment, not a lost port (the query is repeated)
@@ -143,7 +145,7 @@ class ElcomatSensor(TruthSensor):
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
         while True:
             try:
-                line = read_line(self._ser, self._buf, b"\r", deadline, self._slack)
+                line = read_line(ser, self._buf, b"\r", deadline, self._slack)
             except (serial.SerialException, OSError) as exc:
                 self._dead = f"port lost: {exc}"
                 raise DeviceDisconnected(self.name, self._dead, where) from None
@@ -157,10 +159,14 @@ class ElcomatSensor(TruthSensor):
             except UnicodeDecodeError:
                 raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
 
-    def _query_retried(self, command: bytes, parse):
+    def _query_retried(self, command: bytes, parse, where: str | None = None, first=None):
+        """``parse(answer)`` of ``command``, the query repeated after a timeout or a malformed
+        answer (``retries``). ``first``: the error of an attempt already made, counted."""
         for attempt in range(1 + self.retries):
             try:
-                return parse(self._query(command))
+                if attempt == 0 and first is not None:
+                    raise first
+                return parse(self._query(command, where))
             except (DeviceTimeout, ProtocolError) as exc:
                 if attempt == self.retries:
                     raise
@@ -168,19 +174,22 @@ class ElcomatSensor(TruthSensor):
         raise AssertionError("unreachable")  # pragma: no cover
 
     # -- TruthSensor -----------------------------------------------------------------
+    def _parse_reading(self, text: str):
+        kind, status, x, y = parse_measurement(text, self.name, self._where)
+        if kind != self.kind:
+            raise ProtocolError(self.name, f"answer of type {kind}, expected {self.kind}: {text[:60]!r}",
+                                self._where)
+        return x, y, status
+
     def read_arcsec(self) -> tuple[float, float, str]:
         """One raw measurement: (X arcsec, Y arcsec, status) as the instrument reports it."""
-        where = self.command.decode()
-
-        def parse(text):
-            kind, status, x, y = parse_measurement(text, self.name, where)
-            if kind != self.kind:
-                raise ProtocolError(self.name, f"answer of type {kind}, expected {self.kind}: {text[:60]!r}", where)
-            return x, y, status
-
-        x, y, status = self._query_retried(self.command, parse)
-        valid = int(status[2])
-        if valid != 3:
+        where = self._where
+        try:                # the first attempt on its own (the polling path); then the retries
+            x, y, status = self._parse_reading(self._query(self.command, where))
+        except (DeviceTimeout, ProtocolError) as exc:
+            x, y, status = self._query_retried(self.command, self._parse_reading, where, first=exc)
+        if status[2] != "3":
+            valid = int(status[2])
             missing = {0: "X and Y", 1: "Y", 2: "X"}[valid]
             raise DeviceFault(self.name, f"no valid {missing} measurement (status {status}: "
                                          "no reflection or out of range)", where)
@@ -194,7 +203,7 @@ class ElcomatSensor(TruthSensor):
             xa, ya = ya, xa
         x = self.sign[0] * self.scale[0] * xa * ARCSEC + self.offset[0]
         y = self.sign[1] * self.scale[1] * ya * ARCSEC + self.offset[1]
-        return TruthReading(x, y, t)
+        return make_truth(x, y, t)
 
     def device_info(self) -> dict:
         """Serial number, calibration date (dd, mm, yyyy) and focal length (mm), from ``d``."""

@@ -105,6 +105,27 @@ class TruthSensor(_Device):
         """Read both angles (radians)."""
 
 
+# Constructors of the frozen records for polling paths: they fill a new instance's __dict__ at
+# once, where the generated __init__ goes through object.__setattr__ field by field (about
+# twice the time). Same object, same equality and hash; these records have no __post_init__.
+_new = object.__new__
+
+
+def make_status(position: int, moving: bool, enabled: bool, homed: bool, fault: str | None,
+                t: float) -> AxisStatus:
+    """``AxisStatus(position, moving, enabled, homed, fault, t)``, built faster."""
+    obj = _new(AxisStatus)
+    obj.__dict__.update(position=position, moving=moving, enabled=enabled, homed=homed, fault=fault, t=t)
+    return obj
+
+
+def make_truth(x: float, y: float, t: float) -> TruthReading:
+    """``TruthReading(x, y, t)``, built faster."""
+    obj = _new(TruthReading)
+    obj.__dict__.update(x=x, y=y, t=t)
+    return obj
+
+
 def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
     """Read several encoders, in one transaction where their driver can batch them.
 
@@ -124,10 +145,14 @@ def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
     """Read several axes' status, in one transaction where their driver can batch them."""
     if axes:
         link = getattr(axes[0], "link", None)
-        if link is not None and all(getattr(a, "link", None) is link for a in axes):
-            many = getattr(link, "axis_statuses", None)
-            if many is not None:
-                return list(many(axes))
+        if link is not None:
+            for a in axes:
+                if getattr(a, "link", None) is not link:
+                    break
+            else:
+                many = getattr(link, "axis_statuses", None)
+                if many is not None:
+                    return list(many(axes))
     return [a.status() for a in axes]
 
 

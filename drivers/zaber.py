@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import serial
 
-from drivers.base import Axis, AxisStatus, note_retry
+from drivers.base import Axis, AxisStatus, make_status, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -138,11 +138,14 @@ _FLAG_TEXT = {f.encode(): f for f in ("--", *FAULT_NAMES, "FD", "WR", "NI", "NC"
                                       "WV", "WM", "WP", "ND", "NU", "NJ")}
 
 
+_POS_LIMIT = 2**63
+
+
 def _position(text: str) -> int:
     """A position from a reply; ValueError unless a plain integer that fits 64 bits (a reply
     without checksum may carry any run of digits)."""
     v = int(text)
-    if not -2**63 <= v < 2**63:
+    if not -_POS_LIMIT <= v < _POS_LIMIT:
         raise ValueError(text)
     return v
 
@@ -325,23 +328,22 @@ class ZaberLink:
     # -- batching hook for drivers.base.axis_statuses -----------------------------
     def axis_statuses(self, axes) -> list[AxisStatus]:
         """Status of several axes on this port, one ``get pos`` per device where unambiguous."""
-        if len(axes) > 1:
-            device = axes[0].device
-            for ax in axes:
-                if ax.device != device:
-                    break
-            else:                       # the usual case: every axis on one device
-                with self.lock:
-                    return self._device_statuses(device, axes)
-        out: dict[int, AxisStatus] = {}
-        by_device: dict[int, list] = {}
-        for ax in axes:
-            by_device.setdefault(ax.device, []).append(ax)
         with self.lock:
+            if len(axes) > 1:
+                device = axes[0].device
+                for ax in axes:
+                    if ax.device != device:
+                        break
+                else:                   # the usual case: every axis on one device
+                    return self._device_statuses(device, axes)
+            out: dict[int, AxisStatus] = {}
+            by_device: dict[int, list] = {}
+            for ax in axes:
+                by_device.setdefault(ax.device, []).append(ax)
             for device, group in by_device.items():
                 for ax, st in zip(group, self._device_statuses(device, group)):
                     out[id(ax)] = st
-        return [out[id(ax)] for ax in axes]
+            return [out[id(ax)] for ax in axes]
 
     def _device_statuses(self, device: int, group) -> list[AxisStatus]:
         """Status of the axes ``group`` of one device, in order (lock held)."""
@@ -359,18 +361,19 @@ class ZaberLink:
         out = []
         for ax in group:
             try:
-                pos = _position(values[ax.axis - 1])
+                pos = int(values[ax.axis - 1])
+                if not -_POS_LIMIT <= pos < _POS_LIMIT:   # see _position
+                    raise ValueError(pos)
             except (IndexError, ValueError):
                 raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
                                     "get pos") from None
             if idle:
-                moving = False
+                out.append(make_status(pos, False, True, True, None, t))
             elif clean and ax._target is not None and pos != ax._target:
-                moving = True    # short of the target it was sent to: still on its way
+                # short of the target it was sent to: still on its way
+                out.append(make_status(pos, True, True, True, None, t))
             else:                # at its target, or unknown: only its own reply can tell
                 out.append(ax.status())
-                continue
-            out.append(AxisStatus(pos, moving, True, True, None, t))
         return out
 
 
@@ -494,7 +497,7 @@ class ZaberAxis(Axis):
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
                                 "get pos") from None
         if reply.flag == "--":              # nothing to report: the usual reply
-            return AxisStatus(position, reply.busy, True, True, None, t)
+            return make_status(position, reply.busy, True, True, None, t)
         flags = [reply.flag]
         if reply.flag[0] in "FW" and reply.flag != "WR":
             flags = self.warnings()
