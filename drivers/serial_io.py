@@ -1,6 +1,7 @@
 """Reading one line from a pyserial port: what is waiting, up to a deadline.
 
-Shared by the serial drivers (Zaber ASCII, ELCOMAT). A read takes every byte already
+Used by the ELCOMAT driver; the Zaber link runs the same loop inline in its exchange (one
+Python call less on the polling path: keep the two alike). A read takes every byte already
 waiting (``in_waiting``), or blocks for the first one; the line's end is searched in a
 buffer kept by the caller, so bytes after it (the start of the next line) are kept.
 

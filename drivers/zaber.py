@@ -56,7 +56,7 @@ from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
-from drivers.serial_io import read_line, slack_s
+from drivers.serial_io import slack_s
 
 VELOCITY_DATA_PER_USTEP_S = 1.6384
 ACCEL_DATA_PER_USTEP_S2 = 1.6384 / 10000.0
@@ -289,14 +289,27 @@ class ZaberLink:
             self._dead = f"port lost on write: {exc}"
             raise DeviceDisconnected(who, self._dead, command) from None
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
+        buf, slack = self._buf, self._slack
         while True:
-            try:
-                line = read_line(ser, self._buf, b"\n", deadline, self._slack)
-            except (serial.SerialException, OSError) as exc:
-                self._dead = f"port lost: {exc}"
-                raise DeviceDisconnected(who, self._dead, command) from None
-            if line is None:
-                raise DeviceTimeout(who, f"no reply within {self.timeout:g} s", command)
+            # drivers.serial_io.read_line, inlined (the polling path: one call less per request)
+            i = buf.find(b"\n")
+            while i < 0:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DeviceTimeout(who, f"no reply within {self.timeout:g} s", command)
+                try:
+                    waiting = ser.in_waiting
+                    if not waiting:     # block for the first byte, at most until about the deadline
+                        t = ser.timeout
+                        if t is None or not remaining - slack <= t <= remaining + slack:
+                            ser.timeout = remaining
+                    buf += ser.read(waiting or 1)
+                except (serial.SerialException, OSError) as exc:
+                    self._dead = f"port lost: {exc}"
+                    raise DeviceDisconnected(who, self._dead, command) from None
+                i = buf.find(b"\n")
+            line = bytes(buf[:i])
+            del buf[:i + 1]
             try:
                 reply = parse_reply(line, who, command)
             except ProtocolError:
@@ -352,9 +365,14 @@ class ZaberLink:
         who = self._who.get(device)
         if who is None:
             who = self._who[device] = f"{self.name} {device}"
-        reply = self.request(device, 0, "get pos", retry=True, who=who)
+        try:                    # request()'s first attempt, inlined (the polling path)
+            reply = self._exchange(device, 0, "get pos", who)
+        except (DeviceTimeout, ProtocolError) as exc:
+            reply = self._request_again(device, 0, "get pos", True, who, None, exc)
+        if not reply.ok:
+            reply = self._request_again(device, 0, "get pos", True, who, reply, None)
         t = self.clock.now()
-        values = reply.values
+        values = reply.data.split()
         flag = reply.flag
         clean = flag == "--" or flag[0] == "N"
         idle = clean and not reply.busy
@@ -489,10 +507,14 @@ class ZaberAxis(Axis):
 
     def status(self) -> AxisStatus:
         """``get pos`` (one exchange); plus ``warnings`` when the top flag may hide others."""
-        reply = self._req("get pos", retry=True)
+        if self._closed:        # _req, inlined (the polling path)
+            raise DeviceDisconnected(self.name, "axis closed", "get pos")
+        reply = self.link.request(self.device, self.axis, "get pos", retry=True, who=self.name)
         t = self.clock.now()
         try:
-            position = _position(reply.data)
+            position = int(reply.data)
+            if not -_POS_LIMIT <= position < _POS_LIMIT:   # see _position
+                raise ValueError(position)
         except ValueError:
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
                                 "get pos") from None
