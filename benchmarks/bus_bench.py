@@ -5,16 +5,43 @@ Sections live in ``benchmarks/bus_serial.py``, ``bus_modbus.py`` and ``bus_can.p
 exposes ``rows() -> list[dict]`` with keys ``bus``, ``what``, ``driver_tps``, ``raw_tps``,
 ``bound_tps`` (wire-time bound at the configured rate, transactions/s) and ``note``, plus
 the spread keys of :func:`bus_measure.summary` (``ratio``, ``ratio_q1``/``ratio_q3``, ...).
-This script imports the sections present and prints one table (ratio = driver / raw;
-vs bound = driver / wire-time bound). Run: ``.venv/bin/python benchmarks/bus_bench.py``.
+This script imports the sections present and prints the machine, then one table (ratio =
+driver / raw; vs bound = driver / wire-time bound) with each row's target on the paired
+ratio and PASS/FAIL: a row may carry its own ``target`` (the serial rows: 0.95), otherwise
+:data:`DEFAULT_TARGET`. Exit status 0 when every row passes, 1 otherwise.
+Run: ``.venv/bin/python benchmarks/bus_bench.py [section ...]``.
 """
 from __future__ import annotations
 
 import importlib
+import os
+import platform
 import sys
 from pathlib import Path
 
 SECTIONS = ("bus_serial", "bus_modbus", "bus_can")
+DEFAULT_TARGET = 0.90   # paired driver/raw ratio a driver must reach (README: "at least 0.9")
+
+
+def machine() -> str:
+    """One line: the machine, the Python measured, and the load when the run started."""
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    return (f"{platform.node() or 'host'}: {platform.machine()} {platform.processor() or ''}".rstrip()
+            + f", {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, Python "
+            f"{platform.python_version()}; load average {load}")
+
+
+def verdicts(rows: list[dict]) -> list[tuple[float, bool]]:
+    """(target, passed) of each row: its paired ratio (its plain ratio if it has none)
+    against its ``target`` or :data:`DEFAULT_TARGET`."""
+    out = []
+    for r in rows:
+        target = r.get("target", DEFAULT_TARGET)
+        got = r.get("paired", r.get("ratio"))
+        if got is None and r.get("driver_tps") and r.get("raw_tps"):
+            got = r["driver_tps"] / r["raw_tps"]
+        out.append((target, got is not None and got >= target))
+    return out
 
 
 def collect(sections=SECTIONS) -> list[dict]:
@@ -45,9 +72,9 @@ def table(rows: list[dict]) -> str:
     their quartiles [q1-q3] (rows without these: "-"). The rows also carry ``best_ratio``
     (best slice / best slice), not shown: on a shared machine it follows lucky slices."""
     head = (f"{'bus':<10} {'what':<44} {'driver/s':>8} {'+-%':>3} {'raw/s':>7} {'+-%':>3} "
-            f"{'ratio':>5} {'paired [q1-q3]':<16} {'bound/s':>7} {'vs bnd':>6}  note")
+            f"{'ratio':>5} {'paired [q1-q3]':<16} {'target':>9} {'bound/s':>7} {'vs bnd':>6}  note")
     lines = [head, "-" * len(head)]
-    for r in rows:
+    for r, (target, ok) in zip(rows, verdicts(rows)):
         d, raw, b = r.get("driver_tps"), r.get("raw_tps"), r.get("bound_tps")
         ratio = d / raw if d and raw else None
         paired = (f"{r['paired']:.2f} [{r['paired_q1']:.2f}-{r['paired_q3']:.2f}]"
@@ -57,7 +84,7 @@ def table(rows: list[dict]) -> str:
         lines.append(f"{r['bus']:<10} {r['what']:<44} {_fmt(d, '8.0f')} "
                      f"{_fmt(None if di is None else 50 * di, '3.0f')} {_fmt(raw, '7.0f')} "
                      f"{_fmt(None if ri is None else 50 * ri, '3.0f')} {_fmt(ratio, '5.2f')} "
-                     f"{paired:<16} {_fmt(b, '7.0f')} "
+                     f"{paired:<16} {f'>={target:.2f} ' + ('PASS' if ok else 'FAIL'):>9} {_fmt(b, '7.0f')} "
                      f"{_fmt(vs, '6.2f')}  {r.get('note', '')}")
     rounds = sorted({r["rounds"] for r in rows if "rounds" in r})
     if rounds:
@@ -67,5 +94,12 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def main(argv=None) -> int:
+    print(f"machine: {machine()}")
+    rows = collect((argv if argv is not None else sys.argv[1:]) or SECTIONS)
+    print(table(rows))
+    return 0 if all(ok for _, ok in verdicts(rows)) else 1
+
+
 if __name__ == "__main__":
-    print(table(collect(sys.argv[1:] or SECTIONS)))
+    sys.exit(main())

@@ -37,6 +37,7 @@ from bus_measure import same_work, side_by_side  # noqa: E402
 ZABER_BAUD = 115_200
 ELCOMAT_BAUD = 9_600
 RAW_NOTE = "reads what waits, checks as the driver"
+TARGET = 0.95                # paired driver/raw ratio each serial row must reach
 RAW_TIMEOUT_S = 1.0          # the raw clients' exchange deadline and port timeouts
 ROUNDS, SLICE_S = 60, 0.025   # per row: driver and raw alternating in 25 ms slices, 60 rounds
 
@@ -83,7 +84,7 @@ def _compare(what, emu, driver_port, driver_fn, raw_port, raw_fn, norm=lambda fs
 
 def _row(what, driver_fn, raw_fn, work, bound, note) -> dict:
     m = side_by_side(driver_fn, raw_fn, rounds=ROUNDS, slice_s=SLICE_S)
-    return {"bus": "serial", "what": what, **m, "bound_tps": bound, "wire_bound_tps": bound,
+    return {"bus": "serial", "what": what, **m, "target": TARGET, "bound_tps": bound, "wire_bound_tps": bound,
             "achievable_over_bound": m["driver_tps"] / bound, "note": f"{work}; {note}"}
 
 
@@ -199,7 +200,8 @@ def zaber_rows() -> list[dict]:
             ax.home()
         while any(s.moving for s in axis_statuses([ns, ew])):
             plant.clock.sleep(0.1)
-        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=RAW_TIMEOUT_S, write_timeout=RAW_TIMEOUT_S)
+        raw_port = serial.serial_for_url(emu.address, ZABER_BAUD, timeout=RAW_TIMEOUT_S,
+                                         write_timeout=RAW_TIMEOUT_S)
         try:
             both = lambda: axis_statuses([ns, ew])  # noqa: E731
             raw_fn, msg = _zaber_raw(raw_port, 1, 0, "get pos", 2)
@@ -224,7 +226,8 @@ def elcomat_rows() -> list[dict]:
     plant = Plant(PlantConfig(), clock=SimClock(), seed=1)
     with ElcomatEmulator(plant).start() as emu:
         sensor = ElcomatSensor(emu.address, baudrate=ELCOMAT_BAUD, clock=plant.clock)
-        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=RAW_TIMEOUT_S, write_timeout=RAW_TIMEOUT_S)
+        raw_port = serial.serial_for_url(emu.address, ELCOMAT_BAUD, timeout=RAW_TIMEOUT_S,
+                                         write_timeout=RAW_TIMEOUT_S)
         try:
             raw_fn = _elcomat_raw(raw_port)
             work = _compare("elcomat", emu, sensor._ser, sensor.read, raw_port, raw_fn)
@@ -244,5 +247,5 @@ def rows() -> list[dict]:
 
 
 if __name__ == "__main__":
-    from bus_bench import table
-    print(table(rows()))
+    from bus_bench import main
+    sys.exit(main(["bus_serial"]))
