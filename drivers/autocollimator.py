@@ -46,7 +46,7 @@ from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
-from drivers.serial_io import read_line, slack_s
+from drivers.serial_io import slack_s
 
 ARCSEC = math.pi / 648000.0
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
@@ -143,15 +143,27 @@ class ElcomatSensor(TruthSensor):
             self._dead = f"port lost: {exc}"
             raise DeviceDisconnected(self.name, self._dead, where) from None
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
+        buf, slack = self._buf, self._slack
         while True:
-            try:
-                line = read_line(ser, self._buf, b"\r", deadline, self._slack)
-            except (serial.SerialException, OSError) as exc:
-                self._dead = f"port lost: {exc}"
-                raise DeviceDisconnected(self.name, self._dead, where) from None
-            if line is None:
-                raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
-            line = line.strip(b"\n ")
+            # the reading rule of drivers.serial_io (what is waiting, up to the deadline)
+            i = buf.find(b"\r")
+            while i < 0:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
+                try:
+                    waiting = ser.in_waiting
+                    if not waiting:     # block for the first byte, at most until about the deadline
+                        t = ser.timeout
+                        if t is None or not remaining - slack <= t <= remaining + slack:
+                            ser.timeout = remaining
+                    buf += ser.read(waiting or 1)
+                except (serial.SerialException, OSError) as exc:
+                    self._dead = f"port lost: {exc}"
+                    raise DeviceDisconnected(self.name, self._dead, where) from None
+                i = buf.find(b"\r")
+            line = bytes(buf[:i]).strip(b"\n ")
+            del buf[:i + 1]
             if not line:
                 continue
             try:
@@ -183,21 +195,33 @@ class ElcomatSensor(TruthSensor):
 
     def read_arcsec(self) -> tuple[float, float, str]:
         """One raw measurement: (X arcsec, Y arcsec, status) as the instrument reports it."""
-        where = self._where
         try:                # the first attempt on its own (the polling path); then the retries
-            x, y, status = self._parse_reading(self._query(self.command, where))
+            x, y, status = self._parse_reading(self._query(self.command, self._where))
         except (DeviceTimeout, ProtocolError) as exc:
-            x, y, status = self._query_retried(self.command, self._parse_reading, where, first=exc)
+            x, y, status = self._read_retried(exc)
         if status[2] != "3":
-            valid = int(status[2])
-            missing = {0: "X and Y", 1: "Y", 2: "X"}[valid]
-            raise DeviceFault(self.name, f"no valid {missing} measurement (status {status}: "
-                                         "no reflection or out of range)", where)
+            self._invalid(status)
         return x, y, status
+
+    def _read_retried(self, first: Exception) -> tuple[float, float, str]:
+        """The rest of a reading whose first attempt raised ``first`` (counted as attempt 0):
+        the retries."""
+        return self._query_retried(self.command, self._parse_reading, self._where, first=first)
+
+    def _invalid(self, status: str):
+        valid = int(status[2])
+        missing = {0: "X and Y", 1: "Y", 2: "X"}[valid]
+        raise DeviceFault(self.name, f"no valid {missing} measurement (status {status}: "
+                                     "no reflection or out of range)", self._where)
 
     def read(self) -> TruthReading:
         """Both angles in rad (mapping in the module docstring), at the clock time of the answer."""
-        xa, ya, _ = self.read_arcsec()
+        try:                # read_arcsec's first attempt, inlined (the polling path)
+            xa, ya, status = self._parse_reading(self._query(self.command, self._where))
+        except (DeviceTimeout, ProtocolError) as exc:
+            xa, ya, status = self._read_retried(exc)
+        if status[2] != "3":
+            self._invalid(status)
         t = self.clock.now()
         if self.swap_xy:
             xa, ya = ya, xa

@@ -291,7 +291,7 @@ class ZaberLink:
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
         buf, slack = self._buf, self._slack
         while True:
-            # drivers.serial_io.read_line, inlined (the polling path: one call less per request)
+            # the reading rule of drivers.serial_io (what is waiting, up to the deadline)
             i = buf.find(b"\n")
             while i < 0:
                 remaining = deadline - time.monotonic()

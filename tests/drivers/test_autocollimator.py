@@ -166,3 +166,24 @@ def test_disconnect(emu, plant):
     s.close()
     with pytest.raises(DeviceDisconnected, match=r"ac \[a\]: port (lost|closed)"):
         s.read()
+
+
+def test_readings_do_not_reconfigure_the_port_each_read(plant):
+    """pyserial reconfigures the tty on every timeout assignment: a reading must not make one."""
+    with ElcomatEmulator(plant).start() as quiet:
+        s = open_sensor(quiet, plant)
+        try:
+            sets = []
+            base = type(s._ser)
+
+            class Counting(base):
+                @base.timeout.setter
+                def timeout(self, value):
+                    sets.append(value)
+                    base.timeout.fset(self, value)
+            s._ser.__class__ = Counting
+            for _ in range(50):
+                s.read()
+            assert sets == []
+        finally:
+            s.close()

@@ -303,3 +303,31 @@ def test_parse_reply_bytes_rules():
                 line(b"01 0 12 YES IDLE -- 0"), b"@01 0 12 OK IDLE -- 0:00\r\n", b"x01\r\n"):
         with pytest.raises(ProtocolError):
             parse_reply(bad)
+
+
+def _count_timeout_sets(ser) -> list:
+    """Make ``ser`` (a pyserial port) record each assignment to its ``timeout``."""
+    sets = []
+    base = type(ser)
+
+    class Counting(base):
+        @base.timeout.setter
+        def timeout(self, value):
+            sets.append(value)
+            base.timeout.fset(self, value)
+    ser.__class__ = Counting
+    return sets
+
+
+def test_polling_does_not_reconfigure_the_port_each_read(pair, plant):
+    """pyserial reconfigures the tty on every timeout assignment: a poll must not make one."""
+    ns, ew = pair
+    for ax in pair:
+        ax.enable()
+        ax.home()
+    settle(pair, plant.clock)
+    sets = _count_timeout_sets(ns.link._ser)
+    for _ in range(50):
+        axis_statuses([ns, ew])
+        ns.status()
+    assert sets == []
