@@ -130,12 +130,13 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
     if (flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or len(flag) != 2
             or not (flag == b"--" or flag.isalpha() and flag.isupper()) or not data):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
-    return Reply(device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", _FLAG_TEXT.get(flag) or flag.decode(),
-                 data)
+    text = _FLAG_TEXT.get(flag)
+    if text is None:    # checked above: "--" or two capitals, so at most 677 entries
+        text = _FLAG_TEXT[flag] = flag.decode("ascii")
+    return Reply(device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data)
 
 
-_FLAG_TEXT = {f.encode(): f for f in ("--", *FAULT_NAMES, "FD", "WR", "NI", "NC", "WL", "WS", "WH", "WT",
-                                      "WV", "WM", "WP", "ND", "NU", "NJ")}
+_FLAG_TEXT: dict[bytes, str] = {}     # reply flags as text, decoded once each
 
 
 _POS_LIMIT = 2**63
