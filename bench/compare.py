@@ -5,6 +5,19 @@ Three lines of sight per frame: the predicted one (the target ``ew``/``ns``), th
 the encoder angles through the model, and the measured one from the truth sensor (its
 ``x`` = ew, ``y`` = ns, radians). Errors are in µrad; ground errors in km on the Earth's
 mean sphere at the frame's Earth point (geostationary scenes only).
+
+Frames. A gimbal model maps mechanical angles to a line of sight, and its index offsets say
+where the angles count from. Commanded angles (steps through the rig's ``home_deg``) and
+encoder angles (counts through the rig's ``zero_counts``) count from different zeros: the
+home switch and the encoder zero are each off by their own amount. So each goes through the
+gimbal in its own frame: two frames of one gimbal differ by their index offsets only, by the
+encoder-minus-commanded angle. :func:`compare_frame` takes the commanded-frame ``mirror``
+(the one the planner inverts) and that angle: the encoder angles less it, through
+``mirror``, are the encoder angles through the encoder-frame gimbal
+(:attr:`bench.calibrate.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
+in) in one vectorised call. Uncalibrated the angle is zero (the rig's zeros are taken at
+their word); a calibration file records its run's mean
+(:attr:`bench.calibrate.CalibrationFile.encoder_minus_commanded`).
 """
 from __future__ import annotations
 
@@ -19,6 +32,21 @@ URAD = 1e6
 # WGS84 mean radius (IUGG R1 = (2a + b) / 3), metres: haversine on it is within 0.5 % of the
 # geodesic at the ranges a pointing error spans.
 EARTH_MEAN_RADIUS_M = 6_371_008.8
+
+# What the "encoders vs target" curve of a report is, and why it can differ from the truth
+# sensor's (for bench/report.py to print beside that curve).
+ENCODER_CURVE_NOTE = (
+    "Encoders vs target: where the encoders say the mirror pointed, i.e. the encoder angles "
+    "through the scan's gimbal model (the calibrated one, with its index offsets in the "
+    "encoder frame), against the target. It is the bench's own estimate of the pointing "
+    "error, the one judged when the rig has no truth sensor. It differs from the truth "
+    "sensor's curve by what the encoders cannot see: backlash or compliance between the "
+    "encoders and the mirror (none when the encoders sit on the mirror shaft, as on the "
+    "simulated rigs), mounting errors the model does not hold (an uncalibrated model, or a "
+    "calibration from another setup), the model's fit residual, and the noise of both "
+    "sensors. After a good calibration on the rig itself the two agree to a few µrad RMS; "
+    "a larger gap means the model or the calibration does not fit the rig."
+)
 
 
 def los_from_angles(ew, ns) -> np.ndarray:
@@ -50,13 +78,20 @@ def ground_error_km(los_a, los_b, sub_lon: float, mounting=None) -> np.ndarray:
 def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float,
                   cmd_alpha: float, enc_beta: float, enc_alpha: float,
                   truth: tuple[float, float] | None = None,
-                  sub_lon: float | None = None, mounting=None) -> dict:
+                  sub_lon: float | None = None, mounting=None,
+                  encoder_minus_commanded: tuple[float, float] = (0.0, 0.0)) -> dict:
     """One frame's comparison as run-log frame columns (LOS components, errors in µrad,
     ground errors in km when ``sub_lon`` is given, on the Earth as placed by ``mounting``
-    (the rig's 3x3; None = default), rotation error in µrad)."""
+    (the rig's 3x3; None = default), rotation error in µrad).
+
+    ``mirror`` is the gimbal in the commanded frame; ``encoder_minus_commanded`` (rad, β
+    and α) is where the encoder frame's zero lies in it: the encoder angles less it go
+    through ``mirror``, which is the encoder angles through the same gimbal with its index
+    offsets in the encoder frame (module docstring)."""
+    d_b, d_a = encoder_minus_commanded
     # One vectorised call per model function for all the frame's lines of sight: the
     # engine does this per frame, and numpy's per-call cost dominates at this size.
-    fw = mirror.forward(np.array([enc_beta, cmd_beta]), np.array([enc_alpha, cmd_alpha]))
+    fw = mirror.forward(np.array([enc_beta - d_b, cmd_beta]), np.array([enc_alpha - d_a, cmd_alpha]))
     los = np.asarray(fw.los, dtype=float)
     rot = np.asarray(fw.rotation, dtype=float)
     if truth is not None:
@@ -134,8 +169,51 @@ def pointing_source(frames: Sequence[Mapping]) -> str:
     return "truth" if any(f.get("truth_err_urad") is not None for f in frames) else "encoder"
 
 
+def frame_times(frames: Sequence[Mapping]) -> list[float | None]:
+    """Each frame's time (s, rig clock): move + settle + read, ``t_read - t_start``."""
+    return [(f["t_read"] - f["t_start"]) if f.get("t_read") is not None and f.get("t_start") is not None
+            else None for f in frames]
+
+
+def frame_steps(frames: Sequence[Mapping], resumed: Sequence[float] = ()) -> list[bool]:
+    """For each frame: True when it is a frame step (an image frame stepped to from the
+    previous image frame), False for an approach slew (the first frame, to or from a space
+    look, after a resume), which is not a frame step and is reported apart, as slew_s.
+
+    ``resumed``: the wall times of the run's ``resumed`` events; the first frame logged after
+    each is a slew (from wherever homing left the axes). Without them a resume is seen only
+    where the rig clock restarted (a simulated clock does; a real one need not)."""
+    after = set()
+    walls = [f.get("wall_time") for f in frames]
+    for w in resumed:
+        k = next((i for i, fw in enumerate(walls) if fw is not None and fw > w), None)
+        if k is not None:
+            after.add(k)
+    out = []
+    for i, f in enumerate(frames):
+        prev = frames[i - 1] if i else None
+        approach = (prev is None or i in after or f.get("kind") != "image"
+                    or prev.get("kind") != "image"
+                    or (f.get("t_start") is not None and prev.get("t_read") is not None
+                        and f["t_start"] < prev["t_read"]))
+        out.append(not approach)
+    return out
+
+
+def frame_time_judged(frames: Sequence[Mapping], steps=None, times=None) -> list[bool]:
+    """For each frame: True when its time counts in ``frame_time_s`` (what max_frame_time_s
+    judges): the frame steps; a run with no frame steps at all (one stare) judges the frames
+    it has."""
+    steps = frame_steps(frames) if steps is None else steps
+    times = frame_times(frames) if times is None else times
+    if any(s and t is not None for s, t in zip(steps, times)):
+        return list(steps)
+    return [True] * len(frames)
+
+
 def summarize(frames: Sequence[Mapping], *, ground: bool = False,
-              want: Sequence[str] = ("n", "max", "rms", "p9973")) -> dict:
+              want: Sequence[str] = ("n", "max", "rms", "p9973"),
+              resumed: Sequence[float] = ()) -> dict:
     """Per-run statistics of the logged frames: pointing error of the judged source, of the
     encoders (and the truth sensor), per component, rotation, frame time; ground when asked."""
     src = pointing_source(frames)
@@ -148,22 +226,11 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
                  "rotation_urad": stats((f.get("rotation_err_urad") for f in frames), want=want)}
     if src == "truth":
         out["truth_urad"] = out["pointing_urad"]
-    times = [(f["t_read"] - f["t_start"]) if f.get("t_read") is not None and f.get("t_start") is not None
-             else None for f in frames]
-    # Time per frame (move + settle + read) of the image frames stepped to from the previous
-    # image frame; approach slews (the first frame, to or from a space look, after a resume)
-    # are not frame steps and are reported apart, as slew_s.
-    step, slew = [], []
-    for i, (f, t) in enumerate(zip(frames, times)):
-        prev = frames[i - 1] if i else None
-        approach = (prev is None or f.get("kind") != "image" or prev.get("kind") != "image"
-                    or (f.get("t_start") is not None and prev.get("t_read") is not None
-                        and f["t_start"] < prev["t_read"]))
-        (slew if approach else step).append(t)
-    # a run with no frame steps at all (one stare) judges the frames it has
-    out["frame_time_s"] = stats(step if any(t is not None for t in step) else times,
-                                want=("n", "max", "mean"))
-    out["slew_s"] = stats(slew, want=("n", "max", "mean"))
+    times = frame_times(frames)
+    steps = frame_steps(frames, resumed)
+    judged = frame_time_judged(frames, steps, times)
+    out["frame_time_s"] = stats((t for t, j in zip(times, judged) if j), want=("n", "max", "mean"))
+    out["slew_s"] = stats((t for t, s in zip(times, steps) if not s), want=("n", "max", "mean"))
     out["settle_flagged"] = sum(1 for f in frames if f.get("settle_ok") == 0)
     # scan duration = sum of frame times (slew + settle + read): valid across a resume, where
     # the rig clock of the new process starts again

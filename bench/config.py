@@ -10,12 +10,14 @@ from __future__ import annotations
 import difflib
 import math
 import re
-import tomllib
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from bench.errors import InputError
+from drivers import files
+from tomllib import loads as tomllib_loads
 from bench.model import earth as _earth
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
@@ -310,6 +312,9 @@ class _Table:
             self.fail(key, f"must be {'an integer' if integer else 'a number'}, got {_show(v)}")
         if isinstance(v, float) and not math.isfinite(v):
             self.fail(key, f"must be a finite number, got {v!r}")
+        if isinstance(v, float) and v != 0.0 and abs(v) < sys.float_info.min:
+            self.fail(key, f"must not be a denormal number (0 < |x| < {sys.float_info.min:.3g}), "
+                           f"got {v!r}")
         if integer and not isinstance(v, int):
             self.fail(key, f"must be an integer, got {v!r}")
         bad = (lo is not None and (v <= lo if lo_open else v < lo)) or \
@@ -397,37 +402,20 @@ class _Table:
 
 
 def _read_toml(path) -> tuple[str, dict]:
-    p = Path(path)
+    """(name, data) of a TOML input file, read with a size bound (drivers.files)."""
     name = str(path)
     try:
-        text = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError("no such file", name) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", name) from None
-    try:
-        text = text.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError("not UTF-8 text (a TOML file must be UTF-8)", name) from None
-    return name, _parse_toml(text, name)
+        return name, files.load_toml(path)
+    except files.FileProblem as exc:
+        raise InputError(str(exc), f"{name}:{exc.line}" if exc.line else name) from None
 
 
 def _parse_toml(text: str, name: str) -> dict:
     """``text`` parsed as TOML; a syntax error is an InputError naming ``name`` and the line."""
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        msg = str(exc)
-        m = re.search(r"\s*\(at line (\d+), column (\d+)\)$", msg)
-        if m:
-            raise InputError(f"TOML syntax error: {msg[:m.start()]} (column {m.group(2)})",
-                             f"{name}:{m.group(1)}") from None
-        m = re.search(r"\s*\(at end of document\)$", msg)
-        if m:
-            line = text.count("\n") + 1
-            raise InputError(f"TOML syntax error: {msg[:m.start()]} (at end of file)",
-                             f"{name}:{line}") from None
-        raise InputError(f"TOML syntax error: {msg}", name) from None
+        return files.parse_toml(text)
+    except files.FileProblem as exc:
+        raise InputError(str(exc), f"{name}:{exc.line}" if exc.line else name) from None
 
 
 # --------------------------------------------------------------------------- scenes
@@ -589,9 +577,12 @@ def _scene_from(name: str, data: dict) -> Scene:
     ls.done()
 
     ct = top.table("criteria")
-    crit = Criteria(**{k: ct.number(k, None, lo=0.0, lo_open=True) for k in
-                       ("max_urad", "rms_urad", "p9973_urad", "max_rotation_urad",
-                        "max_frame_time_s")})
+    # Angles up to pi rad (3.1e6 µrad: beyond it an angle between two lines of sight cannot
+    # go, so a larger limit is no limit); a frame time up to an hour.
+    crit = Criteria(**{k: ct.number(k, None, lo=0.0, lo_open=True,
+                                    hi=3600.0 if k.endswith("_s") else CRITERION_MAX_URAD)
+                       for k in ("max_urad", "rms_urad", "p9973_urad", "max_rotation_urad",
+                                 "max_frame_time_s")})
     ct.done()
 
     ot = top.table("output")
@@ -612,9 +603,13 @@ def _scene_from(name: str, data: dict) -> Scene:
     return scene
 
 
+CRITERION_MAX_URAD = math.pi * 1e6
+
+
 def _check_grid_size(scene: Scene) -> None:
-    """Refuse absurd plans before any planning: estimate the frame count from the region's
-    bounding box in optical angles (sectors are bounded by the Earth disk)."""
+    """Refuse absurd plans before any planning: count every dimension (the region's frames,
+    estimated from its bounding box in optical angles, sectors bounded by the Earth disk; the
+    space looks; the repeats) before anything is allocated."""
     reg = scene.region
     if reg.kind in ("point", "grid"):
         n = 1 if reg.kind == "point" else reg.n_ew * reg.n_ns
@@ -624,11 +619,19 @@ def _check_grid_size(scene: Scene) -> None:
         else:
             w = h = 2 * DISK_RADIUS_DEG * _DEG
         n = estimate_frames(w, h, scene.frame_ew, scene.frame_ns, scene.overlap)
-    total = n * scene.repeats
+    looks = len(scene.space_looks)
+    total = (n + looks) * scene.repeats
     if total > MAX_FRAMES:
-        raise InputError(f"plan would have about {total} frames ({n} x {scene.repeats} repeats), "
-                         f"more than the limit of {MAX_FRAMES}; use larger frames or a smaller region",
+        per = f"({_count(n)} + {looks} space looks)" if looks else _count(n)
+        raise InputError(f"plan would have about {_count(total)} frames ({per} x "
+                         f"{scene.repeats} repeats), more than the limit of {MAX_FRAMES}; use "
+                         f"larger frames, a smaller region, fewer repeats or space looks",
                          f"{scene.path}:frame")
+
+
+def _count(n: int) -> str:
+    """A frame count as people read it: digits up to a trillion, then a power of ten."""
+    return str(n) if n < 10 ** 12 else f"{float(n):.3g}"
 
 
 def frames_along(width, frame, step) -> int:
@@ -717,6 +720,38 @@ def load_rig(path=None) -> RigConfig:
         return rig_from_dict(DEFAULT_RIG, DEFAULT_RIG_NAME)
     name, data = _read_toml(path)
     return rig_from_dict(data, name)
+
+
+def logged_rig(text: str, where: str):
+    """The rig a run log recorded (``runs.rig_text``), parsed back: a :class:`RigConfig` from
+    the rig file's TOML or the built-in rig's JSON, or the ``dataclasses.asdict`` dict of a
+    rig built in code (which has no file). InputError naming ``where`` when it is neither."""
+    import json
+
+    data = None
+    for parse in (tomllib_loads, json.loads):
+        try:
+            data = parse(text or "")
+            break
+        except ValueError:
+            continue
+    if not isinstance(data, dict):
+        raise InputError("the logged rig text is neither TOML nor JSON", where)
+    if "path" in data and "mounting" in data:  # dataclasses.asdict of a RigConfig
+        return data
+    return rig_from_dict(data, where)
+
+
+def rig_hash(rig) -> str:
+    """SHA-256 of a parsed rig (a :class:`RigConfig` or its ``asdict``), without its path:
+    what the rig *is*, so that comments, layout and the file's name do not count."""
+    import dataclasses
+    import hashlib
+    import json
+
+    d = dict(rig) if isinstance(rig, dict) else dataclasses.asdict(rig)
+    d.pop("path", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def rig_from_dict(data: dict, name: str) -> RigConfig:

@@ -24,6 +24,7 @@ error text, exit code 3. ``resume=RUN`` carries on run RUN, skipping the frames 
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -39,13 +40,16 @@ from typing import Callable, TextIO
 from bench.compare import compare_frame, summarize
 from bench.errors import EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, InputError
 from bench.planner import approach_points, move_time, overshoot_steps
-from bench.runlog import RunLog, RunLogError, content_hash
+from bench.runlog import RunBusy, RunLog, RunLogError, content_hash
 from bench.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders
 from drivers.clock import REAL_CLOCK
 from drivers.errors import DeviceError, DeviceFault, DeviceTimeout
 
 ROLES = ("ns", "ew")
+# Ctrl-C, kill, a dropped terminal or ssh session, Ctrl-\\: each stops the axes and marks the
+# run aborted (exit 130); none may kill the process with the axes moving.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
 class StopRequested(Exception):
@@ -138,9 +142,13 @@ class RunResult:
         """One-line summary for the end of `bench scan`."""
         p = self.summary.get("pointing_urad") or {}
         fmt = lambda v: "n/a" if v is None else f"{v:.2f}"  # noqa: E731
+        src = self.summary.get("source", "?")
+        enc = self.summary.get("encoder_urad") or {}
+        # beside the truth sensor's figure, what the encoders say (through the model)
+        also = f" (encoders: rms {fmt(enc.get('rms'))})" if src == "truth" else ""
         return (f"run {self.run_id} {self.status}: {self.frames_logged}/{self.frames_planned} frames, "
-                f"{self.summary.get('source', '?')} pointing error max {fmt(p.get('max'))} "
-                f"rms {fmt(p.get('rms'))} µrad; {self.verdict.line()}")
+                f"{src} pointing error max {fmt(p.get('max'))} "
+                f"rms {fmt(p.get('rms'))} µrad{also}; {self.verdict.line()}")
 
 
 class Progress:
@@ -152,6 +160,18 @@ class Progress:
         self.every = every or max(1, total // 10)
         self.t0 = time.monotonic()
         self._last = 0.0
+        self.lost: str | None = None  # why the stream was dropped (closed, full, ...)
+
+    def _write(self, text: str) -> None:
+        """Write and flush; a stream that cannot take it (closed, /dev/full, a vanished
+        terminal) is dropped, with the reason kept in ``lost``: a display never ends a run."""
+        if self.stream is None:
+            return
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError) as exc:
+            self.stream, self.lost = None, f"{type(exc).__name__}: {exc}"
 
     def update(self, done: int, err: float | None, worst: float) -> None:
         """Show ``done`` of the frames, the last frame's error and the worst so far (µrad)."""
@@ -169,18 +189,14 @@ class Progress:
             self._last = now
             width = 24
             fill = int(width * done / self.total) if self.total else width
-            self.stream.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {text}\x1b[K")
-            if done >= self.total:
-                self.stream.write("\n")
+            self._write(f"\r[{'#' * fill}{'.' * (width - fill)}] {text}\x1b[K"
+                        + ("\n" if done >= self.total else ""))
         elif done % self.every == 0 or done >= self.total:
-            self.stream.write(text + "\n")
-        self.stream.flush()
+            self._write(text + "\n")
 
     def note(self, text: str) -> None:
         """One line of text (pause, resume, abort) on its own line, off the progress bar."""
-        if self.stream is not None:
-            self.stream.write(("\n" if self.tty else "") + text + "\n")
-            self.stream.flush()
+        self._write(("\n" if self.tty else "") + text + "\n")
 
 
 def _hms(s: float) -> str:
@@ -194,8 +210,15 @@ class Engine:
     """Runs one plan on one open rig, logging to one run log."""
 
     def __init__(self, scene, plan, rig, log: RunLog, *, scene_text: str, rig_text: str,
-                 options: EngineOptions | None = None, label: str | None = None):
+                 options: EngineOptions | None = None, label: str | None = None,
+                 start_events=()):
         self.scene, self.plan, self.rig, self.log = scene, plan, rig, log
+        # (kind, message) events logged as the run starts or resumes (a forced calibration)
+        self.start_events = list(start_events)
+        # encoder angles go through the gimbal in their own frame (bench.compare): a
+        # calibration's frames differ by its encoder-minus-commanded angle; uncalibrated, 0
+        cal = getattr(scene, "calibration", None)
+        self._enc_minus_cmd = getattr(cal, "encoder_minus_commanded", None) or (0.0, 0.0)
         self.scene_text, self.rig_text, self.label = scene_text, rig_text, label
         self.opt = options or EngineOptions()
         self.cfg = rig.config
@@ -210,6 +233,7 @@ class Engine:
             self.timing.cpu_s = self.timing.device_cpu_s = 0.0
         self._worst = 0.0  # largest judged error so far (µrad), for the progress line
         self._stop_reason: str | None = None
+        self._display_lost: str | None = None  # why the announce stream was dropped
         self._baseline = (0.0, 0.0)  # encoder minus commanded after homing, counts
         self._pos: tuple[int, int] | None = None  # where the axes stand (steps), when known
         # unidirectional approach: +1 / -1 (0: direct), overshoot steps per axis, and the
@@ -249,27 +273,50 @@ class Engine:
 
     # -- the run -------------------------------------------------------------------------------
     def run(self, resume: int | None = None) -> RunResult:
-        """Run (or resume) the plan; returns the result. Raises InputError before any motion."""
+        """Run (or resume) the plan; returns the result. Raises InputError before any motion.
+
+        The stop signals are trapped from before the run is created in the log until after it
+        is marked finished: a signal at any moment between gives a finished (aborted) run,
+        never one left ``running``."""
+        restore = self._trap_signals()
+        try:
+            return self._run(resume)
+        finally:
+            restore()
+
+    def _announce(self, text: str) -> None:
+        """The operator's "run N ..." line; a display that cannot take it never ends a run."""
+        if self.opt.announce is None:
+            return
+        try:
+            self.opt.announce(text)
+        except (OSError, ValueError) as exc:
+            self.opt.announce = None
+            self._display_lost = f"{type(exc).__name__}: {exc}"
+
+    def _run(self, resume: int | None) -> RunResult:
         self.plan.check_limits(self.cfg)  # whole plan, before the first move
         frames = list(self.plan.frames)
         if resume is not None:
             done = self._open_resumed(resume, len(frames))
         else:
-            self.run_id = self.log.start_run(
-                scene_path=str(self.scene.path), scene_text=self.scene_text,
-                rig_text=self.rig_text, rig_path=str(self.cfg.path), planned_frames=len(frames),
-                label=self.label)
-            self.log.claim(self.run_id)
+            try:  # created and claimed in one transaction: one live run per folder
+                self.run_id = self.log.start_run(
+                    scene_path=str(self.scene.path), scene_text=self.scene_text,
+                    rig_text=self.rig_text, rig_path=str(self.cfg.path),
+                    planned_frames=len(frames), label=self.label, claim=True)
+            except RunBusy as exc:
+                raise busy_folder(exc, Path(self.log.path).parent) from None
             done = set()
-            if self.opt.announce:
-                self.opt.announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
-                                  f"log {self.log.path}")
+            self._announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
+                           f"log {self.log.path}")
         rid = self.run_id
+        for kind, message in self.start_events:
+            self._event(kind, message)
         todo = [f for f in frames if (f.repeat, f.index) not in done]
         progress = Progress(self.opt.progress, len(frames), len(frames) - len(todo),
                             self.opt.progress_every)
         status, reason, code = "completed", None, EXIT_OK
-        restore = self._trap_signals()
         requests0 = link_requests(self._devices)
         wall0 = time.perf_counter()
         cpu0 = time.thread_time()
@@ -309,7 +356,6 @@ class Engine:
             self.log.finish(rid, "failed", f"{type(exc).__name__}: {exc}")
             raise
         finally:
-            restore()
             self.timing.wall_s += time.perf_counter() - wall0
             if self._cpu:
                 self.timing.cpu_s += time.thread_time() - cpu0
@@ -317,6 +363,9 @@ class Engine:
                 n0 = requests0.get(name)
                 self.timing.link_requests[name] = None if n is None or n0 is None else n - n0
         self._log_retries()
+        lost = progress.lost or self._display_lost
+        if lost is not None:  # the log keeps what the operator's screen could not
+            self._event("warning", f"progress display lost ({lost}); the run went on")
         if status != "completed":
             progress.note(f"run {rid} aborted: {reason}")
             self.log.event(rid, "abort", reason, t=self._safe_now())
@@ -327,7 +376,8 @@ class Engine:
         """Summarise the run's logged frames (all of them, across resumes) and judge them."""
         frames = self.log.frames(self.run_id)
         crit = self.scene.criteria
-        summary = summarize(frames, ground=self.scene.sub_lon is not None,
+        resumed = [e["wall_time"] for e in self.log.events(self.run_id, "resumed")]
+        summary = summarize(frames, ground=self.scene.sub_lon is not None, resumed=resumed,
                             want=sorted(needed_statistics(crit)))
         if self._sign:  # frames that needed an overshoot leg (this process's share of the run)
             summary["approach_moves"] = self.approach_moves
@@ -336,6 +386,21 @@ class Engine:
             code = EXIT_OK if verdict.passed else EXIT_FAILED
         return RunResult(self.run_id, status, reason, summary, verdict, code, str(self.log.path),
                          len(frames), len(self.plan.frames), self.timing)
+
+    def _refuse_another_rig(self, run_id: int, row: dict) -> None:
+        """A run's frames are judged together: they must all come from one rig. "Another
+        rig" is another parsed rig (:func:`bench.config.rig_hash`): comments, layout and the
+        file's path do not count; a rig text that cannot be parsed back is compared as text."""
+        from bench.config import logged_rig, rig_hash
+
+        try:
+            same = rig_hash(logged_rig(row["rig_text"], f"run {run_id}")) == rig_hash(self.cfg)
+        except InputError:
+            same = row["rig_text"] == self.rig_text
+        if not same:
+            raise InputError(f"run {run_id} ran on another rig ({row['rig_path']}) than this "
+                             f"one ({self.cfg.path}): its frames and these would be judged "
+                             f"together; resume it with the rig it started on", "--resume")
 
     def _open_resumed(self, run_id: int, planned: int) -> set:
         try:
@@ -347,6 +412,7 @@ class Engine:
                              f"({row['scene_path']}, content changed); cannot resume it", "--resume")
         if row["status"] == "completed":
             raise InputError(f"run {run_id} is already completed; nothing to resume", "--resume")
+        self._refuse_another_rig(run_id, row)
         owner = self.log.live_owner(run_id) if row["status"] == "running" else None
         if owner is not None:  # two processes must never drive one bench through one run
             raise InputError(f"run {run_id} is still running in process {owner} on this machine; "
@@ -362,16 +428,16 @@ class Engine:
                 raise InputError(f"run {run_id} logged frame {f['idx']} (repeat {f['repeat']}) at a target "
                                  f"today's plan does not have; the plan changed, cannot resume", "--resume")
         self.run_id = run_id
-        self.log.set_status(run_id, "running", None)
-        self.log.claim(run_id)
-        other_rig = row["rig_text"] != self.rig_text
+        try:  # the liveness check and the claim in one transaction (two resumes at once)
+            self.log.claim(run_id, status="running")
+        except RunBusy as exc:
+            raise (InputError(str(exc), "--resume") if exc.run_id == run_id
+                   else busy_folder(exc, Path(self.log.path).parent)) from None
         self.log.event(run_id, "resumed", f"{len(done)} of {planned} frames already logged; "
-                       f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else "")
-                       + ("; on a different rig than the run started on" if other_rig else ""),
+                       f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else ""),
                        t=self._safe_now())
-        if self.opt.announce:
-            self.opt.announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
-                              f"log {self.log.path}")
+        self._announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
+                       f"log {self.log.path}")
         return done
 
     def _safe_now(self) -> float | None:
@@ -398,7 +464,7 @@ class Engine:
         def handler(signum, _frame):
             self._stop_reason = signal.Signals(signum).name
 
-        for s in (signal.SIGINT, signal.SIGTERM):
+        for s in STOP_SIGNALS:
             old[s] = signal.signal(s, handler)
 
         def restore():
@@ -628,7 +694,7 @@ class Engine:
             self.scene.mirror, target_ew=fr.ew, target_ns=fr.ns, cmd_beta=cmd_beta,
             cmd_alpha=cmd_alpha, enc_beta=enc_beta, enc_alpha=enc_alpha,
             truth=(truth.x, truth.y) if truth is not None else None, sub_lon=self.scene.sub_lon,
-            mounting=getattr(self.cfg, "mounting", None)))
+            mounting=getattr(self.cfg, "mounting", None), encoder_minus_commanded=self._enc_minus_cmd))
         return rec, samples
 
     def _lost_steps(self, targets, readings) -> tuple[float, float]:
@@ -660,15 +726,60 @@ def rig_text_of(rig_cfg) -> str:
     return json.dumps(dataclasses.asdict(rig_cfg), sort_keys=True, default=str)
 
 
+CONTROL_FILES = ("STOP", "PAUSE")
+
+
+def busy_folder(exc: RunBusy, folder: Path) -> InputError:
+    """A scan into a folder where another live process runs a run: refused, naming both."""
+    return InputError(f"run {exc.run_id} is running in process {exc.pid} on this machine, and "
+                      f"this folder's STOP, PAUSE and 'last' are that run's: give this scan "
+                      f"another --out, or stop that run first (touch {folder / 'STOP'})",
+                      str(folder))
+
+
+def _refuse_busy_folder(out: Path, resume: int | None) -> None:
+    """Before anything is opened: a live run in ``out``'s log refuses this scan (the atomic
+    claim in the run log catches two scans started at the same moment)."""
+    db = out / "runlog.sqlite"
+    if not db.is_file():
+        return
+    with RunLog(db) as log:
+        live = log.live_runs()
+    for rid, pid in live:
+        exc = RunBusy(rid, pid, db)
+        raise InputError(str(exc), "--resume") if rid == resume else busy_folder(exc, out)
+
+
+def _refuse_leftover_control_files(out: Path) -> None:
+    """A STOP or PAUSE file already in the output folder before the run starts (left from an
+    earlier run, or put there by hand) would stop or hold the new run at once: refuse to
+    start, naming the file and how to clear it (exit 2, nothing opened, no run logged)."""
+    for name in CONTROL_FILES:
+        p = out / name
+        if p.exists() or p.is_symlink():
+            when = ""
+            with contextlib.suppress(OSError):
+                when = time.strftime(" (created %Y-%m-%d %H:%M:%S UTC)", time.gmtime(p.lstat().st_mtime))
+            raise InputError(f"a {name} file is already there{when}, before this run started: "
+                             f"it would {'stop' if name == 'STOP' else 'pause'} the run at once; "
+                             f"remove it to start (rm {p})", str(p))
+
+
 def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None = None,
               scene=None, rig_cfg=None, progress: TextIO | None = None,
               announce: Callable[[str], None] | None = None, label: str | None = None,
-              options: EngineOptions | None = None, calibration=None) -> RunResult:
+              options: EngineOptions | None = None, calibration=None,
+              force_calibration: bool = False, start_paused: bool = False) -> RunResult:
     """Load a scene and rig, plan, open the rig and the log ``<out_dir>/runlog.sqlite``, run.
 
     ``scene`` / ``rig_cfg`` override what is loaded from the files (the sweep varies the
     settle rule this way); the log still records the scene file's text. ``calibration`` (a
-    `bench calibrate` file) replaces the scene's mirror.
+    `bench calibrate` file) replaces the scene's mirror. A calibration (flag or scene key)
+    fitted on another rig, or recording none, is refused (InputError, before any motion)
+    unless ``force_calibration``; then the run logs a ``calibration_forced`` event.
+    A STOP or PAUSE file already in ``out_dir`` is refused (InputError): it is not this run's.
+    ``start_paused`` creates ``<out_dir>/PAUSE`` once the rig is open: the run homes, then
+    waits before its first frame until the file is removed.
     """
     from bench.config import load_rig, load_scene
     from bench.planner import make_plan
@@ -689,12 +800,17 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     rig_cfg = rig_cfg if rig_cfg is not None else load_rig(rig_path)
     plan = make_plan(scene, rig_cfg)
     plan.check_limits(rig_cfg)
-    mismatch = None
+    mismatch = forced = None
     if cal is not None:
-        from bench.calibrate import approach_mismatch
+        from bench.calibrate import approach_mismatch, check_calibration_rig
 
+        forced = check_calibration_rig(scene, rig_cfg, force=force_calibration)
+        if forced is not None:
+            forced = f"--force-calibration: scanning with calibration {cal.path}, which {forced}"
         mismatch = approach_mismatch(scene)
     out = Path(out_dir)
+    _refuse_busy_folder(out, resume)
+    _refuse_leftover_control_files(out)
     if resume is not None and not (out / "runlog.sqlite").is_file():
         raise InputError(f"no run log {out / 'runlog.sqlite'} to resume run {resume} from", "--resume")
     try:
@@ -711,13 +827,18 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         opt.announce = announce
     if mismatch is not None and opt.progress is not None:
         opt.progress.write(f"warning: {mismatch}\n")
+    if forced is not None and opt.progress is not None:
+        opt.progress.write(f"warning: {forced}\n")
     with RunLog(out / "runlog.sqlite") as log:
         # a simulated plant has the scene's mirror (a calibrated one: the mode it was fitted on)
         ctx = open_rig(rig_cfg, mirror=cal.nominal if cal is not None else scene.mirror)
         rig = ctx.__enter__()  # a device that cannot be opened: DeviceError, no run started
         try:
+            if start_paused:
+                (out / "PAUSE").touch()
             eng = Engine(scene, plan, rig, log, scene_text=scene_text,
-                         rig_text=rig_text_of(rig_cfg), options=opt, label=label)
+                         rig_text=rig_text_of(rig_cfg), options=opt, label=label,
+                         start_events=[("calibration_forced", forced)] if forced else ())
             result = eng.run(resume=resume)
         except BaseException:
             try:

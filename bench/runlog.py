@@ -157,6 +157,7 @@ class RunLog:
         # what we say it is (one frame, or one batch).
         self._db = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0,
                                    check_same_thread=False)
+        self._me = _this_process()  # who this log's claims name
         self._db.row_factory = sqlite3.Row
         try:
             # another program's SQLite file is refused before anything is written to it
@@ -190,10 +191,33 @@ class RunLog:
             self._db.executescript(
                 "BEGIN IMMEDIATE;\n" + _SCHEMA + "INSERT OR IGNORE INTO meta VALUES "
                 f"('schema_version', '{SCHEMA_VERSION}');\nCOMMIT;\n")
+        self.schema_version = self._check_schema_version()
         cols = ", ".join(("run_id",) + FRAME_COLUMNS)
         marks = ", ".join("?" * (len(FRAME_COLUMNS) + 1))
         # OR IGNORE + UNIQUE(run, repeat, idx): a resumed run logs each frame exactly once.
         self._frame_sql = f"INSERT OR IGNORE INTO frames ({cols}) VALUES ({marks})"
+
+    def _check_schema_version(self) -> int:
+        """The log's schema version; a log from a newer scanbench is refused, never misread.
+        (Older versions are migrated here, in one transaction, when the schema changes: each
+        step of ``_MIGRATIONS`` takes a log from its version to the next.)"""
+        row = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        try:
+            version = int(row[0]) if row is not None else SCHEMA_VERSION
+        except ValueError:
+            self._db.close()
+            raise RunLogError(f"not a run log (schema_version {row[0]!r})", str(self.path)) from None
+        if version > SCHEMA_VERSION:
+            self._db.close()
+            raise RunLogError(f"written by a newer scanbench (run log schema {version}); this one "
+                              f"reads up to schema {SCHEMA_VERSION}: upgrade scanbench to read it",
+                              str(self.path))
+        for v in range(version, SCHEMA_VERSION):
+            with self._tx():
+                _MIGRATIONS[v](self._db)
+                self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
+                                 (str(v + 1),))
+        return SCHEMA_VERSION
 
     # -- lifecycle -----------------------------------------------------------------------
     def close(self) -> None:
@@ -216,10 +240,15 @@ class RunLog:
     def start_run(self, *, scene_path: str, scene_text: str, rig_text: str,
                   rig_path: str | None = None, planned_frames: int = 0,
                   label: str | None = None, versions: Mapping[str, str] | None = None,
-                  start: float | None = None) -> int:
-        """Record a new run (status ``running``) and return its id."""
+                  start: float | None = None, claim: bool = False) -> int:
+        """Record a new run (status ``running``) and return its id. With ``claim``, in the same
+        transaction: refuse (:class:`RunBusy`) while another live process runs a run of this
+        log, and record this process as the new run's owner, so that two scans started at once
+        into one folder cannot both start."""
         vers = dict(versions) if versions is not None else software_versions()
         with self._tx():
+            if claim:
+                self._refuse_live_runs()
             cur = self._db.execute(
                 "INSERT INTO runs (scene_path, scene_hash, scene_text, rig_path, rig_text, "
                 "versions, label, planned_frames, start, status) "
@@ -227,6 +256,8 @@ class RunLog:
                 (str(scene_path), content_hash(scene_text), scene_text, rig_path, rig_text,
                  json.dumps(vers, sort_keys=True), label, int(planned_frames),
                  time.time() if start is None else start))
+            if claim:
+                self._write_claim(int(cur.lastrowid))
         return int(cur.lastrowid)
 
     def run(self, run_id: int) -> dict:
@@ -368,11 +399,35 @@ class RunLog:
         return self._db.execute("PRAGMA integrity_check").fetchone()[0]
 
     # -- which process runs a run ------------------------------------------------------------
-    def claim(self, run_id: int) -> None:
-        """Record this process (host, pid, process start time) as the one running ``run_id``."""
+    def claim(self, run_id: int, *, status: str | None = None) -> None:
+        """Record this process (host, pid, process start time) as the one running ``run_id``
+        (and set the run's status to ``status``, when given), in one write transaction that
+        first refuses (:class:`RunBusy`) while another live process runs any run of this log:
+        the check and the claim are one step, so two resumes started together cannot both
+        take the run (BEGIN IMMEDIATE holds the write lock from the check to the commit)."""
         with self._tx():
-            self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                             (f"owner:{int(run_id)}", json.dumps(_this_process())))
+            self._refuse_live_runs()
+            if status is not None:
+                self._db.execute("UPDATE runs SET status = ?, reason = NULL, stop = NULL "
+                                 "WHERE id = ?", (status, int(run_id)))
+            self._write_claim(int(run_id))
+
+    def _write_claim(self, run_id: int) -> None:
+        self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                         (f"owner:{run_id}", json.dumps(self._me)))
+
+    def _refuse_live_runs(self) -> None:
+        for rid, pid in self.live_runs():
+            raise RunBusy(rid, pid, self.path)
+
+    def live_runs(self) -> list[tuple[int, int]]:
+        """(run id, pid) of each ``running`` run another live process on this machine owns."""
+        out = []
+        for (rid,) in self._db.execute("SELECT id FROM runs WHERE status = 'running' ORDER BY id"):
+            pid = self.live_owner(rid)
+            if pid is not None:
+                out.append((int(rid), pid))
+        return out
 
     def live_owner(self, run_id: int) -> int | None:
         """The pid of another process on this machine that still runs ``run_id`` (it claimed
@@ -387,7 +442,7 @@ class RunLog:
             host, pid, started = owner["host"], int(owner["pid"]), owner["started"]
         except (ValueError, KeyError, TypeError):
             return None
-        if host != socket.gethostname() or pid == os.getpid():
+        if host != self._me["host"] or (pid == self._me["pid"] and started == self._me["started"]):
             return None
         return pid if _process_started(pid) == started and started is not None else None
 
@@ -396,13 +451,31 @@ class RunLog:
 
 
 def _process_started(pid: int) -> int | None:
-    """Start time of process ``pid`` in clock ticks since boot (/proc), None if it is gone."""
+    """Start time of process ``pid`` in clock ticks since boot (/proc), None if it is gone
+    (no such process, or a zombie: dead, only not yet reaped by its parent)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    # field 22, counted after the command name, which may itself hold spaces and parentheses
-    return int(stat[stat.rindex(")") + 2:].split()[19])
+    # fields 3 (state) and 22 (start time), counted after the command name, which may itself
+    # hold spaces and parentheses
+    fields = stat[stat.rindex(")") + 2:].split()
+    if fields[0] in ("Z", "X"):
+        return None
+    return int(fields[19])
+
+
+# schema version v -> the function that migrates a v log to v + 1 (in a transaction)
+_MIGRATIONS: dict = {}
+
+
+class RunBusy(RunLogError):
+    """Another live process on this machine runs run ``run_id`` of this log."""
+
+    def __init__(self, run_id: int, pid: int, path):
+        self.run_id, self.pid = run_id, pid
+        super().__init__(f"run {run_id} is still running in process {pid} on this machine; "
+                         f"stop it first (touch {Path(path).parent / 'STOP'}) or let it end")
 
 
 def _this_process() -> dict:

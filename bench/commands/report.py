@@ -3,11 +3,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bench.commands import run_id
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "report", help="write a run's report: summary.json, frames.csv, PNG plots, index.html")
-    p.add_argument("run", metavar="RUN", type=int, help="run id (printed by bench scan)")
+    p.add_argument("run", metavar="RUN", type=run_id, help="run id (printed by bench scan)")
     p.add_argument("--log", metavar="DB", default="runs/runlog.sqlite",
                    help="run log (default: runs/runlog.sqlite)")
     p.add_argument("--out", metavar="DIR", default=None,
@@ -30,7 +32,12 @@ def handle(args) -> int:
     out = Path(args.out) if args.out else log_path.parent / f"report-{args.run}"
     with RunLog(log_path) as log:
         doc = write_report(log, args.run, out, plots=plots)
-    v = doc["verdict"]
-    print(f"run {args.run} ({doc['run']['status']}): {'PASS' if v['passed'] else 'FAIL'}; "
+    v, fv = doc["verdict"], doc["frame_verdicts"]
+    failing = ""
+    if fv["failing"]:  # which frames failed: the first ids, all of them in frames.csv
+        more = ", ..." if fv["failing"] > len(fv["failing_ids"]) else ""
+        failing = (f"; {fv['failing']} of {fv['frames']} frames fail "
+                   f"(repeat/index: {', '.join(fv['failing_ids'])}{more})")
+    print(f"run {args.run} ({doc['run']['status']}): {'PASS' if v['passed'] else 'FAIL'}{failing}; "
           f"report in {out / 'index.html'}")
     return 0
