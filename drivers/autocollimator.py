@@ -41,11 +41,12 @@ import time
 
 import serial
 
-from drivers.base import TruthReading, TruthSensor, note_retry
+from drivers.base import TruthReading, TruthSensor, make_truth, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
+from drivers.serial_io import slack_s
 
 ARCSEC = math.pi / 648000.0
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
@@ -86,12 +87,14 @@ class ElcomatSensor(TruthSensor):
                 raise ConfigurationError(name, f"{key} must be a positive number, got {k!r}", key)
         self.mode, self.timeout, self.retries = mode, float(timeout), int(retries)
         self.command = b"a" if mode == "absolute" else b"r"
+        self._where = self.command.decode()
         self.kind = 4 if mode == "absolute" else 2
         self.scale, self.sign, self.offset, self.swap_xy = tuple(scale), tuple(sign), tuple(offset), swap_xy
         self.clock = clock or REAL_CLOCK
         self._buf = bytearray()
         self._dead: str | None = None
         self.transactions = 0
+        self._slack = slack_s(self.timeout)
         try:
             self._ser = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
                                               timeout=self.timeout, write_timeout=self.timeout)
@@ -122,15 +125,16 @@ class ElcomatSensor(TruthSensor):
                    swap_xy=cfg_bool(name, cfg, "swap_xy", False), name=name, clock=clock)
 
     # -- transport -------------------------------------------------------------------
-    def _query(self, command: bytes) -> str:
-        where = command.decode()
-        if self._ser is None or self._dead:
+    def _query(self, command: bytes, where: str | None = None) -> str:
+        where = where or command.decode()
+        ser = self._ser
+        if ser is None or self._dead:
             raise DeviceDisconnected(self.name, self._dead or "port closed", where)
         self.transactions += 1
         try:
-            self._ser.reset_input_buffer()   # no request ids: drop anything stale first
+            ser.reset_input_buffer()   # no request ids: drop anything stale first
             self._buf.clear()
-            self._ser.write(command + b"\r\n")
+            ser.write(command + b"\r\n")
         except serial.SerialTimeoutException:
             # pyserial also says this when the write went out but the thread got the CPU back
             # only after write_timeout: a slow moment, not a lost port (the query is repeated)
@@ -139,34 +143,42 @@ class ElcomatSensor(TruthSensor):
             self._dead = f"port lost: {exc}"
             raise DeviceDisconnected(self.name, self._dead, where) from None
         deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
+        buf, slack = self._buf, self._slack
         while True:
-            i = self._buf.find(b"\r")
-            if i >= 0:
-                line = bytes(self._buf[:i])
-                del self._buf[:i + 1]
-                line = line.strip(b"\n ")
-                if not line:
-                    continue
+            # the reading rule of drivers.serial_io (what is waiting, up to the deadline)
+            i = buf.find(b"\r")
+            while i < 0:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
                 try:
-                    return line.decode("ascii")
-                except UnicodeDecodeError:
-                    raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
+                    waiting = ser.in_waiting
+                    if not waiting:     # block for the first byte, at most until about the deadline
+                        t = ser.timeout
+                        if t is None or not remaining - slack <= t <= remaining + slack:
+                            ser.timeout = remaining
+                    buf += ser.read(waiting or 1)
+                except (serial.SerialException, OSError) as exc:
+                    self._dead = f"port lost: {exc}"
+                    raise DeviceDisconnected(self.name, self._dead, where) from None
+                i = buf.find(b"\r")
+            line = bytes(buf[:i]).strip(b"\n ")
+            del buf[:i + 1]
+            if not line:
+                continue
             try:
-                waiting = self._ser.in_waiting
-                if not waiting:             # block for the first byte, at most until the deadline
-                    self._ser.timeout = remaining
-                self._buf += self._ser.read(waiting or 1)
-            except (serial.SerialException, OSError) as exc:
-                self._dead = f"port lost: {exc}"
-                raise DeviceDisconnected(self.name, self._dead, where) from None
+                return line.decode("ascii")
+            except UnicodeDecodeError:
+                raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
 
-    def _query_retried(self, command: bytes, parse):
+    def _query_retried(self, command: bytes, parse, where: str | None = None, first=None):
+        """``parse(answer)`` of ``command``, the query repeated after a timeout or a malformed
+        answer (``retries``). ``first``: the error of an attempt already made, counted."""
         for attempt in range(1 + self.retries):
             try:
-                return parse(self._query(command))
+                if attempt == 0 and first is not None:
+                    raise first
+                return parse(self._query(command, where))
             except (DeviceTimeout, ProtocolError) as exc:
                 if attempt == self.retries:
                     raise
@@ -174,33 +186,48 @@ class ElcomatSensor(TruthSensor):
         raise AssertionError("unreachable")  # pragma: no cover
 
     # -- TruthSensor -----------------------------------------------------------------
+    def _parse_reading(self, text: str):
+        kind, status, x, y = parse_measurement(text, self.name, self._where)
+        if kind != self.kind:
+            raise ProtocolError(self.name, f"answer of type {kind}, expected {self.kind}: {text[:60]!r}",
+                                self._where)
+        return x, y, status
+
     def read_arcsec(self) -> tuple[float, float, str]:
         """One raw measurement: (X arcsec, Y arcsec, status) as the instrument reports it."""
-        where = self.command.decode()
-
-        def parse(text):
-            kind, status, x, y = parse_measurement(text, self.name, where)
-            if kind != self.kind:
-                raise ProtocolError(self.name, f"answer of type {kind}, expected {self.kind}: {text[:60]!r}", where)
-            return x, y, status
-
-        x, y, status = self._query_retried(self.command, parse)
-        valid = int(status[2])
-        if valid != 3:
-            missing = {0: "X and Y", 1: "Y", 2: "X"}[valid]
-            raise DeviceFault(self.name, f"no valid {missing} measurement (status {status}: "
-                                         "no reflection or out of range)", where)
+        try:                # the first attempt on its own (the polling path); then the retries
+            x, y, status = self._parse_reading(self._query(self.command, self._where))
+        except (DeviceTimeout, ProtocolError) as exc:
+            x, y, status = self._read_retried(exc)
+        if status[2] != "3":
+            self._invalid(status)
         return x, y, status
+
+    def _read_retried(self, first: Exception) -> tuple[float, float, str]:
+        """The rest of a reading whose first attempt raised ``first`` (counted as attempt 0):
+        the retries."""
+        return self._query_retried(self.command, self._parse_reading, self._where, first=first)
+
+    def _invalid(self, status: str):
+        valid = int(status[2])
+        missing = {0: "X and Y", 1: "Y", 2: "X"}[valid]
+        raise DeviceFault(self.name, f"no valid {missing} measurement (status {status}: "
+                                     "no reflection or out of range)", self._where)
 
     def read(self) -> TruthReading:
         """Both angles in rad (mapping in the module docstring), at the clock time of the answer."""
-        xa, ya, _ = self.read_arcsec()
+        try:                # read_arcsec's first attempt, inlined (the polling path)
+            xa, ya, status = self._parse_reading(self._query(self.command, self._where))
+        except (DeviceTimeout, ProtocolError) as exc:
+            xa, ya, status = self._read_retried(exc)
+        if status[2] != "3":
+            self._invalid(status)
         t = self.clock.now()
         if self.swap_xy:
             xa, ya = ya, xa
         x = self.sign[0] * self.scale[0] * xa * ARCSEC + self.offset[0]
         y = self.sign[1] * self.scale[1] * ya * ARCSEC + self.offset[1]
-        return TruthReading(x, y, t)
+        return make_truth(x, y, t)
 
     def device_info(self) -> dict:
         """Serial number, calibration date (dd, mm, yyyy) and focal length (mm), from ``d``."""
