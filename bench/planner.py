@@ -589,8 +589,13 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
     if directions is None:
         directions = cov.detector_directions(scene.frame_ew, scene.frame_ns)
     home = (rig_cfg.axes["ns"].home, rig_cfg.axes["ew"].home)
-    g_ew, g_ns, g_rows = _grid(region.bounds, scene.frame_ew, scene.frame_ns, step_ew, step_ns,
-                               f"{scene.path}:frame")
+    # a shrunk step says the footprints cover less than a nominal frame: count frames with
+    # the frame shrunk alike, or a region at most one frame wide keeps its single frame
+    # however small the step gets (frames_along gives 1 whenever width <= frame)
+    k_ew = min(1.0, step_ew / (scene.frame_ew * (1 - scene.overlap)))
+    k_ns = min(1.0, step_ns / (scene.frame_ns * (1 - scene.overlap)))
+    g_ew, g_ns, g_rows = _grid(region.bounds, scene.frame_ew * k_ew, scene.frame_ns * k_ns,
+                               step_ew, step_ns, f"{scene.path}:frame")
     why = Counter()
     # candidate poses on the branch nearest home (vectorised), to find what is needed
     b0, a0 = _inverse(scene.mirror, g_ew, g_ns, home)

@@ -181,8 +181,11 @@ def test_generated_scene_estimate_agrees_with_the_run(tmp_path_factory, text, ri
     try:
         plan = make_plan(load_scene(path), rig_cfg)
         plan.check_limits(rig_cfg)
-    except InputError:
-        return  # a scene the planner refuses (beyond the limb, the reach): nothing to time
+    except InputError as exc:
+        # a scene the planner refuses (beyond the limb, the reach): nothing to time; never
+        # one it merely failed to cover (a box a little smaller than a frame once did)
+        assert "could not cover" not in str(exc), str(exc)
+        return
     if len(plan.frames) > 16:
         return  # keep the suite fast: the shipped scenes cover long plans
     res = run_scene(path, rig_cfg=rig_cfg, out_dir=out)

@@ -462,3 +462,48 @@ def test_region_beyond_the_mirrors_reach_is_unreachable_error(tmp_path, rig):
     msg = str(exc.value)
     assert msg.startswith(f"{sc.path}:region: the region is not covered and ")
     assert "frame(s) are beyond the mirror's reach, e.g. ew " in msg
+
+
+# ------------------------------------------------------------- regions narrower than a frame
+
+def test_box_a_little_smaller_than_a_frame_is_covered(tmp_path, rig):
+    """A box at most one frame across whose single frame's footprint (distorted off-axis)
+    misses a sliver: shrinking the step must be able to add frames (it once could not:
+    frames_along gave 1 for any width up to a frame, 25 iterations, "could not cover")."""
+    sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -0.5\new_max_deg = 0.68\n'
+                    'ns_min_deg = -5.26\nns_max_deg = -3.32', frame=1.96, overlap=0.02)
+    plan = make_plan(sc, rig)
+    assert plan.coverage.complete and plan.coverage.iterations > 1
+    assert len(plan.frames) >= 2
+    _assert_box_covered(sc, plan, -0.5, 0.68, -5.26, -3.32)
+
+
+def _assert_box_covered(sc, plan, ew0, ew1, ns0, ns1):
+    """Independent check: sample points of the box, each inside some frame's footprint."""
+    g_ew, g_ns = np.meshgrid(np.linspace(D(ew0), D(ew1), 25), np.linspace(D(ns0), D(ns1), 25))
+    beta = np.array([f.beta for f in plan.frames])
+    alpha = np.array([f.alpha for f in plan.frames])
+    inside = inside_frames(sc.mirror, beta, alpha, sc.frame_ew, sc.frame_ns,
+                           g_ew.ravel(), g_ns.ravel(), margin=1e-9)
+    assert inside.any(axis=1).all()
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frame=st.floats(0.5, 2.0), overlap=st.floats(0.0, 0.3),
+       w=st.floats(0.5, 1.0), h=st.floats(0.5, 1.0),
+       c_ew=st.floats(-9.0, 9.0), c_ns=st.floats(-8.0, 8.0))
+def test_boxes_up_to_one_frame_across_are_covered(tmp_path_factory, rig, frame, overlap, w, h,
+                                                  c_ew, c_ns):
+    frame, overlap = round(frame, 3), round(overlap, 2)
+    ew0, ew1 = round(c_ew - w * frame / 2, 4), round(c_ew + w * frame / 2, 4)
+    ns0, ns1 = round(c_ns - h * frame / 2, 4), round(c_ns + h * frame / 2, 4)
+    sc = scene_file(tmp_path_factory.mktemp("narrow"),
+                    f'kind = "box"\new_min_deg = {ew0}\new_max_deg = {ew1}\n'
+                    f'ns_min_deg = {ns0}\nns_max_deg = {ns1}', frame=frame, overlap=overlap)
+    plan = make_plan(sc, rig)  # no "could not cover": InputError would fail the test
+    assert plan.coverage.complete
+    _assert_box_covered(sc, plan, ew0, ew1, ns0, ns1)
