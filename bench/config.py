@@ -653,6 +653,10 @@ def estimate_frames(width, height, frame_ew, frame_ns, overlap) -> int:
 # --------------------------------------------------------------------------- rigs
 
 ROLES = ("ns", "ew")
+INT32_MAX = 2 ** 31 - 1
+# A stepper loses steps in whole electrical cycles: 4 full steps of a 200 full-step/rev
+# (1.8 deg) motor, 1/50 of a motor revolution whatever the microstepping.
+STEP_CYCLES_PER_REV = 50
 # device roles on a rig (the simulated bench and fault tables use these names)
 DEVICE_ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 
@@ -689,6 +693,9 @@ def _axis_from(t: _Table) -> AxisConfig:
     if lim[1] <= lim[0]:
         t.fail("soft_limits_deg", f"must be [low, high] with low < high, got [{_fmt(lim[0])}, {_fmt(lim[1])}]")
     home = t.number("home_deg", 0.0, lo=-180.0, hi=180.0)
+    if not lim[0] <= home <= lim[1]:  # step 0 is home: the axis could not stand there
+        t.fail("home_deg", f"must be within soft_limits_deg [{_fmt(lim[0])}, {_fmt(lim[1])}], "
+                           f"got {_fmt(home)}")
     vmax = t.number("max_speed_steps_s", 40_000.0, lo=0.0, hi=1e9, lo_open=True)
     acc = t.number("accel_steps_s2", 400_000.0, lo=0.0, hi=1e12, lo_open=True)
     f_res = t.number("resonance_hz", 120.0, lo=0.0, hi=1e6, lo_open=True)
@@ -697,6 +704,14 @@ def _axis_from(t: _Table) -> AxisConfig:
     d_home = t.number("home_approach_steps", 2_000, lo=1, hi=10**9, integer=True)
     params = t.raw_table("params")
     t.done()
+    # every target within the soft limits is an absolute step count the drives hold in a
+    # signed 32-bit register (CiA 402 target position, Modbus drive position, Zaber ASCII)
+    per_deg = spr * gear / 360.0
+    worst = max(abs(lim[0] - home), abs(lim[1] - home)) * per_deg
+    if worst > INT32_MAX:
+        t.fail("steps_per_rev", f"{_fmt(spr)} steps/rev x gear {_fmt(gear)} puts the soft limits "
+               f"[{_fmt(lim[0])}, {_fmt(lim[1])}] deg {worst:.4g} steps from home, beyond the "
+               f"drives' signed 32-bit position ({INT32_MAX}); use fewer microsteps or narrower limits")
     return AxisConfig(driver, params, spr, gear, (lim[0] * _DEG, lim[1] * _DEG), home * _DEG,
                       vmax, acc, f_res, zeta, v_home, d_home)
 
@@ -715,6 +730,69 @@ def _encoder_from(t: _Table) -> EncoderConfig:
     params = t.raw_table("params")
     t.done()
     return EncoderConfig(driver, params, cpr, zero, noise)
+
+
+def step_cycle_counts(axis: AxisConfig, encoder: EncoderConfig) -> float:
+    """Encoder counts one lost stepper cycle (4 full steps, 1/STEP_CYCLES_PER_REV of a motor
+    revolution) moves the mirror by: the least slip the lost-step check can be asked to see."""
+    return encoder.counts_per_rad * 2.0 * math.pi / (STEP_CYCLES_PER_REV * axis.gear_ratio)
+
+
+def _check_encoder_range(path: str, role: str, axis: AxisConfig, enc: EncoderConfig,
+                         per_rad: bool) -> None:
+    """What the encoder on ``role`` must be able to report over the axis's soft limits.
+
+    - every count (zero_counts + angle x counts_per_rad) fits the signed 32-bit register the
+      encoder drivers read;
+    - zero_counts and the counts at both soft limits lie within the encoder's range, one
+      revolution of counts signed about zero (at most the 32-bit register): beyond it the
+      reading wraps and the bench would take the wrapped count for lost steps;
+    - one lost stepper cycle is more than one count (else the lost-step check, |encoder -
+      commanded| > threshold_counts >= 1, could never see a lost cycle).
+    """
+    key = "counts_per_rad" if per_rad else "counts_per_rev"
+    where = lambda k: f"{path}:encoders.{role}.{k}"  # noqa: E731
+    cpr = enc.counts_per_rad
+    shown = _fmt(cpr if per_rad else cpr * 2 * math.pi)
+    half = min(math.pi * cpr, 2.0 ** 31)  # half the range: one revolution, at most 32 bits
+    if abs(enc.zero_counts) > half:
+        raise InputError(f"must be within the encoder's range of one revolution signed about "
+                         f"zero, [{-half:.0f}, {half:.0f}] counts, got {enc.zero_counts}",
+                         where("zero_counts"))
+    lo, hi = axis.soft_limits
+    at = [enc.zero_counts + a * cpr for a in (lo, hi)]
+    if max(abs(c) for c in at) > INT32_MAX:
+        raise InputError(f"{key} = {shown} gives counts up to {max(abs(c) for c in at):.4g} over "
+                         f"axes.{role}.soft_limits_deg [{math.degrees(lo):g}, {math.degrees(hi):g}], "
+                         f"beyond the encoder's signed 32-bit count ({INT32_MAX})", where(key))
+    for a, c in zip((lo, hi), at):
+        if abs(c) > half * (1 + 1e-12):
+            raise InputError(f"{enc.zero_counts} puts the soft limit {math.degrees(a):g} deg at "
+                             f"{c:.0f} counts, beyond the encoder's range [{-half:.0f}, "
+                             f"{half:.0f}]: the reading would wrap there", where("zero_counts"))
+    cycle = step_cycle_counts(axis, enc)
+    if cycle <= 1.0:
+        raise InputError(f"{key} = {shown} makes one lost stepper cycle (4 full steps, 1/"
+                         f"{STEP_CYCLES_PER_REV} motor rev at gear {axis.gear_ratio:g}) "
+                         f"{cycle:.3g} counts, not more than one count: lost-step detection "
+                         f"could never see it", where(key))
+
+
+def check_lost_step_threshold(scene: Scene, rig: RigConfig) -> None:
+    """The engine calls steps lost when |encoder - commanded| > threshold_counts on an axis
+    (bench.engine ``_measure``); a stepper loses whole cycles (:func:`step_cycle_counts`).
+    A threshold of at least one cycle would let a lost cycle pass silently: InputError naming
+    the scene's ``lost_steps.threshold_counts``, before any frame is planned."""
+    thr = scene.lost_steps.threshold_counts
+    for role in ROLES:
+        cycle = step_cycle_counts(rig.axes[role], rig.encoders[role])
+        if thr >= cycle:
+            raise InputError(f"must be below one lost stepper cycle on the {role} axis of rig "
+                             f"{rig.path} ({cycle:.4g} counts: 4 full steps at gear "
+                             f"{rig.axes[role].gear_ratio:g}, encoder "
+                             f"{rig.encoders[role].counts_per_rad * 2 * math.pi:g} counts/rev), "
+                             f"got {thr}: steps lost would pass unseen",
+                             f"{scene.path}:lost_steps.threshold_counts")
 
 
 def _driver_name(t: _Table, kind: str) -> str:
@@ -789,6 +867,9 @@ def rig_from_dict(data: dict, name: str) -> RigConfig:
     et = top.table("encoders", required=True)
     encoders = {role: _encoder_from(et.table(role, required=True)) for role in ROLES}
     et.done()
+    for role in ROLES:
+        _check_encoder_range(name, role, axes[role], encoders[role],
+                             et.data[role].get("counts_per_rad") is not None)
     truth = None
     if top.has("truth"):
         tt = top.table("truth")

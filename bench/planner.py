@@ -51,7 +51,7 @@ import numpy as np
 import shapely
 
 from bench import coverage as cov
-from bench.config import MAX_FRAMES, RigConfig, Scene, frames_along
+from bench.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold, frames_along
 from bench.errors import InputError, UnreachableError
 
 _DEG = math.pi / 180.0
@@ -636,6 +636,7 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
 def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
     """Plan the scene on the rig: ordered frames, what was left out, coverage, duration.
     ``options`` (``EngineOptions``; None: the engine's defaults) paces the estimate."""
+    check_lost_step_threshold(scene, rig_cfg)
     mounting = getattr(rig_cfg, "mounting", None)  # the rig's imager mounting (None: default)
     region = region_geometry(scene, mounting)
     directions = cov.detector_directions(scene.frame_ew, scene.frame_ns)

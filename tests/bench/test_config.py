@@ -307,6 +307,34 @@ def test_rig_errors(changes, message):
     assert str(exc.value) == message
 
 
+@pytest.mark.parametrize("changes,message", [
+    ({"axes__ns__home_deg": 20.0},
+     "r.toml:axes.ns.home_deg: must be within soft_limits_deg [-15, 15], got 20"),
+    ({"axes__ew__steps_per_rev": 1e9, "axes__ew__gear_ratio": 1000},
+     "r.toml:axes.ew.steps_per_rev: 1e+09 steps/rev x gear 1000 puts the soft limits [-15, 15] "
+     "deg 4.167e+10 steps from home, beyond the drives' signed 32-bit position (2147483647); "
+     "use fewer microsteps or narrower limits"),
+    ({"encoders__ns__counts_per_rev": 1e11},
+     "r.toml:encoders.ns.counts_per_rev: counts_per_rev = 1e+11 gives counts up to 4.167e+09 "
+     "over axes.ns.soft_limits_deg [-15, 15], beyond the encoder's signed 32-bit count "
+     "(2147483647)"),
+    ({"encoders__ew__zero_counts": 2**24},
+     "r.toml:encoders.ew.zero_counts: must be within the encoder's range of one revolution "
+     "signed about zero, [-8388608, 8388608] counts, got 16777216"),
+    ({"encoders__ew__zero_counts": -8_000_000},
+     "r.toml:encoders.ew.zero_counts: -8000000 puts the soft limit -15 deg at -8699051 counts, "
+     "beyond the encoder's range [-8388608, 8388608]: the reading would wrap there"),
+    ({"encoders__ns__counts_per_rev": 4000},
+     "r.toml:encoders.ns.counts_per_rev: counts_per_rev = 4000 makes one lost stepper cycle "
+     "(4 full steps, 1/50 motor rev at gear 100) 0.8 counts, not more than one count: "
+     "lost-step detection could never see it"),
+])
+def test_physically_impossible_rigs_are_refused_at_load(changes, message):
+    with pytest.raises(InputError) as exc:
+        rig_from_dict(_rig(**changes), "r.toml")
+    assert str(exc.value) == message
+
+
 def test_rig_faults_from_dotted_toml_tables(tmp_path):
     text = (ROOT / "rigs" / "sim.toml").read_text() + (
         "\n[faults.axis.ns]\nno_answer = 0.01\n[faults]\n\"encoder.ew\" = { garble = 0.02 }\n")
@@ -317,3 +345,30 @@ def test_rig_faults_from_dotted_toml_tables(tmp_path):
 def test_rig_faults_are_kept_per_role():
     rig = rig_from_dict(_rig(faults={"encoder.ns": {"garble": 0.01, "no_answer": 0.002}}), "r.toml")
     assert rig.faults == {"encoder.ns": {"garble": 0.01, "no_answer": 0.002}}
+
+
+def test_a_lost_step_threshold_of_a_stepper_cycle_or_more_is_refused_before_planning(
+        tmp_path, monkeypatch):
+    """The engine calls steps lost at |encoder - commanded| > threshold_counts; a stepper slips
+    by whole cycles (4 full steps: 2**24 / (50 x 100) = 3355.4 counts on the default rig).
+    A threshold below one cycle is taken; at or above it, refused naming the scene's key
+    before a single frame is planned."""
+    import dataclasses
+
+    from bench import planner
+    from bench.config import check_lost_step_threshold, step_cycle_counts
+
+    rig = load_rig(None)
+    assert step_cycle_counts(rig.axes["ns"], rig.encoders["ns"]) == pytest.approx(2**24 / 5000)
+    scene = load_scene(ROOT / "scenes" / "point.toml")
+    check_lost_step_threshold(dataclasses.replace(
+        scene, lost_steps=dataclasses.replace(scene.lost_steps, threshold_counts=3355)), rig)
+    bad = dataclasses.replace(scene, lost_steps=dataclasses.replace(scene.lost_steps,
+                                                                    threshold_counts=3356))
+    monkeypatch.setattr(planner, "region_geometry", lambda *a: pytest.fail("planned"))
+    with pytest.raises(InputError) as exc:
+        planner.make_plan(bad, rig)
+    assert str(exc.value) == (
+        f"{scene.path}:lost_steps.threshold_counts: must be below one lost stepper cycle on the "
+        f"ns axis of rig <default simulated rig> (3355 counts: 4 full steps at gear 100, encoder "
+        f"1.67772e+07 counts/rev), got 3356: steps lost would pass unseen")

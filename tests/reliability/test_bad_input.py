@@ -551,3 +551,73 @@ def test_denormal_huge_and_non_finite_numbers_anywhere_exit_2_naming_the_key(no_
                     failures.append((which, key, value, code, err.strip()[:160]))
     assert not failures, failures
     assert no_rig_opened == []
+
+
+# --------------------------------------------------------------------------- impossible rigs
+
+@st.composite
+def impossible_rig(draw):
+    """Rig values each within its own range that the devices cannot hold together (or with
+    the scene's lost-step threshold): (scene, rig, "scene" | "rig", key)."""
+    scene, rig = copy.deepcopy(BASE_SCENE), copy.deepcopy(BASE_RIG)
+    role = draw(st.sampled_from(["ns", "ew"]))
+    ax, enc = rig["axes"][role], rig["encoders"][role]
+    lim = draw(st.floats(1.0, 180.0))
+    how = draw(st.sampled_from(["steps_32_bits", "home_outside", "counts_32_bits",
+                                "zero_beyond_range", "limit_wraps", "cycle_below_a_count",
+                                "threshold_above_a_cycle"]))
+    if how == "steps_32_bits":  # targets over the soft limits beyond a signed 32-bit step count
+        gear = draw(st.floats(1e3, 1e6))
+        spr = draw(st.floats(1.01, 50.0)) * 2**31 * 360.0 / (gear * lim)
+        ax.update(soft_limits_deg=[-lim, lim], gear_ratio=gear, steps_per_rev=spr)
+        return scene, rig, "rig", f"axes.{role}.steps_per_rev"
+    if how == "home_outside":
+        lo = draw(st.floats(-179.0, 170.0))
+        hi = lo + draw(st.floats(0.1, 180.0 - lo))
+        home = draw(st.one_of(st.floats(-180.0, lo, exclude_max=True),
+                              st.floats(hi, 180.0, exclude_min=True)))
+        ax.update(soft_limits_deg=[lo, hi], home_deg=home)
+        return scene, rig, "rig", f"axes.{role}.home_deg"
+    ax["soft_limits_deg"] = [-lim, lim]
+    if how == "counts_32_bits":  # encoder counts at a soft limit beyond 32 bits
+        enc["counts_per_rev"] = min(1e13, draw(st.floats(1.01, 1e3)) * 2**31 * 360.0 / lim)
+        return scene, rig, "rig", f"encoders.{role}.counts_per_rev"
+    half = enc["counts_per_rev"] / 2
+    if how == "zero_beyond_range":
+        zero = draw(st.integers(int(half) + 1, 2**62)) * draw(st.sampled_from([-1, 1]))
+        enc["zero_counts"] = zero
+        return scene, rig, "rig", f"encoders.{role}.zero_counts"
+    if how == "limit_wraps":  # zero inside the range, a soft limit's count beyond it
+        span = lim / 360.0 * enc["counts_per_rev"]
+        zero = draw(st.integers(int(half - span) + 1, int(half)))
+        enc["zero_counts"] = zero * draw(st.sampled_from([-1, 1]))
+        return scene, rig, "rig", f"encoders.{role}.zero_counts"
+    ax["soft_limits_deg"] = [-15.0, 15.0]
+    gear = draw(st.floats(1.0, 1e3))
+    ax["gear_ratio"] = gear
+    ax["steps_per_rev"] = 200.0
+    if how == "cycle_below_a_count":  # one lost stepper cycle is at most one count
+        enc["counts_per_rev"] = draw(st.floats(1.0, 50.0)) * gear
+        return scene, rig, "rig", f"encoders.{role}.counts_per_rev"
+    # a lost cycle is more than a count but not more than the scene's threshold
+    cycle = draw(st.floats(1.01, 1000.0))
+    enc["counts_per_rev"] = cycle * 50.0 * gear
+    scene["lost_steps"]["threshold_counts"] = draw(st.integers(math.ceil(cycle), 10**9))
+    return scene, rig, "scene", "lost_steps.threshold_counts"
+
+
+@settings(HYP, max_examples=120)
+@given(case=impossible_rig(), command=st.sampled_from(["plan", "scan"]))
+def test_physically_impossible_rigs_exit_2_naming_the_key_before_any_motion(no_rig_opened, case,
+                                                                            command):
+    scene, rig, which, key = case
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        sp, rp = folder / "scene.toml", folder / "rig.toml"
+        sp.write_text(to_toml(scene))
+        rp.write_text(to_toml(rig))
+        argv = [command, str(sp), "--rig", str(rp)]
+        argv += ["--out", str(folder / "out")] if command == "scan" else []
+        code, out, err = _run(argv)
+        _assert_refused(code, out, err, sp if which == "scene" else rp, key, folder,
+                        no_rig_opened)
