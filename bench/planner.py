@@ -60,7 +60,7 @@ MAX_ITERATIONS = 25
 UNCOVERED_TOL = 1e-9   # uncovered area allowed, as a fraction of the region's area
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Frame:
     """One planned frame: targets (rad), mechanical angles (rad) and absolute steps."""
 
@@ -564,14 +564,26 @@ def _inverse_chain(mirror, ew, ns, start):
     return beta, alpha
 
 
+FOOTPRINT_CHUNK = 2048  # poses forward-modelled at once: bounds the (N, K, 3) temporaries
+
+
 def _poses_footprints(scene: Scene, beta, alpha, directions):
     """Footprint polygons, image rotations and soundness (no grazing edge ray, a valid
-    polygon) of frames at poses (beta, alpha)."""
-    f = scene.mirror.forward(beta, alpha)
-    los = np.asarray(f.los, float).reshape(-1, 3)
-    polys = cov.polygons(cov.footprints(los, directions))
-    sound = ~cov.grazing(los, directions) & shapely.is_valid(polys)
-    return polys, np.asarray(f.rotation, float).reshape(-1), sound
+    polygon) of frames at poses (beta, alpha), ``FOOTPRINT_CHUNK`` poses at a time: the
+    edge rays of a frame are K x 3 floats several times over (~4.5 KB a frame at K = 64),
+    kept for one chunk only, so planning memory per frame is what the plan keeps."""
+    beta, alpha = np.asarray(beta, float).reshape(-1), np.asarray(alpha, float).reshape(-1)
+    n = len(beta)
+    polys = np.empty(n, dtype=object)
+    rot, sound = np.empty(n), np.empty(n, dtype=bool)
+    for i in range(0, n, FOOTPRINT_CHUNK):
+        j = min(n, i + FOOTPRINT_CHUNK)
+        f = scene.mirror.forward(beta[i:j], alpha[i:j])
+        los = np.asarray(f.los, float).reshape(-1, 3)
+        polys[i:j] = cov.polygons(cov.footprints(los, directions))
+        sound[i:j] = ~cov.grazing(los, directions) & shapely.is_valid(polys[i:j])
+        rot[i:j] = np.asarray(f.rotation, float).reshape(-1)
+    return polys, rot, sound
 
 
 def _unsound(scene: Scene, ew, ns, sound, key: str = "region"):
@@ -615,6 +627,7 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
     touch[inner] = True
     touch[edge] = shapely.area(shapely.intersection(polys0[edge], region)) > 0.0
     why[_leave_out_reason(scene)] = int(np.sum(ok & ~touch))
+    polys0 = hit = inner = edge = None  # the candidates' footprints: not needed any more
     keep = np.flatnonzero(touch)
     order = keep[_serpentine(g_ew[keep], g_rows[keep])]
     ew, ns, rows = g_ew[order], g_ns[order], g_rows[order]
@@ -631,6 +644,69 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
             "unreachable": np.column_stack([g_ew[~ok], g_ns[~ok]]),
             "why": Counter({k: v for k, v in why.items() if v}),
             "uncovered": float(region.difference(union).area)}
+
+
+BOUNDS_SAMPLES = 33  # points per side of the ring _refuse_from_bounds checks
+BOUNDS_MARGIN = 0.1  # ... and how much wider than a frame the centres that may cover one
+
+
+def bounds_ring(scene: Scene, region, n: int = BOUNDS_SAMPLES):
+    """(ew, ns) rad of the region's points one frame inside the edges of its bounding box:
+    the ring of that box shrunk by a frame (collapsed to the middle where the region is
+    less than two frames across), ``n`` points a side, those inside the region."""
+    ew0, ns0, ew1, ns1 = region.bounds
+    fe, fn = scene.frame_ew, scene.frame_ns
+    e0, e1 = (ew0 + fe, ew1 - fe) if ew1 - ew0 > 2 * fe else ((ew0 + ew1) / 2,) * 2
+    n0, n1 = (ns0 + fn, ns1 - fn) if ns1 - ns0 > 2 * fn else ((ns0 + ns1) / 2,) * 2
+    t = np.linspace(0.0, 1.0, n)
+    ew = np.concatenate([e0 + t * (e1 - e0), e0 + t * (e1 - e0), np.full(n, e0), np.full(n, e1)])
+    ns = np.concatenate([np.full(n, n0), np.full(n, n1), n0 + t * (n1 - n0), n0 + t * (n1 - n0)])
+    inside = shapely.contains_xy(region, ew, ns) | shapely.intersects_xy(region, ew, ns)
+    return ew[inside], ns[inside]
+
+
+def _refuse_from_bounds(scene: Scene, rig_cfg: RigConfig, region, home) -> None:
+    """Refuse a region beyond the mirror's reach or the rig's soft limits from its bounds,
+    before any frame is built (a +-89 deg box of 0.7 deg frames once planned ~94 000
+    candidates, 34 s and 0.9 GB, before being refused).
+
+    The points checked (:func:`bounds_ring`) lie in the region a whole frame inside its
+    bounding box. A frame covering such a point has its centre within about half a frame of
+    it: a point is refused when every centre of that box, widened by ``BOUNDS_MARGIN`` for
+    the footprints' distortion (sampled 5 x 5), is beyond the mirror's reach, or beyond the
+    soft limits: then every plan needs such a frame. Regions that pass are planned and every
+    frame checked as before (``Plan.check_limits``): this only makes the clear cases fast."""
+    ew, ns = bounds_ring(scene, region)
+    if not len(ew):
+        return
+    g = np.linspace(-0.5, 0.5, 5) * (1.0 + BOUNDS_MARGIN)
+    de, dn = (a.ravel() for a in np.meshgrid(g * scene.frame_ew, g * scene.frame_ns))
+    ce, cn = ew[:, None] + de[None, :], ns[:, None] + dn[None, :]   # (P, 25) centres
+    beta, alpha = _inverse(scene.mirror, ce.ravel(), cn.ravel(), home)
+    beta, alpha = beta.reshape(ce.shape), alpha.reshape(ce.shape)
+    reach = np.isfinite(beta) & np.isfinite(alpha)
+    bad = ~reach.any(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise UnreachableError(f"the region reaches ew {math.degrees(ew[i]):.4f} deg, ns "
+                               f"{math.degrees(ns[i]):.4f} deg a frame inside its edge: no frame "
+                               f"that could cover it is within the mirror's reach",
+                               f"{scene.path}:region")
+    (lo_n, hi_n), (lo_e, hi_e) = rig_cfg.axes["ns"].soft_limits, rig_cfg.axes["ew"].soft_limits
+    with np.errstate(invalid="ignore"):
+        within = reach & (beta >= lo_n) & (beta <= hi_n) & (alpha >= lo_e) & (alpha <= hi_e)
+    out = ~within.any(axis=1)
+    if out.any():
+        i = int(np.argmax(out))
+        b, a = beta[i, 12], alpha[i, 12]  # the point itself (the middle of the 5 x 5)
+        axis, name, ang, lo, hi = (("ns", "beta", b, lo_n, hi_n) if not lo_n <= b <= hi_n
+                                   else ("ew", "alpha", a, lo_e, hi_e))
+        raise InputError(
+            f"the region of {scene.path} reaches ew {math.degrees(ew[i]):.4f} deg, ns "
+            f"{math.degrees(ns[i]):.4f} deg a frame inside its edge, which needs the {axis} "
+            f"axis at {name} = {math.degrees(ang):.4f} deg, beyond its soft limits "
+            f"[{math.degrees(lo):g}, {math.degrees(hi):g}] deg (and so does every frame that "
+            f"could cover it)", f"{rig_cfg.path}:axes.{axis}.soft_limits_deg")
 
 
 def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
@@ -667,6 +743,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         coverage = Coverage(0.0, float(np.sum(~covered)), 0.0, 1, 0.0, 0.0)
         candidates, left_out, why = len(ew), 0, Counter()
     else:
+        _refuse_from_bounds(scene, rig_cfg, region, home)
         region_area = region.area
         tol = UNCOVERED_TOL * region_area
         bounds = region.bounds
@@ -686,6 +763,8 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
                                        f"{e:.4f} deg, ns {n:.4f} deg", f"{scene.path}:region")
             step_ew *= SHRINK
             step_ns *= SHRINK
+            # this pass's frames and footprints go before the next pass makes its own
+            g = ew = ns = rows = beta = alpha = polys = rot = None
         else:
             raise InputError(f"could not cover the region after {MAX_ITERATIONS} iterations "
                              f"({uncovered / _DEG ** 2:.3g} deg^2 uncovered; unreachable targets?)",
@@ -700,6 +779,12 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
     steps = lambda axis, ang: rig_cfg.axes[axis].to_steps(ang)  # noqa: E731
     s_ns, s_ew = steps("ns", np.asarray(beta)), steps("ew", np.asarray(alpha))
     n_img = len(ew)
+    total = (n_img + len(looks)) * scene.repeats
+    if total > MAX_FRAMES:  # the load-time count is of the first pass; a finer one has more
+        raise InputError(f"plan would have {total} frames (({n_img} + {len(looks)} space looks) "
+                         f"x {scene.repeats} repeats), more than the limit of {MAX_FRAMES}; use "
+                         f"larger frames, a smaller region, fewer repeats or space looks",
+                         f"{scene.path}:frame")
     for rep in range(scene.repeats):
         for (lew, lns, lb, la, lrot, lpoly) in looks:
             frames.append(Frame(len(frames), lew, lns, lb, la, steps("ns", lb), steps("ew", la),

@@ -3,6 +3,7 @@ through the model's mirror normal), frames left out, order, branch continuity, t
 from __future__ import annotations
 
 import copy
+import re
 import math
 from pathlib import Path
 
@@ -457,8 +458,13 @@ def test_region_beyond_the_mirrors_reach_is_unreachable_error(tmp_path, rig):
 
     sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = 80\new_max_deg = 89\nns_min_deg = -2\n'
                     'ns_max_deg = 2', mirror="y45", frame=4.0)
+    with pytest.raises(InputError, match="ew.soft_limits_deg: the region of "):
+        make_plan(sc, rig)  # the default rig's limits refuse it from its bounds
+    d = copy.deepcopy(DEFAULT_RIG)
+    for role in ("ns", "ew"):
+        d["axes"][role]["soft_limits_deg"] = [-180.0, 180.0]
     with pytest.raises(UnreachableError) as exc:
-        make_plan(sc, rig)
+        make_plan(sc, rig_from_dict(d, "wide.toml"))
     msg = str(exc.value)
     assert msg.startswith(f"{sc.path}:region: the region is not covered and ")
     assert "frame(s) are beyond the mirror's reach, e.g. ew " in msg
@@ -507,3 +513,108 @@ def test_boxes_up_to_one_frame_across_are_covered(tmp_path_factory, rig, frame, 
     plan = make_plan(sc, rig)  # no "could not cover": InputError would fail the test
     assert plan.coverage.complete
     _assert_box_covered(sc, plan, ew0, ew1, ns0, ns1)
+
+
+# ------------------------------------------------------------- refused from the bounds
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("edge,frame", [(89.0, 0.7), (89.0, 2.0), (60.0, 1.0), (45.0, 5.0)])
+def test_a_box_beyond_the_soft_limits_is_refused_before_any_frame_is_built(
+        tmp_path, rig, monkeypatch, edge, frame):
+    """Refused from the region's bounds: no grid, no footprint, no frame (a +-89 deg box of
+    0.7 deg frames once planned ~94 000 candidates, 34 s and 0.9 GB, before being refused)."""
+    built = []
+    monkeypatch.setattr(planner, "_grid", lambda *a, **k: built.append(a) or pytest.fail("grid"))
+    monkeypatch.setattr(planner, "_poses_footprints", lambda *a: pytest.fail("footprints"))
+    monkeypatch.setattr(planner, "Frame", lambda *a: pytest.fail("frame built"))
+    sc = scene_file(tmp_path, f'kind = "box"\new_min_deg = {-edge}\new_max_deg = {edge}\n'
+                    f'ns_min_deg = {-edge}\nns_max_deg = {edge}', frame=frame, overlap=0.1)
+    with pytest.raises(InputError) as exc:
+        make_plan(sc, rig)
+    assert str(exc.value).startswith("<default simulated rig>:axes.")
+    assert "soft_limits_deg: the region of" in str(exc.value) and built == []
+
+
+def test_regions_within_the_limits_pass_the_bounds_check(tmp_path, rig):
+    """The check refuses only what the full plan would: the shipped area scenes and a box
+    whose edge frames come within a frame of the limits plan as before."""
+    for name in ("full_disk", "sector"):
+        sc = load_scene(ROOT / "scenes" / f"{name}.toml")
+        planner._refuse_from_bounds(sc, rig, region_geometry(sc), (0.0, 0.0))
+    # ns -22.5 deg optical needs beta ~ -15.6 deg: the edge frames are beyond the limits, the
+    # frames that could cover the ring (a frame inside) are not all: left to the full check
+    sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -2\new_max_deg = 2\n'
+                    'ns_min_deg = -22.5\nns_max_deg = 2', frame=2.0)
+    planner._refuse_from_bounds(sc, rig, region_geometry(sc), (0.0, 0.0))
+    with pytest.raises(InputError, match="soft_limits_deg: frame "):
+        make_plan(sc, rig).check_limits(rig)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ew0=st.floats(-89.0, 80.0), w=st.floats(0.5, 178.0), ns0=st.floats(-89.0, 80.0),
+       h=st.floats(0.5, 178.0), frame=st.floats(0.5, 20.0))
+def test_the_bounds_check_refuses_only_boxes_the_full_plan_refuses(tmp_path_factory, rig, ew0, w,
+                                                                    ns0, h, frame):
+    """Whatever the bounds check refuses, a frame of the plan would need beyond the soft
+    limits: some frame centre within half a frame of a refused ring point is beyond them."""
+    ew0, ns0, frame = round(ew0, 3), round(ns0, 3), round(frame, 3)
+    ew1, ns1 = min(89.0, round(ew0 + w, 3)), min(89.0, round(ns0 + h, 3))
+    sc = scene_file(tmp_path_factory.mktemp("b"), f'kind = "box"\new_min_deg = {ew0}\n'
+                    f'ew_max_deg = {ew1}\nns_min_deg = {ns0}\nns_max_deg = {ns1}', frame=frame)
+    region = region_geometry(sc)
+    try:
+        planner._refuse_from_bounds(sc, rig, region, (0.0, 0.0))
+    except planner.UnreachableError:
+        return
+    except InputError as exc:
+        m = re.search(r"reaches ew (\S+) deg, ns (\S+) deg", str(exc))
+        e, n = D(float(m.group(1))), D(float(m.group(2)))
+        # every centre within half a frame of that point (the frames that could cover it)
+        g = np.linspace(-0.5, 0.5, 11)
+        ce, cn = (a.ravel() for a in np.meshgrid(e + g * sc.frame_ew, n + g * sc.frame_ns))
+        b, a = planner._inverse(sc.mirror, ce, cn, (0.0, 0.0))
+        lim_ns, lim_ew = rig.axes["ns"].soft_limits, rig.axes["ew"].soft_limits
+        beyond = ~((b >= lim_ns[0]) & (b <= lim_ns[1]) & (a >= lim_ew[0]) & (a <= lim_ew[1]))
+        assert beyond.all(), (m.group(0), np.degrees(b), np.degrees(a))
+
+
+def test_frames_of_a_finer_pass_times_repeats_count_towards_the_limit(tmp_path, rig, monkeypatch):
+    """The load-time count is of the first pass's grid: 1 frame for a box a little smaller
+    than a frame, x 100 000 repeats, at the limit. Its second, finer pass has 2 frames: the
+    plan (200 000 frames) is refused before any Frame is built."""
+    monkeypatch.setattr(planner, "Frame", lambda *a: pytest.fail("frame built"))
+    sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -0.5\new_max_deg = 0.68\n'
+                    'ns_min_deg = -5.26\nns_max_deg = -3.32', frame=1.96, overlap=0.02,
+                    extra="[scan]\nrepeats = 100000\n")
+    with pytest.raises(InputError) as exc:
+        make_plan(sc, rig)
+    assert str(exc.value) == (f"{sc.path}:frame: plan would have 200000 frames ((2 + 0 space "
+                              f"looks) x 100000 repeats), more than the limit of 100000; use "
+                              f"larger frames, a smaller region, fewer repeats or space looks")
+
+
+def write_scene(tmp_path, text):
+    p = tmp_path / "scene.toml"
+    p.write_text(text)
+    return p
+
+
+def test_planning_memory_per_frame_is_bounded(tmp_path, rig):
+    """Structural: the footprint temporaries (K x 3 floats a frame, several times over) live
+    one chunk at a time, so a plan's traced peak stays near what it keeps: under 2 KB a frame
+    on a 13 456-frame box (benchmarks/sizes_bench.py prints the figure; was ~4.5 KB)."""
+    import gc
+    import tracemalloc
+
+    sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -10\new_max_deg = 10\n'
+                    'ns_min_deg = -10\nns_max_deg = 10', frame=0.2)
+    make_plan(scene_file(tmp_path, 'kind = "point"\new_deg = 0\nns_deg = 0'), rig)  # imports
+    gc.collect()
+    tracemalloc.start()
+    try:
+        plan = make_plan(sc, rig)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(plan.frames) > 10_000
+    assert peak / len(plan.frames) < 2048, peak / len(plan.frames)
