@@ -22,6 +22,7 @@ their word); a calibration file records its run's mean
 from __future__ import annotations
 
 import math
+import collections.abc as _abc
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -209,6 +210,62 @@ def frame_time_judged(frames: Sequence[Mapping], steps=None, times=None) -> list
     if any(s and t is not None for s, t in zip(steps, times)):
         return list(steps)
     return [True] * len(frames)
+
+
+# the frame columns summarize reads: all a run's summary needs from its logged frames
+SUMMARY_COLUMNS = ("kind", "truth_err_urad", "truth_err_ew_urad", "truth_err_ns_urad",
+                   "enc_err_urad", "enc_err_ew_urad", "enc_err_ns_urad", "rotation_err_urad",
+                   "t_start", "t_read", "wall_time", "settle_ok", "truth_ground_km",
+                   "enc_ground_km")
+
+
+class FrameColumns(_abc.Sequence):
+    """Frames held column by column (``{column: values}``, all of one length), read as a
+    sequence of mappings: what :func:`summarize` needs of a long run without a dict per row
+    (a logged row of 41 columns is ~3.5 KB as a dict; a frame here is ~32 B a column)."""
+
+    def __init__(self, columns: Mapping[str, Sequence]):
+        self._cols = dict(columns)
+        lengths = {len(v) for v in self._cols.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"columns of different lengths: {sorted(lengths)}")
+        self._n = lengths.pop() if lengths else 0
+
+    @classmethod
+    def from_log(cls, log, run_id: int, columns: Sequence[str] = SUMMARY_COLUMNS):
+        """A run's frames from a :class:`bench.runlog.RunLog`, one column at a time (at most
+        one column's rows are dicts at once)."""
+        return cls({c: [r[c] for r in log.frames(run_id, [c])] for c in columns})
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return FrameColumns({k: v[i] for k, v in self._cols.items()})
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            raise IndexError(i)
+        return _FrameRow(self._cols, i)
+
+
+class _FrameRow(_abc.Mapping):
+    """One frame of a :class:`FrameColumns`, a read-only mapping made when asked for."""
+
+    __slots__ = ("_cols", "_i")
+
+    def __init__(self, cols, i):
+        self._cols, self._i = cols, i
+
+    def __getitem__(self, k):
+        return self._cols[k][self._i]
+
+    def __iter__(self):
+        return iter(self._cols)
+
+    def __len__(self):
+        return len(self._cols)
 
 
 def summarize(frames: Sequence[Mapping], *, ground: bool = False,

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
-from bench.compare import compare_frame, summarize
+from bench.compare import FrameColumns, compare_frame, summarize
 from bench.errors import EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, InputError
 from bench.planner import approach_points, move_time, overshoot_steps
 from bench.runlog import RunBusy, RunLog, RunLogError, content_hash
@@ -374,7 +374,8 @@ class Engine:
 
     def result(self, status: str, reason: str | None, code: int | None = None) -> RunResult:
         """Summarise the run's logged frames (all of them, across resumes) and judge them."""
-        frames = self.log.frames(self.run_id)
+        # the columns the summary reads, one at a time: not every frame row at once
+        frames = FrameColumns.from_log(self.log, self.run_id)
         crit = self.scene.criteria
         resumed = [e["wall_time"] for e in self.log.events(self.run_id, "resumed")]
         summary = summarize(frames, ground=self.scene.sub_lon is not None, resumed=resumed,

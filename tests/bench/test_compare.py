@@ -198,3 +198,35 @@ def test_encoder_curve_note_says_what_the_curve_is_and_why_it_differs():
     assert note.startswith("Encoders vs target: where the encoders say the mirror pointed")
     for why in ("backlash", "mounting", "noise", "truth sensor"):
         assert why in note
+
+
+def test_the_end_of_run_summary_reads_columns_not_every_frame_row(tmp_path, monkeypatch):
+    """The engine's summary reads the columns it needs one at a time (FrameColumns), never
+    every logged row at once, and says exactly what the rows would have said."""
+    from pathlib import Path
+
+    from bench import runlog
+    from bench.compare import SUMMARY_COLUMNS, FrameColumns
+    from bench.engine import run_scene
+
+    calls = []
+    real = runlog.RunLog.frames
+
+    def frames(self, run_id, columns=None):
+        calls.append(None if columns is None else tuple(columns))
+        return real(self, run_id, columns)
+
+    monkeypatch.setattr(runlog.RunLog, "frames", frames)
+    scene = Path(__file__).resolve().parents[2] / "scenes" / "sector.toml"
+    res = run_scene(scene, out_dir=tmp_path)
+    assert calls and all(c is not None and len(c) == 1 for c in calls), calls
+    assert {c[0] for c in calls} == set(SUMMARY_COLUMNS)
+    with runlog.RunLog(tmp_path / "runlog.sqlite") as log:
+        rows = real(log, res.run_id)
+        cols = FrameColumns.from_log(log, res.run_id)
+    assert len(cols) == len(rows) == res.summary["frames"] > 10
+    assert [dict(cols[i]) == {k: r[k] for k in SUMMARY_COLUMNS} for i, r in enumerate(rows)] \
+        == [True] * len(rows)
+    want = ("n", "max", "rms", "p9973")
+    assert summarize(cols, ground=True, want=want) == summarize(rows, ground=True, want=want)
+    assert summarize(cols[:1]) == summarize(rows[:1])
