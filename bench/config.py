@@ -739,14 +739,16 @@ def step_cycle_counts(axis: AxisConfig, encoder: EncoderConfig) -> float:
 
 
 def _check_encoder_range(path: str, role: str, axis: AxisConfig, enc: EncoderConfig,
-                         per_rad: bool) -> None:
+                         per_rad: bool, simulated: bool) -> None:
     """What the encoder on ``role`` must be able to report over the axis's soft limits.
 
     - every count (zero_counts + angle x counts_per_rad) fits the signed 32-bit register the
       encoder drivers read;
-    - zero_counts and the counts at both soft limits lie within the encoder's range, one
-      revolution of counts signed about zero (at most the 32-bit register): beyond it the
-      reading wraps and the bench would take the wrapped count for lost steps;
+    - zero_counts and the counts at both soft limits lie within the encoder's range: the
+      signed 32-bit value (multi-turn encoders: BRITER, CiA 406), or on a simulated rig one
+      revolution of counts signed about zero (the simulated encoder is single-turn, as
+      fakes.plant ``encoder_counts`` wraps); beyond it the reading wraps and the bench would
+      take the wrapped count for lost steps;
     - one lost stepper cycle is more than one count (else the lost-step check, |encoder -
       commanded| > threshold_counts >= 1, could never see a lost cycle).
     """
@@ -754,11 +756,12 @@ def _check_encoder_range(path: str, role: str, axis: AxisConfig, enc: EncoderCon
     where = lambda k: f"{path}:encoders.{role}.{k}"  # noqa: E731
     cpr = enc.counts_per_rad
     shown = _fmt(cpr if per_rad else cpr * 2 * math.pi)
-    half = min(math.pi * cpr, 2.0 ** 31)  # half the range: one revolution, at most 32 bits
+    # half the range: a simulated (single-turn) encoder's revolution, at most 32 bits
+    half = min(math.pi * cpr, 2.0 ** 31) if simulated else 2.0 ** 31
+    what = "one revolution signed about zero" if simulated and half < 2.0 ** 31 else "signed 32 bits"
     if abs(enc.zero_counts) > half:
-        raise InputError(f"must be within the encoder's range of one revolution signed about "
-                         f"zero, [{-half:.0f}, {half:.0f}] counts, got {enc.zero_counts}",
-                         where("zero_counts"))
+        raise InputError(f"must be within the encoder's range ({what}), [{-half:.0f}, "
+                         f"{half:.0f}] counts, got {enc.zero_counts}", where("zero_counts"))
     lo, hi = axis.soft_limits
     at = [enc.zero_counts + a * cpr for a in (lo, hi)]
     if max(abs(c) for c in at) > INT32_MAX:
@@ -869,7 +872,7 @@ def rig_from_dict(data: dict, name: str) -> RigConfig:
     et.done()
     for role in ROLES:
         _check_encoder_range(name, role, axes[role], encoders[role],
-                             et.data[role].get("counts_per_rad") is not None)
+                             et.data[role].get("counts_per_rad") is not None, simulated)
     truth = None
     if top.has("truth"):
         tt = top.table("truth")

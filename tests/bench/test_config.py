@@ -319,8 +319,11 @@ def test_rig_errors(changes, message):
      "over axes.ns.soft_limits_deg [-15, 15], beyond the encoder's signed 32-bit count "
      "(2147483647)"),
     ({"encoders__ew__zero_counts": 2**24},
-     "r.toml:encoders.ew.zero_counts: must be within the encoder's range of one revolution "
-     "signed about zero, [-8388608, 8388608] counts, got 16777216"),
+     "r.toml:encoders.ew.zero_counts: must be within the encoder's range (one revolution "
+     "signed about zero), [-8388608, 8388608] counts, got 16777216"),
+    ({"simulated": False, "clock": "real", "bus": None, "encoders__ew__zero_counts": 2**31 + 1},
+     "r.toml:encoders.ew.zero_counts: must be within the encoder's range (signed 32 bits), "
+     "[-2147483648, 2147483648] counts, got 2147483649"),
     ({"encoders__ew__zero_counts": -8_000_000},
      "r.toml:encoders.ew.zero_counts: -8000000 puts the soft limit -15 deg at -8699051 counts, "
      "beyond the encoder's range [-8388608, 8388608]: the reading would wrap there"),
@@ -372,3 +375,13 @@ def test_a_lost_step_threshold_of_a_stepper_cycle_or_more_is_refused_before_plan
         f"{scene.path}:lost_steps.threshold_counts: must be below one lost stepper cycle on the "
         f"ns axis of rig <default simulated rig> (3355 counts: 4 full steps at gear 100, encoder "
         f"1.67772e+07 counts/rev), got 3356: steps lost would pass unseen")
+
+
+def test_a_real_multiturn_encoder_may_have_its_zero_beyond_one_revolution():
+    """Multi-turn encoders (BRITER, CiA 406) count over 32 bits: a zero three revolutions in
+    is a real rig's calibration; only the simulated encoder wraps at one revolution."""
+    rig = rig_from_dict(_rig(simulated=False, clock="real", bus=None,
+                             encoders__ns__zero_counts=3 * 2**24), "r.toml")
+    assert rig.encoders["ns"].zero_counts == 3 * 2**24
+    with pytest.raises(InputError, match="one revolution signed about zero"):
+        rig_from_dict(_rig(encoders__ns__zero_counts=3 * 2**24), "r.toml")
