@@ -23,9 +23,18 @@ def _remember(signum, _frame):
     _pending.append(signal.Signals(signum).name)
 
 
+# A file grown past RLIMIT_FSIZE (`ulimit -f`, a quota-like limit) raises SIGXFSZ, whose
+# default action kills the process with the axes moving. Ignored, the write fails with EFBIG
+# instead, which SQLite reports as a full disk or an I/O error: a storage fault (exit 4, axes
+# stopped, run marked aborted). CPython ignores it already; an embedding program or a parent
+# that reset it may not, so the command says so itself (and for the whole of main()).
+_XFSZ = getattr(signal, "SIGXFSZ", None)
+
 if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "bench":
     for _s in _EARLY_SIGNALS:
         signal.signal(_s, _remember)
+    if _XFSZ is not None:
+        signal.signal(_XFSZ, signal.SIG_IGN)
 
 import argparse  # noqa: E402  (after the early signal handlers, on purpose)
 import contextlib  # noqa: E402
@@ -91,11 +100,25 @@ def _stop_signals_interrupt():
             signal.signal(s, h)
 
 
+@contextlib.contextmanager
+def _file_size_limit_is_a_storage_fault():
+    """SIGXFSZ ignored while a command runs (main thread only): a file past RLIMIT_FSIZE is a
+    failed write (EFBIG), which the run log reports as a storage fault, not a killed process."""
+    if _XFSZ is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(_XFSZ, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(_XFSZ, old)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _stop_signals_interrupt():
+        with _stop_signals_interrupt(), _file_size_limit_is_a_storage_fault():
             code = args.func(args)
     except BenchError as exc:
         sys.stderr.write(f"bench: {exc}\n")

@@ -30,6 +30,7 @@ import json
 import math
 import os
 import signal
+import sqlite3
 import sys
 import threading
 import time
@@ -38,9 +39,10 @@ from pathlib import Path
 from typing import Callable, TextIO
 
 from bench.compare import compare_frame, summarize
-from bench.errors import EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, InputError
+from bench.errors import (EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_STORAGE,
+                          InputError, StorageFault)
 from bench.planner import approach_points, move_time, overshoot_steps
-from bench.runlog import RunBusy, RunLog, RunLogError, content_hash
+from bench.runlog import RunBusy, RunLog, RunLogError, content_hash, storage_fault
 from bench.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders
 from drivers.clock import REAL_CLOCK
@@ -247,6 +249,8 @@ class Engine:
         self._stop_file = None if d is None else str(Path(d) / "STOP")
         self._pause_file = None if d is None else str(Path(d) / "PAUSE")
         self.run_id: int | None = None
+        self._resumed_note: str | None = None  # the "resumed" event's text, on a resume
+        self._frames_before = 0                # frames the run had logged before this process
 
     # -- instrumentation: every device call and clock wait is timed --------------------------
     def _dev(self, fn, *args):
@@ -311,23 +315,28 @@ class Engine:
             self._announce(f"run {self.run_id}: {self.scene.name}, {len(frames)} frames, "
                            f"log {self.log.path}")
         rid = self.run_id
-        for kind, message in self.start_events:
-            self._event(kind, message)
         todo = [f for f in frames if (f.repeat, f.index) not in done]
+        self._frames_before = len(frames) - len(todo)
         progress = Progress(self.opt.progress, len(frames), len(frames) - len(todo),
                             self.opt.progress_every)
         status, reason, code = "completed", None, EXIT_OK
+        fault = None          # a StorageFault: the log could not be written (or read)
+        fault_event = None    # a device fault's text, for its "fault" event
         requests0 = link_requests(self._devices)
         wall0 = time.perf_counter()
         cpu0 = time.thread_time()
         try:
+            if self._resumed_note is not None:
+                self._event("resumed", self._resumed_note)
+            for kind, message in self.start_events:
+                self._event(kind, message)
             self._prepare(homing=resume is not None)
             n_done = len(frames) - len(todo)
             for fr in todo:
                 self._between_frames(progress)
                 rec, samples = self._measure(fr)
                 t = time.perf_counter()
-                self.log.log_frame(rid, rec, samples)
+                self._log_frame(rid, rec, samples)
                 self._log_retries()
                 self.timing.log_s += time.perf_counter() - t
                 self.timing.frames += 1
@@ -345,16 +354,22 @@ class Engine:
         except DeviceError as exc:
             status, reason, code = "aborted", f"device fault: {exc}", EXIT_DEVICE
             self._stop_all()  # first: the motors must not wait for the log
-            self._log_retries()
-            self._event("fault", str(exc))
+            fault_event = str(exc)
         except LostStepsAbort as exc:
             status, reason, code = "aborted", f"lost steps: {exc}", EXIT_DEVICE
             self._stop_all()
         except BaseException as exc:
-            self._stop_all()
-            self.log.event(rid, "error", f"{type(exc).__name__}: {exc}", t=self._safe_now())
-            self.log.finish(rid, "failed", f"{type(exc).__name__}: {exc}")
-            raise
+            self._stop_all()  # first, whatever it is: the motors must not wait for the log
+            fault = self._storage_fault(exc)
+            if fault is None:  # a bug: recorded where the log can take it, then raised
+                try:
+                    self.log.event(rid, "error", f"{type(exc).__name__}: {exc}", t=self._safe_now())
+                    self.log.finish(rid, "failed", f"{type(exc).__name__}: {exc}")
+                except Exception as log_exc:  # noqa: BLE001 - the error itself is what to see
+                    self._say(f"run {rid} failed ({type(exc).__name__}: {exc}); the log could "
+                              f"not record it: {log_exc}")
+                raise
+            status, reason, code = "aborted", str(fault), EXIT_STORAGE
         finally:
             self.timing.wall_s += time.perf_counter() - wall0
             if self._cpu:
@@ -362,21 +377,109 @@ class Engine:
             for name, n in link_requests(self._devices).items():
                 n0 = requests0.get(name)
                 self.timing.link_requests[name] = None if n is None or n0 is None else n - n0
-        self._log_retries()
-        lost = progress.lost or self._display_lost
-        if lost is not None:  # the log keeps what the operator's screen could not
-            self._event("warning", f"progress display lost ({lost}); the run went on")
+        if fault is None:
+            try:
+                self._log_retries()
+                if fault_event is not None:
+                    self._event("fault", fault_event)
+                lost = progress.lost or self._display_lost
+                if lost is not None:  # the log keeps what the operator's screen could not
+                    self._event("warning", f"progress display lost ({lost}); the run went on")
+                if status != "completed":
+                    self.log.event(rid, "abort", reason, t=self._safe_now())
+                self.log.finish(rid, status, reason)
+            except Exception as exc:  # noqa: BLE001 - only a storage fault is handled here
+                fault = self._storage_fault(exc)
+                if fault is None:
+                    raise
+                if status == "completed":  # every frame is logged, but the run is not closed
+                    status, reason, code = "aborted", str(fault), EXIT_STORAGE
+                    self._stop_all()  # standing already; a stop costs nothing
+                else:  # the first cause keeps its exit code; the reason tells both
+                    reason = f"{reason}; then {fault}"
+        note = self._mark_aborted(reason) if fault is not None else None
+        if note is not None:
+            reason = f"{reason}; {note}"
         if status != "completed":
             progress.note(f"run {rid} aborted: {reason}")
-            self.log.event(rid, "abort", reason, t=self._safe_now())
-        self.log.finish(rid, status, reason)
+            if note is not None and progress.stream is None:  # the operator must still know
+                self._say(f"run {rid} aborted: {reason}")
         return self.result(status, reason, code)
 
+    def _storage_fault(self, exc: BaseException):
+        """``exc`` as a :class:`StorageFault` when it is one: the log's own (RunLog turns its
+        storage errors into them), or an SQLite error saying full / I/O error / read-only /
+        cannot open (only the log speaks SQLite). None for anything else (an ``OSError`` from a
+        driver is not the log's)."""
+        if isinstance(exc, StorageFault):
+            return exc
+        if isinstance(exc, sqlite3.OperationalError):
+            return storage_fault(self.log.path, exc)
+        return None
+
+    def _log_frame(self, rid: int, rec: dict, samples) -> None:
+        """Commit one frame; the log's storage failing (or an SQLite error that says so from a
+        log that does not translate it) is a :class:`StorageFault`."""
+        try:
+            self.log.log_frame(rid, rec, samples)
+        except sqlite3.OperationalError as exc:
+            fault = storage_fault(self.log.path, exc, f"logging frame {rec.get('idx')} repeat "
+                                                      f"{rec.get('repeat')} of run {rid}")
+            if fault is None:
+                raise
+            raise fault from exc
+
+    def _mark_aborted(self, reason: str) -> str | None:
+        """After a storage fault: mark the run aborted with the reason, then log its "abort"
+        event, each best effort (the log may take a small write after refusing a frame).
+        Returns None when the run is marked, else what the operator must know and do."""
+        try:
+            try:
+                self.log.finish(self.run_id, "aborted", reason)
+            except StorageFault:  # the WAL may be what is full: fold it back, then once more
+                self.log.checkpoint()
+                self.log.finish(self.run_id, "aborted", reason)
+        except Exception as exc:  # noqa: BLE001 - already failing; say so, never a traceback
+            return (f"the log could not be marked aborted either ({exc}); it still says "
+                    f"running: once the log can be written, `bench scan {self.scene.path} --out "
+                    f"{Path(self.log.path).parent} --resume {self.run_id}` finishes the run")
+        try:
+            self.log.event(self.run_id, "abort", reason, t=self._safe_now())
+        except Exception:  # noqa: BLE001 - the status holds the reason; the event is extra
+            pass
+        return None
+
+    def _say(self, text: str) -> None:
+        """A line for the operator on stderr (when the engine has no display to put it on)."""
+        try:
+            sys.stderr.write(text + "\n")
+            sys.stderr.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+
     def result(self, status: str, reason: str | None, code: int | None = None) -> RunResult:
-        """Summarise the run's logged frames (all of them, across resumes) and judge them."""
-        frames = self.log.frames(self.run_id)
+        """Summarise the run's logged frames (all of them, across resumes) and judge them.
+
+        A log that cannot be read back (a storage fault) gives no summary: the run fails with
+        exit code 4 (or the code of the abort it is part of), counting the frames this engine
+        knows were committed."""
         crit = self.scene.criteria
-        resumed = [e["wall_time"] for e in self.log.events(self.run_id, "resumed")]
+        try:
+            frames = self.log.frames(self.run_id)
+            resumed = [e["wall_time"] for e in self.log.events(self.run_id, "resumed")]
+        except Exception as exc:  # noqa: BLE001 - only a storage fault is handled here
+            fault = self._storage_fault(exc)
+            if fault is None:
+                raise
+            why = f"run {status}" + (f": {reason}" if reason else "")
+            verdict = Verdict(False, (), (why, f"no summary: the log cannot be read back ({fault})")
+                              if status != "completed" or reason else
+                              (f"no summary: the log cannot be read back ({fault})",))
+            if code is None or code in (EXIT_OK, EXIT_FAILED):
+                code = EXIT_STORAGE
+            return RunResult(self.run_id, status, reason, {}, verdict, code, str(self.log.path),
+                             self._frames_before + self.timing.frames, len(self.plan.frames),
+                             self.timing)
         summary = summarize(frames, ground=self.scene.sub_lon is not None, resumed=resumed,
                             want=sorted(needed_statistics(crit)))
         if self._sign:  # frames that needed an overshoot leg (this process's share of the run)
@@ -433,9 +536,9 @@ class Engine:
         except RunBusy as exc:
             raise (InputError(str(exc), "--resume") if exc.run_id == run_id
                    else busy_folder(exc, Path(self.log.path).parent)) from None
-        self.log.event(run_id, "resumed", f"{len(done)} of {planned} frames already logged; "
-                       f"previous status {row['status']}" + (f" ({row['reason']})" if row["reason"] else ""),
-                       t=self._safe_now())
+        # logged by _run, where a log that cannot take it aborts the claimed run with the reason
+        self._resumed_note = (f"{len(done)} of {planned} frames already logged; previous status "
+                              f"{row['status']}" + (f" ({row['reason']})" if row["reason"] else ""))
         self._announce(f"run {run_id}: resumed, {len(done)}/{planned} frames already logged, "
                        f"log {self.log.path}")
         return done
@@ -851,10 +954,24 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         except DeviceError as exc:
             # closing stops every motor; if that fails the operator must know, and the
             # run is not a clean pass whatever its frames say
-            log.event(result.run_id, "close_failed", str(exc))
+            _event_after(log, result, opt, "close_failed", str(exc))
             if opt.progress is not None:
                 opt.progress.write(f"warning: closing the rig failed: {exc}\n")
             result.exit_code = EXIT_DEVICE
         if mismatch is not None:
-            log.event(result.run_id, "warning", mismatch)
+            _event_after(log, result, opt, "warning", mismatch)
         return result
+
+
+def _event_after(log: RunLog, result: RunResult, opt: EngineOptions, kind: str, message: str) -> None:
+    """An event logged after the run ended; a log that cannot take it (a storage fault) is a
+    warning on the display and exit code 4 for a run that had nothing worse, never a traceback
+    that hides the run's result."""
+    try:
+        log.event(result.run_id, kind, message)
+    except StorageFault as exc:
+        if opt.progress is not None:
+            with contextlib.suppress(OSError, ValueError):
+                opt.progress.write(f"warning: the {kind} event could not be logged: {exc}\n")
+        if result.exit_code in (EXIT_OK, EXIT_FAILED):
+            result.exit_code = EXIT_STORAGE

@@ -8,17 +8,25 @@ death of the process; only an OS crash or power cut may lose the last few). Batc
 (:meth:`RunLog.log_frames`) commits a whole batch at once and is the fast path: the caller
 owns the flush policy and loses at most the batch in flight.
 
+Storage faults: SQLite saying the disk is full, an I/O error, a read-only database or a file
+it cannot open (``sqlite3.OperationalError``), and an ``OSError`` from the file system, become
+:class:`bench.errors.StorageFault` (exit code 4), one line naming the log file and the reason.
+A transaction that fails is rolled back (when SQLite has not already done so): what was
+committed before it stays.
+
 There is no lock file: SQLite's own locks die with the process, so a log left by a killed
 run opens at once (WAL recovery happens on the next open).
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import json
 import os
 import platform
 import re
+import resource
 import socket
 import sqlite3
 import sys
@@ -26,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-from bench.errors import InputError
+from bench.errors import InputError, StorageFault
 
 SCHEMA_VERSION = 1
 
@@ -141,6 +149,94 @@ def content_hash(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+# SQLite's primary result codes that mean the storage failed (the extended codes are these
+# followed by "_...": SQLITE_IOERR_WRITE, SQLITE_READONLY_DBMOVED, ...), and the texts SQLite
+# gives for them (an error raised without a code, as by a test or a wrapper, has only its text)
+_STORAGE_CODES = ("SQLITE_FULL", "SQLITE_IOERR", "SQLITE_READONLY", "SQLITE_CANTOPEN")
+_STORAGE_TEXTS = ("database or disk is full", "disk i/o error", "readonly database",
+                  "unable to open database file")
+
+
+def is_storage_error(exc: BaseException) -> bool:
+    """True for the errors that mean the log's storage failed: an ``OSError``, or an SQLite
+    error saying full, I/O error, read-only or cannot open."""
+    if isinstance(exc, StorageFault):
+        return True
+    if isinstance(exc, OSError):
+        return True
+    if not isinstance(exc, sqlite3.OperationalError):
+        return False
+    name = getattr(exc, "sqlite_errorname", None)
+    if name:
+        return any(name == c or name.startswith(c + "_") for c in _STORAGE_CODES)
+    text = str(exc).lower()
+    return any(t in text for t in _STORAGE_TEXTS)
+
+
+def storage_fault(path, exc: BaseException, doing: str | None = None) -> StorageFault | None:
+    """The :class:`StorageFault` for ``exc`` raised while ``doing`` something to the log at
+    ``path`` (``exc`` itself if it is one), or None when ``exc`` is not a storage error."""
+    if isinstance(exc, StorageFault):
+        return exc
+    if not is_storage_error(exc):
+        return None
+    if isinstance(exc, OSError):
+        reason = exc.strerror or str(exc)
+        if exc.filename is not None and str(exc.filename) != str(path):
+            reason += f" ({exc.filename})"
+    else:
+        reason = str(exc)
+    return StorageFault(path, reason, doing, _space_hint(Path(path)))
+
+
+def _space_hint(path: Path) -> str:
+    """What the file system says about the log's folder, when that explains a fault: read-only,
+    or no space left. Empty when it says nothing useful (or cannot be asked)."""
+    try:
+        st = os.statvfs(path.parent)
+    except OSError:
+        return ""
+    if st.f_flag & os.ST_RDONLY:
+        return "; the file system is mounted read-only"
+    if st.f_bavail == 0:
+        return "; no space left on the file system"
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:  # `ulimit -f`: a write past it fails with EFBIG
+        sizes = [os.stat(f).st_size for f in (path, Path(f"{path}-wal")) if f.exists()]
+        if sizes and max(sizes) + 65536 >= limit:
+            return f"; the log reached this process's file size limit (ulimit -f: {limit} bytes)"
+    return ""
+
+
+def _guarded(doing):
+    """A RunLog method whose storage errors become :class:`StorageFault` naming the log file
+    and what it was doing: ``doing``, or ``doing(*args, **kw)`` (the method's own arguments,
+    called only on a fault)."""
+    def wrap(fn):
+        @functools.wraps(fn)
+        def method(self, *args, **kw):
+            try:
+                return fn(self, *args, **kw)
+            except (sqlite3.OperationalError, OSError) as exc:
+                what = doing(*args, **kw) if callable(doing) else doing
+                fault = storage_fault(self.path, exc, what)
+                if fault is None:
+                    raise
+                raise fault from exc
+        return method
+    return wrap
+
+
+def _rollback(db: sqlite3.Connection) -> None:
+    """Roll back the open transaction, if SQLite has not already (it does by itself after some
+    errors: disk full, I/O error); a rollback that fails cannot hide the error that caused it."""
+    if db.in_transaction:
+        try:
+            db.execute("ROLLBACK")
+        except sqlite3.Error:
+            pass
+
+
 class RunLogError(InputError):
     """Bad use of the run log (unknown run id, status, frame field) or a file that is not one."""
 
@@ -171,11 +267,28 @@ class RunLog:
                 self.schema_version = self._check_schema_version(migrate=False)
             except sqlite3.DatabaseError as exc:
                 self._db.close()
+                fault = storage_fault(self.path, exc, "opening it for reading")
+                if fault is not None:  # an I/O error reading it: not the file's content
+                    raise fault from exc
                 raise RunLogError(f"not a run log ({exc})", str(self.path)) from None
             except RunLogError:
                 self._db.close()
                 raise
             return
+        self._db = None
+        try:
+            self._open(synchronous)
+        except (sqlite3.OperationalError, OSError) as exc:  # disk full, read-only, cannot open
+            fault = storage_fault(self.path, exc, "opening it for writing")
+            if fault is None:
+                raise
+            if self._db is not None:
+                self._db.close()
+                self._db = None
+            raise fault from exc
+
+    def _open(self, synchronous: str) -> None:
+        """Open for writing: the folder, the file, WAL mode, the schema (made or migrated)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # isolation_level=None: we issue BEGIN/COMMIT ourselves, so a transaction is exactly
         # what we say it is (one frame, or one batch).
@@ -194,6 +307,8 @@ class RunLog:
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         except sqlite3.DatabaseError as exc:
             self._db.close()
+            if is_storage_error(exc):
+                raise  # a StorageFault (the caller's): not the file's content
             raise RunLogError(f"not a run log ({exc})", str(self.path)) from None
         except RunLogError:
             self._db.close()
@@ -227,8 +342,8 @@ class RunLog:
         try:
             rows = [r[0] for r in self._db.execute("PRAGMA quick_check(5)").fetchall()]
         except sqlite3.DatabaseError as exc:
-            if getattr(exc, "sqlite_errorname", "") == "SQLITE_NOTADB":
-                raise  # not an SQLite file at all: "not a run log"
+            if getattr(exc, "sqlite_errorname", "") == "SQLITE_NOTADB" or is_storage_error(exc):
+                raise  # not an SQLite file at all ("not a run log"), or its storage failed
             rows = [str(exc)]
         if rows != ["ok"]:
             self._db.close()
@@ -275,6 +390,16 @@ class RunLog:
             self._db.close()
             self._db = None
 
+    @_guarded("checkpointing it")
+    def checkpoint(self) -> None:
+        """Fold the WAL into the main file and truncate it (``wal_checkpoint(TRUNCATE)``): after
+        a write refused for want of space, the room a small write needs (marking a run aborted)
+        may be had back this way. Raises StorageFault when even that cannot be done."""
+        busy, _, _ = self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+        if busy:
+            raise StorageFault(self.path, "the WAL could not be checkpointed (another "
+                                          "connection is reading it)", "checkpointing it")
+
     def __enter__(self):
         return self
 
@@ -282,6 +407,7 @@ class RunLog:
         self.close()
 
     # -- runs ------------------------------------------------------------------------------
+    @_guarded("creating a run")
     def start_run(self, *, scene_path: str, scene_text: str, rig_text: str,
                   rig_path: str | None = None, planned_frames: int = 0,
                   label: str | None = None, versions: Mapping[str, str] | None = None,
@@ -305,6 +431,7 @@ class RunLog:
                 self._write_claim(int(cur.lastrowid))
         return int(cur.lastrowid)
 
+    @_guarded(lambda run_id, *a, **k: f"reading run {run_id}")
     def run(self, run_id: int) -> dict:
         """The runs row of ``run_id`` as a dict (``versions`` decoded); RunLogError if absent."""
         row = self._db.execute("SELECT * FROM runs WHERE id = ?", (int(run_id),)).fetchone()
@@ -314,6 +441,7 @@ class RunLog:
         out["versions"] = json.loads(out["versions"])
         return out
 
+    @_guarded("reading the runs")
     def runs(self) -> list[dict]:
         """Every run, oldest first (without the scene and rig texts)."""
         rows = self._db.execute(
@@ -321,6 +449,7 @@ class RunLog:
             "reason FROM runs ORDER BY id").fetchall()
         return [dict(r) for r in rows]
 
+    @_guarded(lambda run_id, status, *a, **k: f"marking run {run_id} {status}")
     def set_status(self, run_id: int, status: str, reason: str | None = None,
                    stop: float | None = None) -> None:
         """Set a run's status (and reason); ``running`` clears the stop time."""
@@ -360,17 +489,25 @@ class RunLog:
             values = []
             for t, a, b in samples:
                 values += (rid, rep, idx, float(t), int(a), int(b))
-        db.execute("BEGIN IMMEDIATE")
         try:
-            new = db.execute(self._frame_sql, row).rowcount == 1
-            if new and samples:
-                db.execute(_samples_sql(len(samples)), values)
-            db.execute("COMMIT")
-        except BaseException:
-            db.execute("ROLLBACK")
-            raise
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                new = db.execute(self._frame_sql, row).rowcount == 1
+                if new and samples:
+                    db.execute(_samples_sql(len(samples)), values)
+                db.execute("COMMIT")
+            except BaseException:
+                _rollback(db)
+                raise
+        except (sqlite3.OperationalError, OSError) as exc:  # disk full, I/O error, read-only
+            fault = storage_fault(self.path, exc, f"logging frame {rec.get('idx')} repeat "
+                                                  f"{rec.get('repeat')} of run {run_id}")
+            if fault is None:
+                raise
+            raise fault from exc
         return new
 
+    @_guarded(lambda run_id, *a, **k: f"logging frames of run {run_id}")
     def log_frames(self, run_id: int, recs: Iterable[Mapping]) -> int:
         """Log many frames in one transaction (the fast path); returns how many were new."""
         rows = [self._frame_row(run_id, r) for r in recs]
@@ -379,6 +516,7 @@ class RunLog:
             self._db.executemany(self._frame_sql, rows)
             return self._db.total_changes - before
 
+    @_guarded(lambda run_id, *a, **k: f"logging frames of run {run_id}")
     def log_rows(self, run_id: int, rows: Iterable[Sequence]) -> int:
         """Fast path for tuples already in :data:`FRAME_COLUMNS` order; one transaction."""
         rid = int(run_id)
@@ -387,6 +525,7 @@ class RunLog:
             self._db.executemany(self._frame_sql, ((rid, *r) for r in rows))
             return self._db.total_changes - before
 
+    @_guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def frames(self, run_id: int, columns: Sequence[str] | None = None) -> list[dict]:
         """Frames of a run in the order they were logged, as dicts of ``columns`` (default all)."""
         cols = list(columns) if columns is not None else list(FRAME_COLUMNS)
@@ -398,17 +537,20 @@ class RunLog:
             (int(run_id),)).fetchall()
         return [dict(r) for r in rows]
 
+    @_guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def frame_count(self, run_id: int) -> int:
         """How many frames run ``run_id`` has logged."""
         return self._db.execute("SELECT COUNT(*) FROM frames WHERE run_id = ?",
                                 (int(run_id),)).fetchone()[0]
 
+    @_guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def done_keys(self, run_id: int) -> set[tuple[int, int]]:
         """The (repeat, idx) pairs already logged for a run: what a resume skips."""
         rows = self._db.execute("SELECT repeat, idx FROM frames WHERE run_id = ?",
                                 (int(run_id),)).fetchall()
         return {(r[0], r[1]) for r in rows}
 
+    @_guarded(lambda run_id, *a, **k: f"reading the samples of run {run_id}")
     def samples(self, run_id: int, repeat: int | None = None,
                 idx: int | None = None) -> list[tuple[int, int, float, int, int]]:
         """Settle samples ``(repeat, idx, t, counts_ns, counts_ew)`` of a run (or one frame)."""
@@ -423,12 +565,14 @@ class RunLog:
         return [tuple(r) for r in self._db.execute(sql + " ORDER BY rowid", args).fetchall()]
 
     # -- events ----------------------------------------------------------------------------
+    @_guarded(lambda run_id, kind, *a, **k: f"logging a {kind} event of run {run_id}")
     def event(self, run_id: int, kind: str, message: str = "", t: float | None = None) -> None:
         """Record an event (fault, retry, pause, resume, abort...) at rig-clock time ``t`` (s)."""
         with self._tx():
             self._db.execute("INSERT INTO events VALUES (?, ?, ?, ?, ?)",
                              (int(run_id), None if t is None else float(t), time.time(), str(kind), str(message)))
 
+    @_guarded(lambda run_id, *a, **k: f"reading the events of run {run_id}")
     def events(self, run_id: int, kind: str | None = None) -> list[dict]:
         """Events of a run, in order (optionally only one kind)."""
         sql = "SELECT t, wall_time, kind, message FROM events WHERE run_id = ?"
@@ -439,11 +583,13 @@ class RunLog:
         return [dict(r) for r in self._db.execute(sql + " ORDER BY rowid", args).fetchall()]
 
     # -- maintenance -----------------------------------------------------------------------
+    @_guarded("checking integrity")
     def integrity_check(self) -> str:
         """``PRAGMA integrity_check``: 'ok' when the file is sound."""
         return self._db.execute("PRAGMA integrity_check").fetchone()[0]
 
     # -- which process runs a run ------------------------------------------------------------
+    @_guarded(lambda run_id, *a, **k: f"claiming run {run_id}")
     def claim(self, run_id: int, *, status: str | None = None) -> None:
         """Record this process (host, pid, process start time) as the one running ``run_id``
         (and set the run's status to ``status``, when given), in one write transaction that
@@ -465,6 +611,7 @@ class RunLog:
         for rid, pid in self.live_runs():
             raise RunBusy(rid, pid, self.path)
 
+    @_guarded("reading which runs are live")
     def live_runs(self) -> list[tuple[int, int]]:
         """(run id, pid) of each ``running`` run another live process on this machine owns."""
         out = []
@@ -474,6 +621,7 @@ class RunLog:
                 out.append((int(rid), pid))
         return out
 
+    @_guarded(lambda run_id, *a, **k: f"reading who runs run {run_id}")
     def live_owner(self, run_id: int) -> int | None:
         """The pid of another process on this machine that still runs ``run_id`` (it claimed
         the run and is alive: same pid and process start time, so a reused pid does not
@@ -561,7 +709,11 @@ class _Transaction:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
-            self.db.execute("COMMIT")
+            try:
+                self.db.execute("COMMIT")
+            except BaseException:
+                _rollback(self.db)  # a COMMIT that fails (disk full) may leave it open
+                raise
         else:
-            self.db.execute("ROLLBACK")
+            _rollback(self.db)
         return False

@@ -483,10 +483,16 @@ def test_device_error_stops_the_axes_before_touching_the_log(tmp_path):
 
     rig = DRig(hooks={"move": on_move})
     with FailingLog(tmp_path / "runlog.sqlite") as log:
-        with pytest.raises(sqlite3.OperationalError, match="disk is full"):
-            run(tmp_path, rig=rig, log=log)
+        # the device fault stays the run's first cause (exit 3); the storage fault is added to
+        # the reason, and the run is still marked aborted (was: the error escaped the engine)
+        res, frames, events, row, _ = run(tmp_path, rig=rig, log=log)
         assert log.frame_count(1) == 2
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+    assert (res.status, res.exit_code, row["status"]) == ("aborted", 3, "aborted")
+    assert row["reason"].startswith("device fault: axis_ew [move abs]: no answer after 3 tries; "
+                                    "then storage fault: ") and "disk is full" in row["reason"]
+    assert res.reason == row["reason"] and len(frames) == 2
+    assert "fault" not in [e["kind"] for e in events]
 
 
 def test_stop_signals_are_ctrl_c_kill_hangup_and_quit():
