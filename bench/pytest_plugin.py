@@ -18,6 +18,10 @@ A :class:`SceneResult` is the engine's ``RunResult`` (``passed``, ``verdict``, `
 ``exit_code``, ``status``, ...) plus the per-frame verdicts the report gives
 (:func:`bench.verdict.judge_frames`): ``frame_verdicts``, ``failing_frames`` (ids
 ``repeat/index``) and ``failing_count``; ``describe()`` is a one-line assertion message.
+A run whose log failed (disk full, I/O error, read-only: a storage fault) has ``exit_code`` 4,
+its ``reason`` names the log file and SQLite's reason, and the JUnit properties say so
+(``exit_code``, ``run_status``, ``run_reason``); when the log cannot even be read back, the
+frame verdicts are empty and ``log_error`` (also a property) says why.
 Runs are logged in ``--bench-out DIR`` (default: a session temporary folder).
 """
 from __future__ import annotations
@@ -39,12 +43,13 @@ class SceneResult:
     """A run of a scene: the engine's ``RunResult`` (its attributes are this object's) and
     every frame's verdict against the scene's per-frame criteria."""
 
-    def __init__(self, result, frame_verdicts):
+    def __init__(self, result, frame_verdicts, log_error: str | None = None):
         self.result = result
         self.frame_verdicts = frame_verdicts
+        self.log_error = log_error  # why the frames could not be read back (storage fault)
 
     def __getattr__(self, name):  # only for names this class does not have
-        if name in ("result", "frame_verdicts"):
+        if name in ("result", "frame_verdicts", "log_error"):
             raise AttributeError(name)
         return getattr(self.result, name)
 
@@ -64,8 +69,10 @@ class SceneResult:
 
     def describe(self) -> str:
         """One line for an assertion: exit code, verdict and the failing frames."""
+        frames = (self.frame_verdicts.line() if self.log_error is None
+                  else f"no frame verdicts: {self.log_error}")
         return (f"run {self.result.run_id} exit {self.result.exit_code}: {self.result.verdict.line()}; "
-                f"{self.frame_verdicts.line()}")
+                f"{frames}")
 
     def __repr__(self) -> str:
         return (f"SceneResult(run_id={self.result.run_id}, status={self.result.status!r}, "
@@ -74,16 +81,28 @@ class SceneResult:
 
 
 def _frame_verdicts(result, scene_path, scene=None):
-    """The per-frame verdicts of a finished run, from its log (judged as the report judges)."""
+    """The per-frame verdicts of a finished run, from its log (judged as the report judges),
+    and None; or, when the log cannot be read back (a storage fault), no verdicts and why. The
+    log is opened read-only: reading it back never writes (a full or read-only disk)."""
     from bench.config import load_scene
-    from bench.runlog import RunLog
+    from bench.errors import StorageFault
+    import sqlite3
+
+    from bench.runlog import RunLog, RunLogError, storage_fault
     from bench.verdict import judge_frames
 
     criteria = (scene if scene is not None else load_scene(scene_path)).criteria
-    with RunLog(result.log_path) as log:
-        frames = log.frames(result.run_id)
-        resumed = [e["wall_time"] for e in log.events(result.run_id, "resumed")]
-    return judge_frames(frames, criteria, resumed)
+    try:
+        with RunLog(result.log_path, readonly=True) as log:
+            frames = log.frames(result.run_id)
+            resumed = [e["wall_time"] for e in log.events(result.run_id, "resumed")]
+    except (StorageFault, RunLogError, sqlite3.OperationalError) as exc:
+        # the log's storage failed, or the log is damaged, after the run
+        fault = exc if isinstance(exc, RunLogError) else storage_fault(result.log_path, exc)
+        if fault is None:
+            raise
+        return judge_frames([], criteria), str(fault)
+    return judge_frames(frames, criteria, resumed), None
 
 
 class BenchRig:
@@ -110,7 +129,7 @@ class BenchRig:
         from bench.engine import run_scene as _run
 
         result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume, **kw)
-        return SceneResult(result, _frame_verdicts(result, scene_path, kw.get("scene")))
+        return SceneResult(result, *_frame_verdicts(result, scene_path, kw.get("scene")))
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""
@@ -146,6 +165,10 @@ def run_scene_fixture(rig, request):
         record_property("run_id", result.run_id)
         record_property("run_status", result.status)
         record_property("exit_code", result.exit_code)
+        if result.reason:  # why the run did not complete (device or storage fault, stop)
+            record_property("run_reason", result.reason)
+        if result.log_error is not None:
+            record_property("log_error", result.log_error)
         record_property("verdict", "PASS" if result.passed else "FAIL")
         record_property("frames", f"{result.frames_logged}/{result.frames_planned}")
         record_property("judged_on", s.get("source"))

@@ -541,3 +541,151 @@ def test_a_progress_stream_that_fails_never_ends_the_run(tmp_path, ok):
     assert row["status"] == "completed" and len(frames) == 15
     lost = [e for e in events if e["kind"] == "warning"]
     assert len(lost) == 1 and "No space left on device" in lost[0]["message"]
+
+
+# -- storage faults: the log's disk full, an I/O error, read-only, gone ---------------------------
+
+def _failing_log_frame(monkeypatch, at: int, error):
+    """RunLog.log_frame raising ``error`` from its ``at``-th call on (1-based), as SQLite does
+    when the disk is full or the file cannot be written; the calls before it are real."""
+    real = RunLog.log_frame
+    calls = []
+
+    def log_frame(self, run_id, rec, samples=()):
+        calls.append((rec["repeat"], rec["idx"]))
+        if len(calls) >= at:
+            raise error
+        return real(self, run_id, rec, samples)
+
+    monkeypatch.setattr(RunLog, "log_frame", log_frame)
+    return calls
+
+
+@pytest.mark.parametrize("message", ["disk I/O error", "database or disk is full",
+                                     "attempt to write a readonly database",
+                                     "unable to open database file"])
+def test_a_storage_fault_logging_a_frame_stops_the_axes_and_aborts_with_exit_4(tmp_path, monkeypatch,
+                                                                               message):
+    import sqlite3
+
+    _failing_log_frame(monkeypatch, 4, sqlite3.OperationalError(message))
+    rig = DRig()
+    res, frames, events, row, _ = run(tmp_path, rig=rig)
+    assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+    assert (res.status, res.exit_code, row["status"]) == ("aborted", 4, "aborted")
+    log = tmp_path / "runlog.sqlite"
+    assert row["reason"] == f"storage fault: {log}: {message} (logging frame 3 repeat 0 of run 1)"
+    assert res.reason == row["reason"] and "\n" not in row["reason"]
+    assert len(frames) == 3 and [f["idx"] for f in frames] == [0, 1, 2]  # committed frames stay
+    assert events[-1]["kind"] == "abort" and events[-1]["message"] == row["reason"]
+    assert res.verdict.passed is False
+    assert res.verdict.reasons[0] == f"run aborted: {row['reason']}"
+
+
+def test_an_sqlite_error_that_is_not_a_storage_fault_still_fails_the_run(tmp_path, monkeypatch):
+    # only full / I/O error / read-only / cannot open are storage faults: anything else from
+    # the log is a bug, marked 'failed' and raised (axes stopped first)
+    import sqlite3
+
+    _failing_log_frame(monkeypatch, 2, sqlite3.OperationalError("no such table: frames"))
+    rig = DRig()
+    with pytest.raises(sqlite3.OperationalError, match="no such table"):
+        run(tmp_path, rig=rig)
+    assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        assert log.run(1)["status"] == "failed"
+
+
+def test_a_log_that_cannot_even_be_marked_aborted_says_so_and_resume_finishes_the_run(
+        tmp_path, monkeypatch, capsys):
+    import sqlite3
+
+    from bench.errors import StorageFault
+
+    calls = _failing_log_frame(monkeypatch, 5, sqlite3.OperationalError("database or disk is full"))
+
+    def full(real):
+        def write(self, *a, **kw):
+            if len(calls) < 5:
+                return real(self, *a, **kw)
+            raise StorageFault(self.path, "database or disk is full", "a write")
+        return write
+
+    with monkeypatch.context() as m:  # every write after the frame's fails: nothing fits
+        for name in ("set_status", "event", "checkpoint"):
+            m.setattr(RunLog, name, full(getattr(RunLog, name)))
+        rig = DRig()
+        path = scene_file(tmp_path)
+        scene = load_scene(path)
+        plan = make_plan(scene, rig.config)
+        with RunLog(tmp_path / "runlog.sqlite") as log:
+            eng = Engine(scene, plan, rig, log, scene_text=path.read_text(), rig_text="double",
+                         options=EngineOptions(control_dir=tmp_path))
+            res = eng.run()
+    assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+    assert (res.status, res.exit_code, res.frames_logged) == ("aborted", 4, 4)
+    err = capsys.readouterr().err
+    line, = err.splitlines()  # no display: one line on stderr, no traceback
+    assert line.startswith(f"run 1 aborted: storage fault: {tmp_path / 'runlog.sqlite'}: database "
+                           f"or disk is full (logging frame 4 repeat 0 of run 1); the log could not "
+                           f"be marked aborted either (")
+    assert line.endswith(f"it still says running: once the log can be written, `bench scan {path} "
+                         f"--out {tmp_path} --resume 1` finishes the run")
+    assert res.reason in line
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        assert (log.run(1)["status"], log.frame_count(1)) == ("running", 4)  # the honest state
+    monkeypatch.undo()  # space is back
+    assert len(calls) == 5
+    res2, frames2, events2, row2, plan = run(tmp_path, resume=1)
+    assert (res2.status, res2.exit_code, row2["status"]) == ("completed", 0, "completed")
+    assert [(f["repeat"], f["idx"]) for f in frames2] == [(fr.repeat, fr.index) for fr in plan.frames]
+    assert events2[0]["message"].startswith("4 of 15 frames already logged; previous status running")
+
+
+def test_a_storage_fault_closing_a_finished_run_aborts_it_with_exit_4(tmp_path, monkeypatch):
+    # every frame logged, but the run cannot be marked completed: exit 4, never a pass; it is
+    # marked aborted where the log still takes that, and --resume completes it measuring nothing
+    from bench.errors import StorageFault
+
+    real = RunLog.finish
+
+    def finish(self, run_id, status, reason=None):
+        if status == "completed":
+            raise StorageFault(self.path, "disk I/O error", f"marking run {run_id} completed")
+        return real(self, run_id, status, reason)
+
+    monkeypatch.setattr(RunLog, "finish", finish)
+    rig = DRig()
+    res, frames, events, row, _ = run(tmp_path, rig=rig)
+    assert (res.status, res.exit_code, row["status"], len(frames)) == ("aborted", 4, "aborted", 15)
+    assert row["reason"] == (f"storage fault: {tmp_path / 'runlog.sqlite'}: disk I/O error "
+                             f"(marking run 1 completed)")
+    assert res.passed is False
+    monkeypatch.undo()
+    rig2 = DRig()
+    res2, frames2, _, row2, _ = run(tmp_path, rig=rig2, resume=1)
+    assert (res2.exit_code, row2["status"], len(frames2), rig2.axes["ns"].moves) == (0, "completed", 15, 0)
+
+
+def test_a_log_that_cannot_be_read_back_gives_exit_4_and_no_summary(tmp_path, monkeypatch):
+    import sqlite3
+
+    def frames(self, run_id, columns=None):
+        raise sqlite3.OperationalError("disk I/O error")
+
+    rig = DRig()
+    path = scene_file(tmp_path)
+    scene = load_scene(path)
+    plan = make_plan(scene, rig.config)
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        eng = Engine(scene, plan, rig, log, scene_text=path.read_text(), rig_text="double",
+                     options=EngineOptions(control_dir=tmp_path))
+        monkeypatch.setattr(RunLog, "frames", frames)
+        res = eng.run()
+        monkeypatch.undo()
+        assert (log.run(1)["status"], log.frame_count(1)) == ("completed", 15)
+    assert (res.status, res.exit_code, res.summary, res.frames_logged) == ("completed", 4, {}, 15)
+    assert res.passed is False
+    assert res.verdict.reasons == (f"no summary: the log cannot be read back (storage fault: "
+                                   f"{tmp_path / 'runlog.sqlite'}: disk I/O error)",)
+    assert res.line().startswith("run 1 completed: 15/15 frames, ? pointing error max n/a")

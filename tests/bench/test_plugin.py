@@ -124,3 +124,53 @@ def test_shipped_acceptance_script(pytester, tmp_path):
     assert (props["exit_code"], props["failing_frames"], props["frames"]) == ("0", "0", "98/98")
     assert float(props["ground_max_km"]) > 0
     res.assert_outcomes(passed=1)
+
+
+def test_a_storage_fault_is_exit_4_in_the_result_and_the_junit_properties(pytester, tmp_path):
+    (pytester.path / "loose.toml").write_text(BOX.format(max_urad=10000.0))
+    pytester.makepyfile(test_disk="""
+        import sqlite3
+
+        from bench.runlog import RunLog
+
+        def test_disk_full_mid_run(run_scene, monkeypatch):
+            real, calls = RunLog.log_frame, []
+
+            def log_frame(self, run_id, rec, samples=()):
+                calls.append(rec["idx"])
+                if len(calls) == 2:
+                    raise sqlite3.OperationalError("database or disk is full")
+                return real(self, run_id, rec, samples)
+
+            monkeypatch.setattr(RunLog, "log_frame", log_frame)
+            r = run_scene("loose.toml")
+            assert (r.exit_code, r.status, r.frames_logged) == (4, "aborted", 1)
+            assert r.reason.startswith("storage fault: ") and "database or disk is full" in r.reason
+            assert r.log_error is None and len(r.frame_verdicts.frames) == 1
+            assert r.passed, r.describe()
+
+        def test_log_unreadable_after_the_run(run_scene, monkeypatch):
+            def frames(self, run_id, columns=None):
+                raise sqlite3.OperationalError("disk I/O error")
+
+            monkeypatch.setattr(RunLog, "frames", frames)
+            r = run_scene("loose.toml")
+            assert (r.exit_code, r.summary) == (4, {})
+            assert r.log_error.startswith("storage fault: ") and r.log_error.endswith("disk I/O error")
+            assert r.passed, r.describe()
+    """)
+    xml = tmp_path / "junit.xml"
+    res = pytester.runpytest("-p", "no:cacheprovider", f"--junitxml={xml}", "--bench-out",
+                             str(tmp_path / "runs"))
+    res.assert_outcomes(failed=2)  # each fails at its last line, after its own checks
+    res.stdout.fnmatch_lines(["*AssertionError: run 1 exit 4: FAIL: run aborted: storage fault: *"
+                              "database or disk is full (logging frame 1 repeat 0 of run 1)*",
+                              "*AssertionError: run 2 exit 4: FAIL: no summary: the log cannot be "
+                              "read back *; no frame verdicts: storage fault: *disk I/O error*"])
+    cases = _cases(xml)
+    (_, full), (_, unread) = cases["test_disk_full_mid_run"], cases["test_log_unreadable_after_the_run"]
+    assert (full["exit_code"], full["run_status"], full["verdict"]) == ("4", "aborted", "FAIL")
+    assert full["run_reason"].startswith("storage fault: ") and "disk is full" in full["run_reason"]
+    assert full["reasons"].startswith("run aborted: storage fault: ") and "log_error" not in full
+    assert (unread["exit_code"], unread["run_status"]) == ("4", "completed")
+    assert unread["log_error"].endswith("disk I/O error") and "run_reason" not in unread

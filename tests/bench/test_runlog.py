@@ -224,3 +224,48 @@ def test_a_log_with_part_of_the_schema_is_completed(tmp_path):
     db.close()
     with RunLog(part) as log:
         assert _start(log) == 1 and log.frame_count(1) == 0
+
+
+def test_writes_to_a_read_only_database_are_storage_faults_naming_the_file(tmp_path):
+    # SQLite itself refusing (a mode=ro connection in place of the log's own: "attempt to
+    # write a readonly database"), through the log's real write paths
+    from bench.errors import EXIT_STORAGE, InputError, StorageFault
+
+    path = tmp_path / "runlog.sqlite"
+    with RunLog(path) as log:
+        rid = _start(log)
+        log.log_frame(rid, _frame(0, 0), samples=[(0.1, 5, 6)])
+        log.log_frame(rid, _frame(0, 1))
+        rw, log._db = log._db, sqlite3.connect(f"file:{path}?mode=ro", uri=True, isolation_level=None)
+        log._db.row_factory = sqlite3.Row
+        try:
+            with pytest.raises(StorageFault) as info:
+                log.log_frame(rid, _frame(0, 2), samples=[(0.3, 1, 2)])
+            assert str(info.value) == (f"storage fault: {path}: attempt to write a readonly "
+                                       f"database (logging frame 2 repeat 0 of run {rid})")
+            assert info.value.exit_code == EXIT_STORAGE == 4
+            assert not isinstance(info.value, InputError)  # not bad input: exit 4, not 2
+            assert not log._db.in_transaction  # rolled back: the next write starts clean
+            with pytest.raises(StorageFault, match=rf"readonly database \(marking run {rid} aborted\)$"):
+                log.finish(rid, "aborted", "x")
+            with pytest.raises(StorageFault, match=rf"\(logging a fault event of run {rid}\)$"):
+                log.event(rid, "fault", "x")
+            with pytest.raises(StorageFault, match=r"\(creating a run\)$"):
+                _start(log)
+            assert log.frame_count(rid) == 2  # reading still works; what was committed stays
+        finally:
+            log._db.close()
+            log._db = rw
+        assert log.run(rid)["status"] == "running"
+
+
+def test_only_full_io_error_read_only_and_cannot_open_are_storage_errors():
+    from bench.runlog import is_storage_error
+
+    for text in ("database or disk is full", "disk I/O error", "attempt to write a readonly database",
+                 "unable to open database file"):
+        assert is_storage_error(sqlite3.OperationalError(text)), text
+    assert is_storage_error(OSError(28, "No space left on device"))
+    for text in ("database is locked", "no such table: frames", "cannot start a transaction"):
+        assert not is_storage_error(sqlite3.OperationalError(text)), text
+    assert not is_storage_error(sqlite3.IntegrityError("UNIQUE constraint failed"))
