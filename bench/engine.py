@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -830,6 +831,8 @@ def rig_text_of(rig_cfg) -> str:
 
 
 CONTROL_FILES = ("STOP", "PAUSE")
+# errors of the file system itself (read-only, full, over quota or the file size limit, I/O)
+_STORAGE_ERRNOS = frozenset({errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO})
 
 
 def busy_folder(exc: RunBusy, folder: Path) -> InputError:
@@ -918,7 +921,10 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         raise InputError(f"no run log {out / 'runlog.sqlite'} to resume run {resume} from", "--resume")
     try:
         out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:  # a file in the way, no permission: before any motion
+    except OSError as exc:  # before any motion
+        if exc.errno in _STORAGE_ERRNOS:  # the storage's fault, not the command's
+            raise StorageFault(out, exc.strerror, "creating the output folder") from None
+        # a file in the way, no permission: bad input
         raise InputError(f"cannot create the output folder: {exc.strerror}", str(out)) from None
     # a copy: the caller's options may serve other runs (another out folder, no progress)
     opt = dataclasses.replace(options) if options is not None else EngineOptions()

@@ -2,13 +2,23 @@
 turn) is refused by ``bench report`` and ``bench scan --resume`` (exit 2, how to recover), or,
 where the page was not in use, reported exactly as the intact log: a damaged page never yields
 a verdict. A log on a read-only filesystem (a read-only bind mount in a private mount
-namespace) is still reported, and a report never writes to the log it reads."""
+namespace) is still reported, and a report never writes to the log it reads.
+
+Storage faults mid-run: a real `bench scan` process whose files may not grow past
+RLIMIT_FSIZE (the disk full for the log, without injection) exits 4 with one line naming the
+log, stops the axes and marks the run aborted; `--resume` without the limit completes it,
+every frame once, the frames logged before the fault unchanged. A scan into a log on read-only
+storage exits 4 before anything moves."""
 from __future__ import annotations
 
 import contextlib
 import io
 import json
+import os
+import resource
 import shutil
+import signal
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +29,7 @@ from bench.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"
+BOX = ROOT / "tests" / "reliability" / "scenes" / "crash_box.toml"  # 36 frames, settle samples
 PAGE = 4096
 
 
@@ -120,3 +131,117 @@ def test_a_log_on_read_only_storage_is_reported(intact, tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     assert "run 1 (completed): PASS" in p.stdout
     assert json.loads((rep / "summary.json").read_text())["summary"] == want["summary"]
+
+
+def _ro(db: Path):
+    return sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5.0)
+
+
+def _rows(db: Path, run_id: int) -> list[tuple]:
+    """Every frame row of a run, in logged order (what must never change once committed)."""
+    with contextlib.closing(_ro(db)) as c:
+        return c.execute("SELECT * FROM frames WHERE run_id = ? ORDER BY rowid", (run_id,)).fetchall()
+
+
+def _run_row(db: Path, run_id: int) -> tuple[str, str | None]:
+    with contextlib.closing(_ro(db)) as c:
+        return c.execute("SELECT status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
+
+
+def _limited_scan(out: Path, limit: int, *, python: list[str] | None = None):
+    """``bench scan BOX --out OUT`` in a process whose files may not grow past ``limit`` bytes
+    (RLIMIT_FSIZE: what a full disk is to the log, without injecting anything)."""
+    def limit_file_size():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    cmd = (python or [sys.executable, "-m", "bench.cli"]) + ["scan", str(BOX), "--out", str(out)]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=180,
+                          preexec_fn=limit_file_size)
+
+
+def _check_storage_fault_exit(p, db: Path) -> str:
+    """Exit 4, no traceback, exactly one line saying storage fault and naming the log; returns it."""
+    assert p.returncode == 4, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr and "Traceback" not in p.stdout, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "storage fault" in ln]
+    assert len(lines) == 1, p.stderr
+    assert f"storage fault: {db}: " in lines[0], lines[0]
+    return lines[0]
+
+
+def test_a_full_disk_mid_run_exits_4_and_resume_completes_the_run(tmp_path):
+    out = tmp_path / "runs"
+    db = out / "runlog.sqlite"
+    code, so, err = _run(["scan", str(BOX), "--out", str(out)])   # run 1: the log holds a run
+    assert code == 0, err
+    run1 = _rows(db, 1)
+    assert len(run1) == 36
+    # the WAL may grow to the log's size and some 60 kB more: a few of run 2's frames fit
+    limit = db.stat().st_size + 60_000
+    p = _limited_scan(out, limit)
+    line = _check_storage_fault_exit(p, db)
+    assert "(logging frame " in line and f"ulimit -f: {limit} bytes" in line, line
+    assert p.stdout.splitlines()[0].startswith("run 2: crash_box, 36 frames")
+    assert p.stdout.splitlines()[-1].startswith("run 2 aborted: ")
+    before = _rows(db, 2)
+    assert 0 < len(before) < 36  # the frames committed before the fault are kept
+    status, reason = _run_row(db, 2)
+    if status == "aborted":  # the small write marking it still fitted (it does, here)
+        assert line == f"run 2 aborted: {reason}"
+        assert reason.startswith(f"storage fault: {db}: ") and "\n" not in reason
+        with contextlib.closing(_ro(db)) as c:
+            kinds = [k for (k,) in c.execute("SELECT kind FROM events WHERE run_id = 2")]
+        assert kinds[-1] == "abort"
+    else:  # the honest outcome when even that did not fit: said so, and resumable
+        assert status == "running" and reason is None
+        assert "could not be marked aborted either" in line and "--resume 2" in line, line
+    assert _rows(db, 1) == run1
+    # space is back: --resume finishes the run, every frame once, nothing logged before changed
+    code, so, err = _run(["scan", str(BOX), "--out", str(out), "--resume", "2"])
+    assert code == 0, err
+    assert _run_row(db, 2) == ("completed", None)
+    after = _rows(db, 2)
+    assert after[:len(before)] == before and len(after) == 36
+    keys = lambda rows: [(r[1], r[2]) for r in rows]  # noqa: E731 - (repeat, idx)
+    assert len(set(keys(after))) == 36 and set(keys(after)) == set(keys(run1))
+    assert _rows(db, 1) == run1
+    with contextlib.closing(_ro(db)) as c:
+        assert c.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_a_file_size_limit_is_a_storage_fault_not_a_killed_process(tmp_path):
+    # SIGXFSZ's default action kills the process (with the axes moving); CPython ignores it,
+    # but a parent or an embedding program may restore the default: the CLI ignores it itself
+    # for as long as a command runs (was: killed by SIGXFSZ, -25, the run left 'running')
+    out = tmp_path / "runs"
+    launcher = [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGXFSZ, "
+                "signal.SIG_DFL); from bench.cli import main; sys.exit(main(sys.argv[1:]))"]
+    p = _limited_scan(out, 200_000, python=launcher)
+    assert p.returncode != -signal.SIGXFSZ, "killed by SIGXFSZ"
+    line = _check_storage_fault_exit(p, out / "runlog.sqlite")
+    assert _run_row(out / "runlog.sqlite", 1)[0] in ("aborted", "running"), line
+
+
+def test_a_scan_into_a_log_on_read_only_storage_exits_4_before_anything_moves(intact, tmp_path):
+    log, _ = intact
+    src, mnt = tmp_path / "src", tmp_path / "ro"
+    src.mkdir()
+    mnt.mkdir()
+    shutil.copy(log, src / "runlog.sqlite")
+    before = (src / "runlog.sqlite").read_bytes()
+    bench = f"{sys.executable} -m bench.cli scan {POINT}"
+    script = (f"mount --bind {src} {mnt} && mount -o remount,bind,ro {mnt} && "
+              f"! touch {mnt}/probe 2>/dev/null && "
+              f"{{ {bench} --out {mnt}; echo rc=$?; {bench} --out {mnt} --resume 1; echo rc=$?; "
+              f"{bench} --out {mnt}/new; echo rc=$?; }}")
+    probe = subprocess.run(["unshare", "-m", "true"], capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip(f"no private mount namespace here: {probe.stderr.decode().strip()}")
+    p = subprocess.run(["unshare", "-m", "sh", "-c", script], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.stdout.split() == ["rc=4", "rc=4", "rc=4"], p.stdout + p.stderr  # no "run N:" line
+    assert p.stderr.splitlines() == [
+        f"bench: storage fault: {mnt}/runlog.sqlite: unable to open database file (opening it "
+        f"for writing); the file system is mounted read-only"] * 2 + [
+        f"bench: storage fault: {mnt}/new: Read-only file system (creating the output folder)"]
+    assert (src / "runlog.sqlite").read_bytes() == before  # nothing written, no run started
