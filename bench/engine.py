@@ -20,7 +20,13 @@ Operator control (checked between frames, never inside one):
   * ``<out>/STOP`` present, Ctrl-C (SIGINT) or SIGTERM: the axes are stopped, the run is
     marked aborted with the reason, exit code 130.
 A device error stops every axis (each in its own try), marks the run aborted with the
-error text, exit code 3. ``resume=RUN`` carries on run RUN, skipping the frames it logged.
+error text, exit code 3. A storage fault (the log cannot be written: disk full, I/O error,
+read-only) stops every axis first, then, best effort, marks the run aborted with the fault
+(folding the WAL back once if even that small write does not fit) and logs an ``abort``
+event; when the log cannot take even that, the operator is told on stderr that it still says
+``running`` and how to resume it; exit code 4, never a traceback. A storage fault while an
+abort is recorded keeps that abort's exit code and adds itself to the reason.
+``resume=RUN`` carries on run RUN, skipping the frames it logged.
 """
 from __future__ import annotations
 

@@ -3,7 +3,9 @@
 
 Prints the run id when the run starts and a one-line summary at the end; the progress bar
 goes to stderr. Exit codes: 0 the scene's criteria hold, 1 they fail, 2 bad input,
-3 device fault (or lost steps), 130 stopped (Ctrl-C, SIGTERM or ``<out>/STOP``).
+3 device fault (or lost steps), 4 storage fault (the run log's disk full, an I/O error,
+read-only: axes stopped, run marked aborted where the log still allows; ``--resume`` finishes
+it), 130 stopped (Ctrl-C, SIGTERM or ``<out>/STOP``).
 Pause with ``touch <out>/PAUSE`` (the run waits after the frame in flight), resume by
 removing it; ``--paused`` starts that way (homed, before the first frame). A STOP or PAUSE
 file already in ``<out>`` when the scan starts is refused with exit 2 (it is not this run's:
