@@ -55,5 +55,10 @@ def handle(args) -> int:
     result = run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
                        progress=sys.stderr, announce=_say, calibration=args.calibration,
                        force_calibration=args.force_calibration, start_paused=args.paused)
-    _say(result.line())
+    try:
+        _say(result.line())
+    except BrokenPipeError:
+        raise  # the reader left: exit 141, as documented
+    except (OSError, ValueError):  # stdout on a full disk: the log holds the result, and the
+        pass                       # exit code says it (was: a traceback, exit 1)
     return result.exit_code

@@ -245,3 +245,17 @@ def test_a_scan_into_a_log_on_read_only_storage_exits_4_before_anything_moves(in
         f"for writing); the file system is mounted read-only"] * 2 + [
         f"bench: storage fault: {mnt}/new: Read-only file system (creating the output folder)"]
     assert (src / "runlog.sqlite").read_bytes() == before  # nothing written, no run started
+
+
+def test_a_scan_whose_stdout_is_on_a_full_disk_exits_with_its_verdict_not_a_traceback(tmp_path):
+    # `bench scan ... > result.txt` on the disk that filled up: the result line cannot be
+    # written; the log holds the result and the exit code is the verdict's (was: a traceback
+    # from the final print, exit 1 whatever the verdict)
+    out = tmp_path / "runs"
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-m", "bench.cli", "scan", str(POINT), "--out", str(out)],
+                           cwd=ROOT, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120,
+                           stdin=subprocess.DEVNULL)
+    assert "Traceback" not in p.stderr, p.stderr
+    assert p.returncode == 0, p.stderr  # the point scene passes on the simulated rig
+    assert _run_row(out / "runlog.sqlite", 1) == ("completed", None)
