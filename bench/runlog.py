@@ -289,6 +289,8 @@ class RunLog:
 
     def _open(self, synchronous: str) -> None:
         """Open for writing: the folder, the file, WAL mode, the schema (made or migrated)."""
+        if self.path.exists() and not self.path.is_file():  # a folder, a device: not a log
+            raise RunLogError("not a run log (not a regular file)", str(self.path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # isolation_level=None: we issue BEGIN/COMMIT ourselves, so a transaction is exactly
         # what we say it is (one frame, or one batch).

@@ -269,3 +269,9 @@ def test_only_full_io_error_read_only_and_cannot_open_are_storage_errors():
     for text in ("database is locked", "no such table: frames", "cannot start a transaction"):
         assert not is_storage_error(sqlite3.OperationalError(text)), text
     assert not is_storage_error(sqlite3.IntegrityError("UNIQUE constraint failed"))
+
+
+def test_a_folder_in_place_of_the_log_is_bad_input_not_a_storage_fault(tmp_path):
+    (tmp_path / "runlog.sqlite").mkdir()
+    with pytest.raises(RunLogError, match=r"runlog.sqlite: not a run log \(not a regular file\)$"):
+        RunLog(tmp_path / "runlog.sqlite")
