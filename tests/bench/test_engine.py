@@ -689,3 +689,44 @@ def test_a_log_that_cannot_be_read_back_gives_exit_4_and_no_summary(tmp_path, mo
     assert res.verdict.reasons == (f"no summary: the log cannot be read back (storage fault: "
                                    f"{tmp_path / 'runlog.sqlite'}: disk I/O error)",)
     assert res.line().startswith("run 1 completed: 15/15 frames, ? pointing error max n/a")
+
+
+def test_a_log_that_turns_read_only_mid_run_is_a_storage_fault_from_sqlite_itself(tmp_path, capsys):
+    # no monkeypatched write path: during frame 4 the log's connection is swapped for a
+    # mode=ro one, so SQLite itself refuses the frame ("attempt to write a readonly database")
+    # and every write after it, the abort mark included: the run stays 'running', said so
+    import sqlite3
+
+    db = tmp_path / "runlog.sqlite"
+    log = RunLog(db)
+    swapped = []
+
+    def on_move(axis, n):
+        if axis.name == "axis_ns" and n == 5 and not swapped:
+            swapped.append(log._db)
+            log._db = sqlite3.connect(f"file:{db}?mode=ro", uri=True, isolation_level=None)
+            log._db.row_factory = sqlite3.Row
+
+    rig = DRig(hooks={"move": on_move})
+    try:
+        path = scene_file(tmp_path)
+        scene = load_scene(path)
+        plan = make_plan(scene, rig.config)
+        eng = Engine(scene, plan, rig, log, scene_text=path.read_text(), rig_text="double",
+                     options=EngineOptions(control_dir=tmp_path))
+        res = eng.run()
+    finally:
+        if swapped:
+            log._db.close()
+            log._db = swapped[0]
+        log.close()
+    assert swapped and rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
+    assert (res.status, res.exit_code, res.frames_logged) == ("aborted", 4, 4)
+    assert res.reason.startswith(f"storage fault: {db}: attempt to write a readonly database "
+                                 f"(logging frame 4 repeat 0 of run 1); the log could not be marked "
+                                 f"aborted either (")
+    line, = capsys.readouterr().err.splitlines()
+    assert line == f"run 1 aborted: {res.reason}"
+    res2, frames2, _, row2, plan = run(tmp_path, resume=1)  # writable again: finished
+    assert (res2.exit_code, row2["status"], len(frames2)) == (0, "completed", 15)
+    assert len({(f["repeat"], f["idx"]) for f in frames2}) == 15
