@@ -14,6 +14,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from bench.errors import EXIT_STORAGE, StorageFault
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -75,7 +77,7 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
                         progress=progress, announce=announce, label=f"sweep settle={s:g}s",
                         calibration=calibration, force_calibration=force_calibration)
         results.append((s, res))
-        if res.status != "completed":
+        if res.status != "completed" or res.exit_code == EXIT_STORAGE:
             break
     return scene, results
 
@@ -154,7 +156,13 @@ def handle(args) -> int:
         print(f"{r['settle_s']:>9g} {r['run']:>5} {_f(r['scan_time_s'], '.3f'):>9} "
               f"{_f(r['max_urad']):>9} {_f(r['rms_urad']):>9} {_f(r['p9973_urad']):>9}  "
               f"{r['status']}{'' if r['passed'] else ' (criteria fail)'}")
-    csv_path, png = write_outputs(scene, results, args.out)
+    try:
+        csv_path, png = write_outputs(scene, results, args.out)
+    except OSError as exc:  # a full disk or read-only folder: the runs are logged, the table not
+        raise StorageFault(args.out, exc.strerror or str(exc),
+                           "writing the sweep's table and plot") from None
     print(f"table {csv_path}, plot {png}")
     last = results[-1][1]
-    return 0 if last.status == "completed" else last.exit_code
+    if last.exit_code == EXIT_STORAGE or last.status != "completed":
+        return last.exit_code
+    return 0

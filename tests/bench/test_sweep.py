@@ -98,3 +98,40 @@ def test_sweep_stopped_before_its_first_frame_exits_130_without_a_traceback(tmp_
         rows = list(csv.DictReader(fh))
     assert [(r["run"], r["status"], r["frames"], r["max_urad"]) for r in rows] == [("1", "aborted", "0", "")]
     assert (out / "sweep-sweepbox.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_storage_fault_in_a_sweep_run_stops_the_sweep_with_exit_4(tmp_path, capsys, monkeypatch):
+    """A run that hit a storage fault (exit 4) ends the sweep with 4, not 0 (was: 0 whenever
+    the last run's status read 'completed')."""
+    import dataclasses
+
+    import bench.engine
+
+    real = bench.engine.run_scene
+    calls = []
+
+    def storage_faulted(*a, **kw):
+        res = real(*a, **kw)
+        calls.append(res.run_id)
+        return dataclasses.replace(res, exit_code=4)
+
+    monkeypatch.setattr(bench.engine, "run_scene", storage_faulted)
+    scene = tmp_path / "sweepbox.toml"
+    scene.write_text(BOX)
+    assert main(["sweep", str(scene), "--settle", "0,0.05", "--out", str(tmp_path / "runs")]) == 4
+    assert calls == [1]  # the second settle time was not run
+
+
+def test_a_sweep_table_that_cannot_be_written_is_a_storage_fault(tmp_path, capsys, monkeypatch):
+    import bench.commands.sweep as sweep_cmd
+
+    def full(*a, **kw):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(sweep_cmd, "write_outputs", full)
+    scene = tmp_path / "sweepbox.toml"
+    scene.write_text(BOX)
+    assert main(["sweep", str(scene), "--settle", "0", "--out", str(tmp_path / "runs")]) == 4
+    line = capsys.readouterr().err.splitlines()[-1]  # after the run's progress lines
+    assert line == (f"bench: storage fault: {tmp_path / 'runs'}: No space left on device "
+                    f"(writing the sweep's table and plot)")
