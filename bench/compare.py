@@ -27,6 +27,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from bench import model
+from bench.model import scalar as _scalar
 
 URAD = 1e6
 # WGS84 mean radius (IUGG R1 = (2a + b) / 3), metres: haversine on it is within 0.5 % of the
@@ -87,7 +88,91 @@ def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float
     ``mirror`` is the gimbal in the commanded frame; ``encoder_minus_commanded`` (rad, β
     and α) is where the encoder frame's zero lies in it: the encoder angles less it go
     through ``mirror``, which is the encoder angles through the same gimbal with its index
-    offsets in the encoder frame (module docstring)."""
+    offsets in the encoder frame (module docstring).
+
+    Runs on the model's scalar path (:mod:`bench.model.scalar`: plain floats, no numpy per
+    call) when every angle is a real number (Python or numpy float, int) and ``mirror`` a
+    :class:`bench.model.Mirror`; otherwise on :func:`compare_frame_array`, the array path,
+    which gives the same dict (same keys; values equal to the last bit on the default
+    mounting, within a few ulps otherwise: tests/bench/test_compare_scalar.py)."""
+    d_b, d_a = encoder_minus_commanded
+    vals = (target_ew, target_ns, cmd_beta, cmd_alpha, enc_beta, enc_alpha, d_b, d_a)
+    if truth is not None:
+        vals += (truth[0], truth[1])
+    if sub_lon is not None:
+        vals += (sub_lon,)
+    if isinstance(mirror, model.Mirror) and all(
+            type(v) is float or (isinstance(v, (float, int)) and not isinstance(v, bool)) for v in vals):
+        return _compare_frame_scalar(
+            mirror, float(target_ew), float(target_ns), float(cmd_beta), float(cmd_alpha),
+            float(enc_beta), float(enc_alpha),
+            None if truth is None else (float(truth[0]), float(truth[1])),
+            None if sub_lon is None else float(sub_lon), mounting, float(d_b), float(d_a))
+    return compare_frame_array(
+        mirror, target_ew=target_ew, target_ns=target_ns, cmd_beta=cmd_beta, cmd_alpha=cmd_alpha,
+        enc_beta=enc_beta, enc_alpha=enc_alpha, truth=truth, sub_lon=sub_lon, mounting=mounting,
+        encoder_minus_commanded=encoder_minus_commanded)
+
+
+def _compare_frame_scalar(mirror, target_ew, target_ns, cmd_beta, cmd_alpha, enc_beta, enc_alpha,
+                          truth, sub_lon, mounting, d_b, d_a) -> dict:
+    """compare_frame on plain floats: the model's scalar path, value for value what
+    compare_frame_array computes."""
+    if sub_lon is not None:  # checked first, as the array path's earth_point would refuse them
+        sub_lon = _scalar.check_sub_lon(sub_lon)
+        rows = _scalar.mounting_rows(mounting)
+    enc_los, rot_enc = _scalar.forward(mirror, enc_beta - d_b, enc_alpha - d_a)
+    rot_cmd = _scalar.rotation_of_los(_scalar.forward_los(mirror, cmd_beta, cmd_alpha))
+    pred = _scalar.los_from_scan_angles(target_ew, target_ns)
+    tot, ew, ns = _scalar.pointing_error(enc_los, pred)
+    out = {
+        "pred_los_x": pred[0], "pred_los_y": pred[1], "pred_los_z": pred[2],
+        "enc_los_x": enc_los[0], "enc_los_y": enc_los[1], "enc_los_z": enc_los[2],
+        "enc_err_urad": tot * URAD, "enc_err_ew_urad": ew * URAD, "enc_err_ns_urad": ns * URAD,
+        # image rotation at the pose the encoders report vs at the pose we commanded
+        "rotation_err_urad": _wrap(rot_enc - rot_cmd) * URAD,
+    }
+    if truth is not None:
+        meas = _scalar.los_from_scan_angles(truth[0], truth[1])
+        t_tot, t_ew, t_ns = _scalar.pointing_error(meas, pred)
+        out.update({
+            "truth_ew": truth[0], "truth_ns": truth[1],
+            "meas_los_x": meas[0], "meas_los_y": meas[1], "meas_los_z": meas[2],
+            "truth_err_urad": t_tot * URAD, "truth_err_ew_urad": t_ew * URAD,
+            "truth_err_ns_urad": t_ns * URAD,
+        })
+    if sub_lon is not None:
+        lat0, lon0 = _scalar._earth_point(pred, sub_lon, rows)
+        lat, lon = _scalar._earth_point(enc_los, sub_lon, rows)
+        out["enc_ground_km"] = _finite_or_none(_haversine_km_scalar(lat0, lon0, lat, lon))
+        if truth is not None:
+            lat, lon = _scalar._earth_point(meas, sub_lon, rows)
+            out["truth_ground_km"] = _finite_or_none(_haversine_km_scalar(lat0, lon0, lat, lon))
+    return out
+
+
+_KM2 = 2 * EARTH_MEAN_RADIUS_M / 1000.0
+
+
+def _haversine_km_scalar(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """haversine_km of one pair of points, in floats (same operations, same order)."""
+    s1 = math.sin((lat2 - lat1) / 2)
+    s2 = math.sin((lon2 - lon1) / 2)
+    h = s1 * s1 + math.cos(lat1) * math.cos(lat2) * (s2 * s2)
+    if h < 0.0:  # np.clip(h, 0, 1); NaN stays NaN
+        h = 0.0
+    elif h > 1.0:
+        h = 1.0
+    return _KM2 * math.asin(math.sqrt(h))
+
+
+def compare_frame_array(mirror, *, target_ew: float, target_ns: float, cmd_beta: float,
+                        cmd_alpha: float, enc_beta: float, enc_alpha: float,
+                        truth: tuple[float, float] | None = None,
+                        sub_lon: float | None = None, mounting=None,
+                        encoder_minus_commanded: tuple[float, float] = (0.0, 0.0)) -> dict:
+    """:func:`compare_frame` through the model's array path (numpy): the reference the
+    scalar path is tested against, and the path for inputs that are not plain numbers."""
     d_b, d_a = encoder_minus_commanded
     # One vectorised call per model function for all the frame's lines of sight: the
     # engine does this per frame, and numpy's per-call cost dominates at this size.
