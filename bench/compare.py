@@ -91,7 +91,7 @@ def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float
     offsets in the encoder frame (module docstring).
 
     Runs on the model's scalar path (:mod:`bench.model.scalar`: plain floats, no numpy per
-    call) when every angle is a real number (Python or numpy float, int) and ``mirror`` a
+    call) when every angle is a Python float or int or a numpy float64 and ``mirror`` a
     :class:`bench.model.Mirror`; otherwise on :func:`compare_frame_array`, the array path,
     which gives the same dict (same keys; values equal to the last bit on the default
     mounting, within a few ulps otherwise: tests/bench/test_compare_scalar.py)."""
@@ -101,8 +101,7 @@ def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float
         vals += (truth[0], truth[1])
     if sub_lon is not None:
         vals += (sub_lon,)
-    if isinstance(mirror, model.Mirror) and all(
-            type(v) is float or (isinstance(v, (float, int)) and not isinstance(v, bool)) for v in vals):
+    if type(mirror) is model.Mirror and _PLAIN.issuperset(map(type, vals)):
         return _compare_frame_scalar(
             mirror, float(target_ew), float(target_ns), float(cmd_beta), float(cmd_alpha),
             float(enc_beta), float(enc_alpha),
@@ -112,6 +111,11 @@ def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float
         mirror, target_ew=target_ew, target_ns=target_ns, cmd_beta=cmd_beta, cmd_alpha=cmd_alpha,
         enc_beta=enc_beta, enc_alpha=enc_alpha, truth=truth, sub_lon=sub_lon, mounting=mounting,
         encoder_minus_commanded=encoder_minus_commanded)
+
+
+# the types compare_frame takes its scalar path for (bool, numpy's float32 and integers, arrays
+# ... go to the array path and its checks)
+_PLAIN = frozenset((float, int, np.float64))
 
 
 def _compare_frame_scalar(mirror, target_ew, target_ns, cmd_beta, cmd_alpha, enc_beta, enc_alpha,

@@ -16,6 +16,15 @@ which the engine does not use) is printed beside it, labelled as such, without a
 
     .venv/bin/python benchmarks/scan_bench.py [--scene scenes/full_disk.toml] [--rig FILE]
                                              [--runs 5] [--log-frames 20000] [--quick]
+                                             [--instant] [--compare-calls 5000]
+
+``--instant`` also runs the engine on in-process devices (drivers.base interfaces, on a
+simulated clock) that answer at once: what is left is the engine thread's own time per frame,
+log commit included, with nothing of the emulators, their threads or the wire. Reported as
+the median of ``--runs`` runs, with the comparison on the model's scalar path (what the
+engine runs) and, beside it, on the array path (``compare_frame_array``), against the
+issue's target of 0.2 ms/frame. A microbenchmark of ``compare_frame`` per call, scalar and
+array path side by side on the scene's own frames, is printed in every run.
 
 Targets: overhead < 1 ms per frame; per-frame-commit logging >= 20 000 frames/s. Prints
 PASS/FAIL beside each, and the machine. Exit status 0 when both targets are met, 1 otherwise.
@@ -95,6 +104,169 @@ def measure_logging(out: Path, frames: list[dict], samples: dict, n: int,
             "samples_per_frame": sum(len(s) for _, s in recs) / n}
 
 
+INSTANT_TARGET_S = 0.2e-3    # the engine's own cost per frame on instant devices (the issue's)
+
+
+# -- instant devices: drivers.base interfaces answering at once, in process ---------------------
+
+class _InstantAxis:
+    """An Axis that is where it was sent the moment it is asked (drivers.base.Axis)."""
+
+    def __init__(self, name, clock):
+        self.name, self.clock = name, clock
+        self.pos, self.enabled, self.homed = 0, False, False
+
+    def enable(self):
+        self.enabled = True
+
+    def disable(self):
+        self.enabled = False
+
+    def home(self):
+        self.pos, self.homed = 0, True
+
+    def move_to(self, steps):
+        self.pos = int(steps)
+
+    def stop(self):
+        pass
+
+    def status(self):
+        from drivers.base import make_status
+        return make_status(self.pos, False, self.enabled, self.homed, None, self.clock.now())
+
+    def position(self):
+        return self.pos
+
+    def close(self):
+        pass
+
+
+class _InstantEncoder:
+    """An Encoder reading its axis's angle exactly, in counts (drivers.base.Encoder)."""
+
+    def __init__(self, name, axis, axis_cfg, enc_cfg, clock):
+        self.name, self.axis, self.clock = name, axis, clock
+        self.k = 1.0 / axis_cfg.steps_per_rad
+        self.home, self.cpr, self.zero = axis_cfg.home, enc_cfg.counts_per_rad, enc_cfg.zero_counts
+
+    def read(self):
+        from drivers.base import EncoderReading
+        return EncoderReading(round((self.axis.pos * self.k + self.home) * self.cpr) + self.zero,
+                              self.clock.now())
+
+    def close(self):
+        pass
+
+
+class _InstantTruth:
+    """A TruthSensor seeing the optical angles of the axes' pose through the scene's mirror."""
+
+    name = "truth"
+
+    def __init__(self, axes, cfgs, mirror, clock):
+        self.axes, self.cfgs, self.mirror, self.clock = axes, cfgs, mirror, clock
+
+    def read(self):
+        import math
+
+        from bench.model import scalar
+        from drivers.base import make_truth
+        b, a = (ax.pos / c.steps_per_rad + c.home for ax, c in zip(self.axes, self.cfgs))
+        sx, sy, sz = scalar.forward_los(self.mirror, b, a)
+        return make_truth(math.atan2(sx, -sy), math.atan2(sz, -sy), self.clock.now())
+
+    def close(self):
+        pass
+
+
+class _InstantRig:
+    def __init__(self, cfg, mirror):
+        from fakes.clock import SimClock
+
+        self.config, self.clock, self.sim = cfg, SimClock(), None
+        self.axes = {r: _InstantAxis(f"axis.{r}", self.clock) for r in ("ns", "ew")}
+        self.encoders = {r: _InstantEncoder(f"encoder.{r}", self.axes[r], cfg.axes[r], cfg.encoders[r],
+                                            self.clock) for r in ("ns", "ew")}
+        self.truth = (None if cfg.truth is None else
+                      _InstantTruth([self.axes["ns"], self.axes["ew"]], [cfg.axes["ns"], cfg.axes["ew"]],
+                                    mirror, self.clock))
+
+
+def measure_instant(scene_path: str, rig: str | None, out: Path, runs: int, array_path: bool = False):
+    """Engine runs of the scene on instant devices: (Timing of each run, the first run's
+    frames without their wall times, its events as (kind, message)).
+    ``array_path``: the comparison on compare_frame_array (the model's numpy path) instead."""
+    import bench.engine as engine
+    from bench.compare import compare_frame, compare_frame_array
+    from bench.config import load_rig, load_scene
+    from bench.engine import Engine
+    from bench.planner import make_plan
+
+    scene = load_scene(scene_path)
+    cfg = load_rig(rig)
+    plan = make_plan(scene, cfg)
+    text = Path(scene_path).read_text(encoding="utf-8")
+    timings = []
+    engine.compare_frame = compare_frame_array if array_path else compare_frame
+    try:
+        for k in range(runs):
+            d = out / f"instant-{'array' if array_path else 'scalar'}-{k}"
+            d.mkdir()
+            with RunLog(d / "runlog.sqlite") as log:
+                eng = Engine(scene, plan, _InstantRig(cfg, scene.mirror), log, scene_text=text,
+                             rig_text="instant devices",
+                             options=EngineOptions(handle_signals=False, control_dir=d))
+                c = time.thread_time()  # once per run: thread_time costs ~2 us a call here
+                res = eng.run()
+                res.timing.cpu_s = time.thread_time() - c  # the whole run's, homing and all
+                assert res.status == "completed", (res.status, res.reason)
+                timings.append(res.timing)
+                if k == 0:  # what the run logged, for the two paths to be compared
+                    frames = [{c_: v for c_, v in f.items() if c_ not in ("wall_time", "run_id")}
+                              for f in log.frames(res.run_id)]
+                    events = [(e["kind"], e["message"]) for e in log.events(res.run_id)]
+    finally:
+        engine.compare_frame = compare_frame
+    return timings, frames, events
+
+
+def measure_compare(scene_path: str, rig: str | None, calls: int) -> dict:
+    """compare_frame per call (s), scalar path and array path, on the scene's own frames (the
+    poses the planner commands, truth and ground errors as the scene has them)."""
+    from bench.compare import compare_frame, compare_frame_array
+    from bench.config import load_rig, load_scene
+    from bench.planner import make_plan
+
+    scene = load_scene(scene_path)
+    cfg = load_rig(rig)
+    plan = make_plan(scene, cfg)
+    m = scene.mirror
+    kws = []
+    for fr in plan.frames:
+        b = float(cfg.axes["ns"].to_angle(int(fr.steps_ns)))
+        a = float(cfg.axes["ew"].to_angle(int(fr.steps_ew)))
+        kws.append(dict(target_ew=float(fr.ew), target_ns=float(fr.ns), cmd_beta=b, cmd_alpha=a,
+                        enc_beta=b + 2e-6, enc_alpha=a - 3e-6,
+                        truth=(float(fr.ew) + 1e-6, float(fr.ns) - 1e-6) if cfg.truth is not None else None,
+                        sub_lon=scene.sub_lon, mounting=cfg.mounting))
+    same = sum(compare_frame(m, **kw) == compare_frame_array(m, **kw) for kw in kws)
+    out = {"frames": len(kws), "identical": same}
+    for name, fn in (("scalar", compare_frame), ("array", compare_frame_array)):
+        reps = []
+        for _ in range(5):
+            t = time.perf_counter()
+            for i in range(calls):
+                fn(m, **kws[i % len(kws)])
+            reps.append((time.perf_counter() - t) / calls)
+        out[name] = sorted(reps)[2]
+    return out
+
+
+def _median(xs):
+    return sorted(xs)[len(xs) // 2]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default=str(ROOT / "scenes" / "full_disk.toml"))
@@ -103,6 +275,9 @@ def main(argv=None) -> int:
     ap.add_argument("--log-frames", type=int, default=20_000)
     ap.add_argument("--batch", type=int, default=10_000, help="frames per transaction (batched figure)")
     ap.add_argument("--quick", action="store_true", help="small logging sample (smoke test)")
+    ap.add_argument("--instant", action="store_true",
+                    help="also run the engine on instant in-process devices (its own cost per frame)")
+    ap.add_argument("--compare-calls", type=int, default=5_000, help="calls per compare_frame timing")
     args = ap.parse_args(argv)
     n = 5_000 if args.quick else args.log_frames
 
@@ -154,7 +329,40 @@ def main(argv=None) -> int:
           f"{1 / lg['per_frame_cpu_s']:,.0f} frames per CPU second)")
     print(f"logging, batched (not the engine's path: {args.batch} frames per transaction, no samples, "
           f"{n} frames): {lg['batched']:,.0f} frames/s")
-    return 0 if ok_over and ok_log else 1
+    cmp = measure_compare(args.scene, args.rig, 500 if args.quick else max(1, args.compare_calls))
+    print(f"compare_frame per call on the scene's {cmp['frames']} frames (median of 5 x "
+          f"{500 if args.quick else args.compare_calls} calls): scalar path {cmp['scalar'] * 1e6:.1f} us, "
+          f"array path {cmp['array'] * 1e6:.1f} us ({cmp['array'] / cmp['scalar']:.1f}x); "
+          f"dicts identical on {cmp['identical']} of {cmp['frames']} frames")
+    ok_instant = True
+    if args.instant:
+        with tempfile.TemporaryDirectory() as d:
+            per, logged = {}, {}
+            for label, array_path in (("scalar", False), ("array", True)):
+                per[label], *logged[label] = measure_instant(args.scene, args.rig, Path(d), runs,
+                                                             array_path=array_path)
+        for label in ("scalar", "array"):
+            ts = per[label]
+            f = max(ts[0].frames, 1)
+            over = [t.overhead_s / f for t in ts]
+            cpu = [t.cpu_s / f for t in ts]
+            logs = [t.log_s / f for t in ts]
+            med = _median(over)
+            if label == "scalar":
+                ok_instant = med <= INSTANT_TARGET_S
+            note = (f"(target <= {INSTANT_TARGET_S * 1e3:g} ms)  {'PASS' if ok_instant else 'FAIL'}"
+                    if label == "scalar" else "(for comparison: the comparison on the array path)")
+            print(f"instant devices, comparison on the {label} path: engine's own time "
+                  f"{med * 1e3:.3f} ms/frame {note}")
+            print(f"  {f} frames, median of {len(ts)} runs (wall time of the engine thread less driver "
+                  f"calls and clock waits); of which log commit {_median(logs) * 1e3:.3f} ms/frame; "
+                  f"thread CPU of the whole run {_median(cpu) * 1e3:.3f} ms/frame; each run (ms/frame): "
+                  + ", ".join(f"{x * 1e3:.3f}" for x in sorted(over)))
+        same = logged["scalar"] == logged["array"]
+        print(f"  frames and events logged on the scalar path and on the array path: "
+              f"{'identical' if same else 'DIFFERENT'} (every column but wall_time)")
+        ok_instant = ok_instant and same
+    return 0 if ok_over and ok_log and ok_instant else 1
 
 
 if __name__ == "__main__":

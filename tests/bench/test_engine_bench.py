@@ -27,3 +27,17 @@ def test_scan_bench_quick_reports_both_targets():
     assert "not the engine's path" in batched and not batched.endswith(("PASS", "FAIL"))
     assert over.split()[-1] in ("PASS", "FAIL") and log.split()[-1] in ("PASS", "FAIL")
     assert p.returncode == (0 if over.endswith("PASS") and log.endswith("PASS") else 1), p.stderr
+
+
+def test_scan_bench_instant_reports_the_engines_own_cost_and_compare_frame_both_paths():
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "scan_bench.py"), "--quick", "--instant"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    lines = p.stdout.splitlines()
+    assert lines[1].startswith("run 1 of full_disk.toml: 98 frames, completed"), p.stderr
+    cmp = next(ln for ln in lines if ln.startswith("compare_frame per call "))
+    assert re.search(r"scalar path \d+\.\d+ us, array path \d+\.\d+ us", cmp)
+    assert "dicts identical on 98 of 98 frames" in cmp
+    inst = next(ln for ln in lines if ln.startswith("instant devices, comparison on the scalar path: "))
+    assert re.search(r"engine's own time \d+\.\d+ ms/frame \(target <= 0.2 ms\)  (PASS|FAIL)$", inst)
+    assert any(ln.startswith("instant devices, comparison on the array path: ") for ln in lines)
+    assert any("on the array path: identical" in ln for ln in lines)
