@@ -24,6 +24,9 @@ on this build (checked by tests/model/test_scalar.py), except:
   1e-12 km in a ground distance (the tests' bound; on the default mounting, whose entries
   are 0 and ±1, the products are exact and only the einsum order remains).
 
+The forward kernel of each Mirror is generated once (``_kernel_source``: the normal's
+non-zero terms with the mirror's coefficients as literals) and kept for the Mirror's life.
+
 Inputs are Python floats (or ints); the validation of the array path (real numbers only, a
 rotation matrix for the mounting, a finite sub-satellite longitude) is kept: anything that is
 not a plain real number is handed to the array path's checks, which raise the same
@@ -75,18 +78,48 @@ def _real(x, where: str) -> float:
 
 # -- forward -------------------------------------------------------------------------------------
 
-_TERMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_KERNELS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def _terms(mirror):
-    """The mirror's normal coefficients as ``_normal_chunk`` uses them: per component k,
-    the non-zero (i, c0, c1, c2) rows of K[k] (i: 0 constant, 1 cos β, 2 sin β)."""
-    t = _TERMS.get(mirror)
-    if t is None:
-        t = tuple(tuple((i, c0, c1, c2) for i, (c0, c1, c2) in enumerate(mirror._K_list[k])
-                        if not (c0 == 0.0 and c1 == 0.0 and c2 == 0.0)) for k in range(3))
-        _TERMS[mirror] = t
-    return t
+def _kernel_source(K) -> str:
+    """Python source of ``los(cb, sb, ca, sa)`` for the normal coefficients ``K`` (nested
+    lists, K[k][i][j]): ``Mirror._normal_chunk`` written out term by term with the
+    coefficients as literals (repr round-trips a float exactly), zero terms left out as
+    that function skips them, then ``_sx`` and the -2 n_x products of ``_compute_los``."""
+    lines = ["def los(cb, sb, ca, sa):"]
+    for k, name in enumerate(("nx", "ny", "nz")):
+        lines.append(f"    {name} = 0.0")
+        for i, fb in enumerate((None, "cb", "sb")):
+            c0, c1, c2 = (float(c) for c in K[k][i])
+            if c0 == 0.0 and c1 == 0.0 and c2 == 0.0:
+                continue
+            if c1 == 0.0 and c2 == 0.0:  # h is a constant
+                lines.append(f"    {name} += {c0!r}" if fb is None else f"    {name} += {fb} * {c0!r}")
+                continue
+            if c1 != 0.0:
+                lines.append(f"    h = ca * {c1!r}")
+                if c2 != 0.0:
+                    lines.append(f"    h += sa * {c2!r}")
+            else:
+                lines.append(f"    h = sa * {c2!r}")
+            if c0 != 0.0:
+                lines.append(f"    h += {c0!r}")
+            if fb is not None:
+                lines.append(f"    h *= {fb}")
+            lines.append(f"    {name} += h")
+    # _sx: (n_y - n_x)(n_y + n_x) + n_z²; then -2 n_x n_y, -2 n_x n_z
+    lines += ["    t = nx * -2", "    return ((ny - nx) * (ny + nx) + nz * nz, t * ny, t * nz)"]
+    return "\n".join(lines) + "\n"
+
+
+def _kernel(mirror):
+    """The mirror's compiled forward kernel (built once per Mirror: a Mirror is immutable)."""
+    f = _KERNELS.get(mirror)
+    if f is None:
+        ns: dict = {}
+        exec(compile(_kernel_source(mirror._K_list), f"<scalar forward of {mirror!r}>", "exec"), ns)
+        f = _KERNELS[mirror] = ns["los"]
+    return f
 
 
 def forward_los(mirror, beta: float, alpha: float) -> tuple[float, float, float]:
@@ -103,29 +136,7 @@ def forward_los(mirror, beta: float, alpha: float) -> tuple[float, float, float]
         ca, sa = math.cos(alpha), math.sin(alpha)
     else:
         ca = sa = math.nan
-    n = []
-    for rows in _terms(mirror):  # mirror._normal_chunk, element by element
-        out = 0.0
-        for i, c0, c1, c2 in rows:
-            if c1 == 0.0 and c2 == 0.0:  # h is a constant
-                out += c0 if i == 0 else (cb if i == 1 else sb) * c0
-                continue
-            if c1 != 0.0:
-                h = ca * c1
-                if c2 != 0.0:
-                    h += sa * c2
-            else:
-                h = sa * c2
-            if c0 != 0.0:
-                h += c0
-            if i:
-                h *= cb if i == 1 else sb
-            out += h
-        n.append(out)
-    nx, ny, nz = n
-    # _sx: (n_y - n_x)(n_y + n_x) + n_z²; then -2 n_x n_y, -2 n_x n_z
-    t = nx * -2
-    return ((ny - nx) * (ny + nx) + nz * nz, t * ny, t * nz)
+    return _kernel(mirror)(cb, sb, ca, sa)
 
 
 def rotation_of_los(s) -> float:
