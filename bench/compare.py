@@ -125,10 +125,11 @@ def _compare_frame_scalar(mirror, target_ew, target_ns, cmd_beta, cmd_alpha, enc
     if sub_lon is not None:  # checked first, as the array path's earth_point would refuse them
         sub_lon = _scalar.check_sub_lon(sub_lon)
         rows = _scalar.mounting_rows(mounting)
-    enc_los, rot_enc = _scalar.forward(mirror, enc_beta - d_b, enc_alpha - d_a)
-    rot_cmd = _scalar.rotation_of_los(_scalar.forward_los(mirror, cmd_beta, cmd_alpha))
-    pred = _scalar.los_from_scan_angles(target_ew, target_ns)
-    tot, ew, ns = _scalar.pointing_error(enc_los, pred)
+    enc_los = _scalar._forward_los(mirror, enc_beta - d_b, enc_alpha - d_a)
+    rot_enc = _scalar.rotation_of_los(enc_los)
+    rot_cmd = _scalar.rotation_of_los(_scalar._forward_los(mirror, cmd_beta, cmd_alpha))
+    pred = _scalar._los_from_scan_angles(target_ew, target_ns)
+    tot, ew, ns = _scalar._pointing_error(enc_los, pred)
     out = {
         "pred_los_x": pred[0], "pred_los_y": pred[1], "pred_los_z": pred[2],
         "enc_los_x": enc_los[0], "enc_los_y": enc_los[1], "enc_los_z": enc_los[2],
@@ -137,8 +138,8 @@ def _compare_frame_scalar(mirror, target_ew, target_ns, cmd_beta, cmd_alpha, enc
         "rotation_err_urad": _wrap(rot_enc - rot_cmd) * URAD,
     }
     if truth is not None:
-        meas = _scalar.los_from_scan_angles(truth[0], truth[1])
-        t_tot, t_ew, t_ns = _scalar.pointing_error(meas, pred)
+        meas = _scalar._los_from_scan_angles(truth[0], truth[1])
+        t_tot, t_ew, t_ns = _scalar._pointing_error(meas, pred)
         out.update({
             "truth_ew": truth[0], "truth_ns": truth[1],
             "meas_los_x": meas[0], "meas_los_y": meas[1], "meas_los_z": meas[2],

@@ -217,9 +217,23 @@ def measure_instant(scene_path: str, rig: str | None, out: Path, runs: int, arra
                 eng = Engine(scene, plan, _InstantRig(cfg, scene.mirror), log, scene_text=text,
                              rig_text="instant devices",
                              options=EngineOptions(handle_signals=False, control_dir=d))
-                c = time.thread_time()  # once per run: thread_time costs ~2 us a call here
+                # the engine thread's CPU from the first frame's start to the last frame's
+                # commit (run finish): two thread_time calls per run, as each costs ~2 us here
+                marks: dict = {}
+                measure, finish = eng._measure, log.finish
+
+                def first_measure(fr, _m=measure, _marks=marks):
+                    _marks.setdefault("c0", time.thread_time())
+                    return _m(fr)
+
+                def on_finish(*a, _f=finish, _marks=marks, **kw):
+                    _marks.setdefault("c1", time.thread_time())
+                    return _f(*a, **kw)
+
+                eng._measure, log.finish = first_measure, on_finish
                 res = eng.run()
-                res.timing.cpu_s = time.thread_time() - c  # the whole run's, homing and all
+                del log.finish
+                res.timing.cpu_s = marks["c1"] - marks["c0"]
                 assert res.status == "completed", (res.status, res.reason)
                 timings.append(res.timing)
                 if k == 0:  # what the run logged, for the two paths to be compared
@@ -347,17 +361,21 @@ def main(argv=None) -> int:
             over = [t.overhead_s / f for t in ts]
             cpu = [t.cpu_s / f for t in ts]
             logs = [t.log_s / f for t in ts]
-            med = _median(over)
+            med, mcpu = _median(over), _median(cpu)
             if label == "scalar":
                 ok_instant = med <= INSTANT_TARGET_S
-            note = (f"(target <= {INSTANT_TARGET_S * 1e3:g} ms)  {'PASS' if ok_instant else 'FAIL'}"
-                    if label == "scalar" else "(for comparison: the comparison on the array path)")
+            tgt = f"(target <= {INSTANT_TARGET_S * 1e3:g} ms)"
+            note = (f"{tgt}  {'PASS' if ok_instant else 'FAIL'}" if label == "scalar"
+                    else "(for comparison: the comparison on the array path)")
             print(f"instant devices, comparison on the {label} path: engine's own time "
                   f"{med * 1e3:.3f} ms/frame {note}")
-            print(f"  {f} frames, median of {len(ts)} runs (wall time of the engine thread less driver "
-                  f"calls and clock waits); of which log commit {_median(logs) * 1e3:.3f} ms/frame; "
-                  f"thread CPU of the whole run {_median(cpu) * 1e3:.3f} ms/frame; each run (ms/frame): "
-                  + ", ".join(f"{x * 1e3:.3f}" for x in sorted(over)))
+            print(f"  {f} frames, median of {len(ts)} runs: wall time of the engine thread less driver "
+                  f"calls and clock waits, log commit included ({_median(logs) * 1e3:.3f} ms/frame of it); "
+                  f"each run (ms/frame): " + ", ".join(f"{x * 1e3:.3f}" for x in sorted(over)))
+            print(f"  engine thread CPU, first frame to last commit: {mcpu * 1e3:.3f} ms/frame "
+                  + (f"{tgt}  {'PASS' if mcpu <= INSTANT_TARGET_S else 'FAIL'} " if label == "scalar" else "")
+                  + "(free of the preemption by other processes the wall figure holds); each run: "
+                  + ", ".join(f"{x * 1e3:.3f}" for x in sorted(cpu)))
         same = logged["scalar"] == logged["array"]
         print(f"  frames and events logged on the scalar path and on the array path: "
               f"{'identical' if same else 'DIFFERENT'} (every column but wall_time)")

@@ -125,8 +125,11 @@ def _kernel(mirror):
 def forward_los(mirror, beta: float, alpha: float) -> tuple[float, float, float]:
     """``Mirror.forward(beta, alpha).los`` for one pose, float64: a 3-tuple of floats (NaN
     for a non-finite angle, as the array path gives)."""
-    beta = _real(beta, "Mirror.forward beta")
-    alpha = _real(alpha, "Mirror.forward alpha")
+    return _forward_los(mirror, _real(beta, "Mirror.forward beta"), _real(alpha, "Mirror.forward alpha"))
+
+
+def _forward_los(mirror, beta: float, alpha: float) -> tuple[float, float, float]:
+    """forward_los on floats, unchecked."""
     # np.cos/np.sin of ±inf or NaN are NaN (math's raise for ±inf): NaN flows on from there
     if -_INF < beta < _INF:
         cb, sb = math.cos(beta), math.sin(beta)
@@ -154,7 +157,7 @@ def rotation_of_los(s) -> float:
 
 def forward(mirror, beta: float, alpha: float):
     """``(los, rotation)`` of ``Mirror.forward(beta, alpha)`` for one pose."""
-    s = forward_los(mirror, beta, alpha)
+    s = _forward_los(mirror, _real(beta, "Mirror.forward beta"), _real(alpha, "Mirror.forward alpha"))
     return s, rotation_of_los(s)
 
 
@@ -163,8 +166,11 @@ def forward(mirror, beta: float, alpha: float):
 def los_from_scan_angles(ew: float, ns: float) -> tuple[float, float, float]:
     """``bench.model.los_from_scan_angles`` for one pair: the unit line of sight, NaN where
     |ew| or |ns| is 90° or more (or NaN)."""
-    ew = _real(ew, "los_from_scan_angles ew")
-    ns = _real(ns, "los_from_scan_angles ns")
+    return _los_from_scan_angles(_real(ew, "los_from_scan_angles ew"), _real(ns, "los_from_scan_angles ns"))
+
+
+def _los_from_scan_angles(ew: float, ns: float) -> tuple[float, float, float]:
+    """los_from_scan_angles on floats, unchecked."""
     if not (abs(ew) < _HALF_PI and abs(ns) < _HALF_PI):
         return _NAN3
     se, ce, sn, cn = math.sin(ew), math.cos(ew), math.sin(ns), math.cos(ns)
@@ -178,9 +184,17 @@ def _scaled(v):
     as numpy gives them (a NaN anywhere: all NaN; ±inf: inf/inf NaN, finite/inf 0; zero: all
     NaN)."""
     x, y, z = v
+    m = abs(x)
+    t = abs(y)
+    if t > m:
+        m = t
+    t = abs(z)
+    if t > m:
+        m = t
+    if 0.0 < m < _INF and x == x and y == y and z == z:  # a finite non-zero vector
+        return (x / m, y / m, z / m)
     if x != x or y != y or z != z:
         return _NAN3
-    m = max(abs(x), abs(y), abs(z))
     if m == 0.0:
         return _NAN3  # 0/0
     if m == _INF:
@@ -206,8 +220,13 @@ def _vector(v, where):
 def pointing_error(los_a, los_b) -> tuple[float, float, float]:
     """``bench.model.pointing_error`` of one pair of lines of sight (any length):
     ``(total, ew, ns)`` in radians, NaN where the array path gives NaN."""
-    ax, ay, az = _scaled(_vector(los_a, "pointing_error los_a"))
-    bx, by, bz = _scaled(_vector(los_b, "pointing_error los_b"))
+    return _pointing_error(_vector(los_a, "pointing_error los_a"), _vector(los_b, "pointing_error los_b"))
+
+
+def _pointing_error(a, b) -> tuple[float, float, float]:
+    """pointing_error of two float 3-tuples, unchecked."""
+    ax, ay, az = _scaled(a)
+    bx, by, bz = _scaled(b)
     # np.cross: (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)
     c0 = ay * bz - az * by
     c1 = az * bx - ax * bz
