@@ -257,3 +257,19 @@ def test_libm_functions_equal_numpys_on_this_build():
     assert [math.asin(v / 4) for v in x] == np.arcsin(x / 4).tolist()
     assert [math.sqrt(abs(v)) for v in x] == np.sqrt(abs(x)).tolist()
     assert [S._hypot(u, v) for u, v in zip(big, x * 1e7)] == np.hypot(big, x * 1e7).tolist()
+
+
+def test_the_model_package_imports_nothing_else_of_bench():
+    """The numerics stay in bench.model, which imports nothing of the rest of bench (the
+    scalar path included)."""
+    import ast
+    from pathlib import Path
+
+    import bench.model
+    for path in Path(bench.model.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            for name in names:
+                assert not (name == "bench" or name.startswith("bench.")) or name.startswith("bench.model"), \
+                    f"{path.name} imports {name}"
