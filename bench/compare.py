@@ -15,9 +15,14 @@ encoder-minus-commanded angle. :func:`compare_frame` takes the commanded-frame `
 (the one the planner inverts) and that angle: the encoder angles less it, through
 ``mirror``, are the encoder angles through the encoder-frame gimbal
 (:attr:`bench.calibrate.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
-in) in one vectorised call. Uncalibrated the angle is zero (the rig's zeros are taken at
+in), with no second Mirror built per frame. Uncalibrated the angle is zero (the rig's zeros are taken at
 their word); a calibration file records its run's mean
 (:attr:`bench.calibrate.CalibrationFile.encoder_minus_commanded`).
+
+Speed: the engine compares every frame as it is measured, so :func:`compare_frame` runs on
+the model's scalar path (:mod:`bench.model.scalar`, plain floats: a few tens of µs a frame
+where numpy's per-call cost on two-element arrays made it ~0.5 ms); the array path is kept
+as :func:`compare_frame_array`, the reference it is tested equal to.
 """
 from __future__ import annotations
 

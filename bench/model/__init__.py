@@ -16,6 +16,9 @@ broadcastable shape.
   without three components ...), ``UnreachableError`` its subclass; ``bench.errors`` re-exports
   them as ``InputError`` and ``UnreachableError``.
 - Functions taking lines of sight accept any length (1e-200·v, v, 1e200·v alike).
+- :mod:`bench.model.scalar`: the same numerics for one pose / one vector in plain floats
+  (forward LOS and rotation, LOS from scan angles, pointing error, earth point), for per-frame
+  use; tested equal to the array path (tests/model/test_scalar.py).
 - float64 accuracy is absolute, ~1e-16 rad (a unit vector's last bit); float32
   (``dtype=np.float32``) is ~5e-7 rad, see :mod:`bench.model.mirror`.
 """
