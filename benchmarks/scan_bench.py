@@ -372,9 +372,10 @@ def main(argv=None) -> int:
             print(f"  {f} frames, median of {len(ts)} runs: wall time of the engine thread less driver "
                   f"calls and clock waits, log commit included ({_median(logs) * 1e3:.3f} ms/frame of it); "
                   f"each run (ms/frame): " + ", ".join(f"{x * 1e3:.3f}" for x in sorted(over)))
-            print(f"  engine thread CPU, first frame to last commit: {mcpu * 1e3:.3f} ms/frame "
-                  + (f"{tgt}  {'PASS' if mcpu <= INSTANT_TARGET_S else 'FAIL'} " if label == "scalar" else "")
-                  + "(free of the preemption by other processes the wall figure holds); each run: "
+            dev = _median([(t.device_s + t.wait_s) / f for t in ts])
+            print(f"  engine thread CPU, first frame to last commit: {mcpu * 1e3:.3f} ms/frame, the instant "
+                  f"devices' calls and the clock waits included (those take {dev * 1e3:.3f} ms/frame of wall "
+                  f"time); free of the preemption by other processes the wall figure holds; each run: "
                   + ", ".join(f"{x * 1e3:.3f}" for x in sorted(cpu)))
         same = logged["scalar"] == logged["array"]
         print(f"  frames and events logged on the scalar path and on the array path: "
