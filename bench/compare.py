@@ -57,7 +57,7 @@ ENCODER_CURVE_NOTE = (
 
 
 def los_from_angles(ew, ns) -> np.ndarray:
-    """Unit lines of sight (..., 3) for optical scan angles ew, ns (rad), DESIGN.md §2."""
+    """Unit lines of sight (..., 3) for optical scan angles ew, ns (rad), docs/architecture.md §3."""
     return model.los_from_scan_angles(ew, ns)
 
 

@@ -31,7 +31,7 @@ MAX_FRAMES = 100_000
 # Unidirectional approach: default overshoot past the target (mechanical deg, ~87 µrad: well
 # above a stepper gear's backlash of tens of µrad, a short extra move)
 APPROACH_OVERSHOOT_DEG = 0.005
-# Default mounting (DESIGN.md §2): rows give the satellite-frame (east, north, nadir)
+# Default mounting (docs/architecture.md §3): rows give the satellite-frame (east, north, nadir)
 # components of a mirror-frame vector: east = +x, north = +z, nadir = -y. Same values as
 # bench.model.DEFAULT_MOUNTING; kept as tuples so a RigConfig stays hashable and comparable.
 DEFAULT_MOUNTING = ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))

@@ -2,7 +2,7 @@
 
 Everything Earth-related takes ``mounting`` (3x3, rows map a mirror-frame vector to the
 satellite's (east, north, nadir); a rotation, e.g. ``RigConfig.mounting``); ``None`` or the
-default gives DESIGN.md §2's default mounting (nadir -y, east +x, north +z) exactly.
+default gives docs/architecture.md §3's default mounting (nadir -y, east +x, north +z) exactly.
 
 - the Earth disk seen from geostationary orbit (WGS84 ellipsoid), as a polygon;
 - a latitude/longitude sector mapped to (ew, ns) (geodetic -> ECEF -> vector from the

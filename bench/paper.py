@@ -2,7 +2,7 @@
 
 The paper (``seed/scan-mirror-imaging-paper.md``) derives, for each of its three mirror modes,
 closed forms for the optical-axis trace, the optical scan angles and the image rotation from
-its matrix form (eqs. 1-5). The matrix form is authoritative (DESIGN.md §2); the closed forms
+its matrix form (eqs. 1-5). The matrix form is authoritative (docs/architecture.md §3); the closed forms
 carry typesetting/OCR errors. This module holds:
 
 - every closed form of §2 *as printed* (vectorised, radians in, plain values out),
@@ -12,7 +12,7 @@ carry typesetting/OCR errors. This module holds:
   and as recomputed with :func:`bench.model.fov_range` over the whole field
   (``table_report()`` is what ``bench model table`` prints).
 
-Angles are radians in the API, degrees only in the report. Conventions are DESIGN.md §2:
+Angles are radians in the API, degrees only in the report. Conventions are docs/architecture.md §3:
 ``s = P e_x``, trace on ``y = -1``, ``ew = atan2(s_x, -s_y)``, ``ns = atan2(s_z, -s_y)``,
 ``rotation = atan2(v_z, -v_x)`` with ``v = P e_y``.
 """
@@ -33,7 +33,7 @@ AGREES_UP_TO_SIGN = "agrees up to sign"
 ERROR = "error"
 
 MODES = ("planar", "y45", "x45")
-# the paper's outer axes Q (DESIGN.md §2)
+# the paper's outer axes Q (docs/architecture.md §3)
 OUTER_AXIS = {
     "planar": np.array([-SQ2, SQ2, 0.0]),
     "y45": np.array([0.0, 1.0, 0.0]),
@@ -276,7 +276,7 @@ def x45_tan_delta_alpha0(beta, alpha=0.0):
 class ClosedForm:
     """One closed form of the paper and its verdict against the matrix model.
 
-    ``quantity`` names the DESIGN.md §2 quantity it claims to be: ``cq`` (the rotation matrix
+    ``quantity`` names the docs/architecture.md §3 quantity it claims to be: ``cq`` (the rotation matrix
     about Q, (..., 3, 3)), ``los_x|y|z`` (s), ``trace_x|z``, ``tan_ew``, ``tan_ns``,
     ``tan_rotation``. The (corrected, if any) form equals ``sign *`` that quantity;
     ``alpha_zero`` marks special cases that hold at α = 0 only."""
@@ -363,7 +363,7 @@ CLOSED_FORMS: tuple[ClosedForm, ...] = (
     ClosedForm("x45.tan_alpha_p", "x45", "2.2.2", "tan_ew", "tan α′ = sin2α/(−cos2α cosβ)", x45_tan_alpha_p,
                AGREES_UP_TO_SIGN, -1, note=_SIGN_EW),
     ClosedForm("x45.tan_delta", "x45", "2.2.2", "tan_rotation", "tan δ = −(sinβ sin2α + sinβ)/cos2α", x45_tan_delta,
-               AGREES, note="same sign as DESIGN here, unlike §2.1 and §2.2.1: the paper's δ sign is not consistent"),
+               AGREES, note="same sign as the model here, unlike §2.1 and §2.2.1: the paper's δ sign is not consistent"),
     ClosedForm("x45.tan_delta.alpha0", "x45", "2.2.2", "tan_rotation", "α = 0: tan δ = −sin β", x45_tan_delta_alpha0,
                AGREES, alpha_zero=True),
 )
@@ -373,7 +373,7 @@ TEXT_ERRATA: tuple[str, ...] = (
     "§1.2 eq. 5 is labelled C_x; it is C_z, the rotation about the mirror-fixed z axis by α.",
     "§1.2 defines the object-plane vector as A_y = (1, 0, 0), the same as the optical axis; it is (0, 1, 0).",
     "§1.2 writes tan δ = A'_yx / A'_yz: that is cot δ. The angle from (−1, 0, 0) to A'_y in the XOZ "
-    "plane is atan2(A'_yz, −A'_yx) (DESIGN's rotation); §2 itself divides A'_yz by A'_yx.",
+    "plane is atan2(A'_yz, −A'_yx) (the model's rotation); §2 itself divides A'_yz by A'_yx.",
     "§1.2 puts the trace on the 'Y = 0 plane', which contains the mirror; §2.1 and the traces use Y = −1.",
     "§2.1 tan δ writes A'_yz / A'_xz in its label; the quantity is A'_yz / A'_yx.",
 )
@@ -388,7 +388,7 @@ def closed_form(key: str) -> ClosedForm:
 
 
 # ---------------------------------------------------------------------------------------------
-# The corrected closed forms as a forward model (DESIGN conventions)
+# The corrected closed forms as a forward model (the model's conventions)
 # ---------------------------------------------------------------------------------------------
 
 def closed_form_vectors(mode: str, beta, alpha):
@@ -418,7 +418,7 @@ def closed_form_vectors(mode: str, beta, alpha):
 
 
 def closed_form_forward(mode: str, beta, alpha):
-    """Corrected closed forms as a forward model: (ew, ns, rotation) in rad, DESIGN.md §2."""
+    """Corrected closed forms as a forward model: (ew, ns, rotation) in rad, docs/architecture.md §3."""
     sx, sy, sz, vx, vz = closed_form_vectors(mode, beta, alpha)
     return np.arctan2(sx, -sy), np.arctan2(sz, -sy), np.arctan2(vz, -vx)
 
@@ -752,7 +752,7 @@ def table_report() -> str:
     w = []
     w.append(f"Table 1 of the paper (max mechanical angles and image rotation, degrees) for the "
              f"{FIELD_NS_DEG:g}° (N/S) x {FIELD_EW_DEG:g}° (E/W) optical field, three ways.")
-    w.append("Conventions: DESIGN.md §2 (ew > 0 east, ns > 0 north, δ = rotation); magnitudes compared.")
+    w.append("Conventions: docs/architecture.md §3 (ew > 0 east, ns > 0 north, δ = rotation); magnitudes compared.")
     w.append("")
     w.append("(1) As printed")
     w.append(f"  {'mode':<7}{'β (N/S)':>9}{'α (E/W)':>9}{'δ':>9}")
@@ -795,7 +795,7 @@ def table_report() -> str:
 
 def closed_forms_report() -> str:
     """One line per closed form of §2 with its verdict (and correction), then the text errata."""
-    w = ["The paper's §2 closed forms against the matrix model (eqs. 1-5), DESIGN.md §2 conventions"]
+    w = ["The paper's §2 closed forms against the matrix model (eqs. 1-5), docs/architecture.md §3 conventions"]
     for cf in CLOSED_FORMS:
         line = f"  [{cf.verdict}] {cf.key} (§{cf.section}): {cf.printed_text}"
         if cf.corrected_text:

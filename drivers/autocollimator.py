@@ -16,7 +16,7 @@ Devices for: ELCOMAT 3000 / ELCOMAT vario / ELCOMAT HR (same output format); oth
 instruments need another driver.
 
 Mapping to :class:`~drivers.base.TruthReading` (radians): the instrument's X axis is
-mounted to see the E/W optical scan angle, Y the N/S one (DESIGN.md §2 scan angles)::
+mounted to see the E/W optical scan angle, Y the N/S one (docs/architecture.md §3 scan angles)::
 
     x = sign_x * scale_x * X_arcsec * pi/648000 + offset_x
     y = sign_y * scale_y * Y_arcsec * pi/648000 + offset_y

@@ -1,4 +1,4 @@
-"""The one-way layering of DESIGN.md §3, checked by import-linter on the real import graph."""
+"""The one-way layering of docs/architecture.md §2, checked by import-linter on the real import graph."""
 import shutil
 import subprocess
 import sys

@@ -15,7 +15,7 @@ _MIRRORS = "{planar,y45,x45}"
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("model", help="the optics model: forward, inverse, range, table",
-                              description="The two-axis scan-mirror optics model (DESIGN.md §2). "
+                              description="The two-axis scan-mirror optics model (docs/architecture.md §3). "
                                           "Angles in degrees.")
     sub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND", parser_class=type(p))
     sub.required = True

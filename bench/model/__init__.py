@@ -1,4 +1,4 @@
-"""The optics model of the two-axis scan mirror (conventions: DESIGN.md §2).
+"""The optics model of the two-axis scan mirror (conventions: docs/architecture.md §3).
 
 ``Mirror`` (forward / inverse), ``pointing_error``, ``los_from_scan_angles``,
 ``scan_angles``, ``fov_range`` and ``earth_point``; radians throughout, numpy arrays of any

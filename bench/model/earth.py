@@ -21,7 +21,7 @@ GEO_HEIGHT = 35786023.0             # m above the equator (pyproj geos h of the 
 GEO_RADIUS = WGS84_A + GEO_HEIGHT   # m from the Earth's centre
 
 # Rows give the satellite-frame (east, north, nadir) components of a mirror-frame LOS:
-# DESIGN.md §2 default mounting, east = +x, north = +z, nadir = -y.
+# docs/architecture.md §3 default mounting, east = +x, north = +z, nadir = -y.
 DEFAULT_MOUNTING = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 

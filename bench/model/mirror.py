@@ -1,6 +1,6 @@
 """The two-axis scan mirror: forward (mechanical -> optical) and closed-form inverse.
 
-Conventions are DESIGN.md §2, to the letter: object-side optical axis ``x``, target plane
+Conventions are docs/architecture.md §3, to the letter: object-side optical axis ``x``, target plane
 ``y = -1``, rest normal ``n0``, ``C = R_Q(β) · R_a(α)`` with ``a`` the mirror-fixed inner
 axis, ``n = C n0``, ``P = I - 2 n nᵀ``, line of sight ``s = P e1 = e1 - 2 n n_x``.
 

@@ -1,4 +1,4 @@
-"""An independent, slow implementation of DESIGN.md §2 for the tests: the paper's matrices
+"""An independent, slow implementation of docs/architecture.md §3 for the tests: the paper's matrices
 (eqs. 1-5) per point, P = C M Cᵀ with C = R_Q(β) R_a(α) built by Rodrigues' formula."""
 import math
 

@@ -134,7 +134,7 @@ def _n(m, b, a):
 
 
 def test_design_example_x45():
-    # DESIGN.md §2: x45 with β = 10.5°, α = 0 gives ns = -10.5°
+    # docs/architecture.md §3: x45 with β = 10.5°, α = 0 gives ns = -10.5°
     f = Mirror.x45().forward(math.radians(10.5), 0.0)
     assert math.degrees(f.ns) == pytest.approx(-10.5, abs=1e-12)
     assert f.ew == pytest.approx(0.0, abs=1e-15)

@@ -32,7 +32,7 @@ def rot_z(alpha):
 
 
 def matrix_model(mode, beta, alpha):
-    """DESIGN.md §2 quantities from P = C M Cᵀ, C = C_Q(β) C_z(α), by plain 3x3 products."""
+    """docs/architecture.md §3 quantities from P = C M Cᵀ, C = C_Q(β) C_z(α), by plain 3x3 products."""
     C = rot_axis(AXES[mode], beta) @ rot_z(alpha)
     P = np.einsum("...ij,jk,...lk->...il", C, M, C)
     s, v = P[..., :, 0], P[..., :, 1]
@@ -66,7 +66,7 @@ def _pose(cf, points):
 def test_matrix_model_at_rest_and_documented_example():
     q = matrix_model("x45", 0.0, 0.0)
     assert np.allclose(q["los"], [0.0, -1.0, 0.0], atol=1e-15)
-    q = matrix_model("x45", math.radians(10.5), 0.0)  # DESIGN.md: ns = -10.5°
+    q = matrix_model("x45", math.radians(10.5), 0.0)  # docs/architecture.md §3: ns = -10.5°
     assert math.degrees(q["ns"]) == pytest.approx(-10.5, abs=1e-12)
 
 
