@@ -24,8 +24,9 @@ on this build (checked by tests/model/test_scalar.py), except:
   1e-12 km in a ground distance (the tests' bound; on the default mounting, whose entries
   are 0 and ±1, the products are exact and only the einsum order remains).
 
-The forward kernel of each Mirror is generated once (``_kernel_source``: the normal's
-non-zero terms with the mirror's coefficients as literals) and kept for the Mirror's life.
+The forward kernel of each Mirror is prepared once (``_make_kernel``: the normal's non-zero
+terms and the mirror's coefficients, in the array path's order; no generated code) and kept
+for the Mirror's life.
 
 Inputs are Python floats (or ints); the validation of the array path (real numbers only, a
 rotation matrix for the mounting, a finite sub-satellite longitude) is kept: anything that is
@@ -81,44 +82,57 @@ def _real(x, where: str) -> float:
 _KERNELS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def _kernel_source(K) -> str:
-    """Python source of ``los(cb, sb, ca, sa)`` for the normal coefficients ``K`` (nested
-    lists, K[k][i][j]): ``Mirror._normal_chunk`` written out term by term with the
-    coefficients as literals (repr round-trips a float exactly), zero terms left out as
-    that function skips them, then ``_sx`` and the -2 n_x products of ``_compute_los``."""
-    lines = ["def los(cb, sb, ca, sa):"]
-    for k, name in enumerate(("nx", "ny", "nz")):
-        lines.append(f"    {name} = 0.0")
-        for i, fb in enumerate((None, "cb", "sb")):
+def _make_kernel(K):
+    """``los(cb, sb, ca, sa)`` for the normal coefficients ``K`` (nested lists, K[k][i][j]):
+    ``Mirror._normal_chunk`` term by term, zero terms left out as that function skips them,
+    each operation in the array path's order (so the results are the same bits), then ``_sx``
+    and the -2 n_x products of ``_compute_los``. The terms are prepared once per Mirror."""
+    plan = []
+    for k in range(3):
+        terms = []
+        for i in range(3):
             c0, c1, c2 = (float(c) for c in K[k][i])
             if c0 == 0.0 and c1 == 0.0 and c2 == 0.0:
                 continue
-            if c1 == 0.0 and c2 == 0.0:  # h is a constant
-                lines.append(f"    {name} += {c0!r}" if fb is None else f"    {name} += {fb} * {c0!r}")
+            terms.append((i, c0, c1, c2, c1 == 0.0 and c2 == 0.0))
+        plan.append(tuple(terms))
+    px, py, pz = plan
+
+    def component(terms, fbs, ca, sa):
+        acc = 0.0
+        for i, c0, c1, c2, constant in terms:
+            fb = fbs[i]
+            if constant:  # h is a constant
+                acc += c0 if fb is None else fb * c0
                 continue
             if c1 != 0.0:
-                lines.append(f"    h = ca * {c1!r}")
+                h = ca * c1
                 if c2 != 0.0:
-                    lines.append(f"    h += sa * {c2!r}")
+                    h += sa * c2
             else:
-                lines.append(f"    h = sa * {c2!r}")
+                h = sa * c2
             if c0 != 0.0:
-                lines.append(f"    h += {c0!r}")
+                h += c0
             if fb is not None:
-                lines.append(f"    h *= {fb}")
-            lines.append(f"    {name} += h")
-    # _sx: (n_y - n_x)(n_y + n_x) + n_z²; then -2 n_x n_y, -2 n_x n_z
-    lines += ["    t = nx * -2", "    return ((ny - nx) * (ny + nx) + nz * nz, t * ny, t * nz)"]
-    return "\n".join(lines) + "\n"
+                h *= fb
+            acc += h
+        return acc
+
+    def los(cb, sb, ca, sa):
+        fbs = (None, cb, sb)
+        nx, ny, nz = component(px, fbs, ca, sa), component(py, fbs, ca, sa), component(pz, fbs, ca, sa)
+        # _sx: (n_y - n_x)(n_y + n_x) + n_z²; then -2 n_x n_y, -2 n_x n_z
+        t = nx * -2
+        return ((ny - nx) * (ny + nx) + nz * nz, t * ny, t * nz)
+
+    return los
 
 
 def _kernel(mirror):
-    """The mirror's compiled forward kernel (built once per Mirror: a Mirror is immutable)."""
+    """The mirror's forward kernel (prepared once per Mirror: a Mirror is immutable)."""
     f = _KERNELS.get(mirror)
     if f is None:
-        ns: dict = {}
-        exec(compile(_kernel_source(mirror._K_list), f"<scalar forward of {mirror!r}>", "exec"), ns)
-        f = _KERNELS[mirror] = ns["los"]
+        f = _KERNELS[mirror] = _make_kernel(mirror._K_list)
     return f
 
 

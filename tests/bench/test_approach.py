@@ -46,7 +46,7 @@ dwell_s = 0.01
 timeout_s = 1.0
 """
 
-# the calibration test's box (tests/bench/test_calibrate.py): 90 frames
+# the calibration test's box (tests/bench/test_calibrate.py): 80 frames
 BOX = """name = "box"
 [mirror]
 {mirror}
@@ -190,7 +190,8 @@ def test_calibrated_scan_with_positive_approach(tmp_path, capsys):
         assert main(["scan", str(box), "--out", str(out)]) in (0, 1)
         with RunLog(db) as log:
             frames = log.frames(rid + 1)
-        assert len(frames) == 90
+            planned = log.run(rid + 1)["planned_frames"]
+        assert len(frames) == planned == 80
         rms[name] = frames
     direct = _rms([f["truth_err_urad"] for f in rms["direct"]])
     positive = _rms([f["truth_err_urad"] for f in rms["positive"]])

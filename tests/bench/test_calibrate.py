@@ -262,7 +262,9 @@ def test_calibrated_scan_on_the_simulated_rig(tmp_path, capsys):
     with RunLog(db) as log:
         before, after = log.frames(2), log.frames(3)
         assert "# mirror: calibration" in log.run(3)["scene_text"]
-    assert len(before) == len(after) == 90
+    with RunLog(db) as log:  # every planned frame logged (80 since the planner's finer pass)
+        planned = log.run(2)["planned_frames"]
+    assert len(before) == len(after) == planned == 80
     rms_before, rms_after = _rms(before), _rms(after)
     # measured 95.7 -> 24.5 µrad. What is left is the gear backlash (20 µrad dead band: the
     # mirror lags the commanded angle by ±10 µrad with the approach direction, ~2x in the
