@@ -105,9 +105,10 @@ class TruthSensor(_Device):
         """Read both angles (radians)."""
 
 
-# Constructors of the frozen records for polling paths: they fill a new instance's __dict__ at
-# once, where the generated __init__ goes through object.__setattr__ field by field (about
-# twice the time). Same object, same equality and hash; these records have no __post_init__.
+# Constructors of the frozen records for polling paths: they store straight into a new
+# instance's __dict__, where the generated __init__ goes through object.__setattr__ field by
+# field (about three times the time; a keyword update() builds a dict first). Same object,
+# same equality and hash; these records have no __post_init__.
 _new = object.__new__
 
 
@@ -115,14 +116,23 @@ def make_status(position: int, moving: bool, enabled: bool, homed: bool, fault: 
                 t: float) -> AxisStatus:
     """``AxisStatus(position, moving, enabled, homed, fault, t)``, built faster."""
     obj = _new(AxisStatus)
-    obj.__dict__.update(position=position, moving=moving, enabled=enabled, homed=homed, fault=fault, t=t)
+    d = obj.__dict__
+    d["position"] = position
+    d["moving"] = moving
+    d["enabled"] = enabled
+    d["homed"] = homed
+    d["fault"] = fault
+    d["t"] = t
     return obj
 
 
 def make_truth(x: float, y: float, t: float) -> TruthReading:
     """``TruthReading(x, y, t)``, built faster."""
     obj = _new(TruthReading)
-    obj.__dict__.update(x=x, y=y, t=t)
+    d = obj.__dict__
+    d["x"] = x
+    d["y"] = y
+    d["t"] = t
     return obj
 
 

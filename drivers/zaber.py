@@ -133,10 +133,12 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
     text = _FLAG_TEXT.get(flag)
     if text is None:    # checked above: "--" or two capitals, so at most 677 entries
         text = _FLAG_TEXT[flag] = flag.decode("ascii")
-    return Reply(device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data)
+    # Reply(...) without the generated __new__'s Python frame: the same tuple subclass
+    return _tuple_new(Reply, (device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data))
 
 
 _FLAG_TEXT: dict[bytes, str] = {}     # reply flags as text, decoded once each
+_tuple_new = tuple.__new__
 
 
 _POS_LIMIT = 2**63
@@ -510,7 +512,14 @@ class ZaberAxis(Axis):
         """``get pos`` (one exchange); plus ``warnings`` when the top flag may hide others."""
         if self._closed:        # _req, inlined (the polling path)
             raise DeviceDisconnected(self.name, "axis closed", "get pos")
-        reply = self.link.request(self.device, self.axis, "get pos", retry=True, who=self.name)
+        link = self.link
+        with link.lock:         # link.request(..., retry=True), its first attempt inlined
+            try:
+                reply = link._exchange(self.device, self.axis, "get pos", self.name)
+            except (DeviceTimeout, ProtocolError) as exc:
+                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, None, exc)
+            if not reply.ok:
+                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, reply, None)
         t = self.clock.now()
         try:
             position = int(reply.data)

@@ -18,8 +18,9 @@ class SimClock:
         self._lock = threading.Lock()
 
     def now(self) -> float:
-        with self._lock:
-            return self._t
+        # no lock: reading one attribute is atomic, and every writer (sleep) replaces the
+        # float whole under the lock; drivers take a timestamp per reading with this
+        return self._t
 
     def sleep(self, dt: float) -> None:
         if dt != dt or dt < 0:  # NaN or negative: a caller bug, never a silent no-op
