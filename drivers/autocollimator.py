@@ -49,6 +49,7 @@ from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault,
 from drivers.serial_io import slack_s
 
 ARCSEC = math.pi / 648000.0
+_isfinite = math.isfinite
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _MEASUREMENT = re.compile(rf"^([1-4]) ([01]0[0-3]) ({_NUMBER}) ({_NUMBER})$")
 _DEVICE_DATA = re.compile(r"^8 (\d+) (\d{1,2}) (\d{1,2}) (\d{4}) (\d+)$")
@@ -90,6 +91,12 @@ class ElcomatSensor(TruthSensor):
         self._where = self.command.decode()
         self.kind = 4 if mode == "absolute" else 2
         self.scale, self.sign, self.offset, self.swap_xy = tuple(scale), tuple(sign), tuple(offset), swap_xy
+        # the polling path's share of the above, fixed at construction like them: the answer
+        # it takes whole (kind, both axes valid: what the general parse then checks, in one
+        # match), and sign * scale per axis (the mapping's first product, so the same floats)
+        self._answer = re.compile(rf"^{self.kind} [01]03 ({_NUMBER}) ({_NUMBER})$")
+        self._map = (self.sign[0] * self.scale[0], self.offset[0], self.sign[1] * self.scale[1],
+                     self.offset[1], bool(swap_xy))
         self.clock = clock or REAL_CLOCK
         self._buf = bytearray()
         self._dead: str | None = None
@@ -217,17 +224,26 @@ class ElcomatSensor(TruthSensor):
     def read(self) -> TruthReading:
         """Both angles in rad (mapping in the module docstring), at the clock time of the answer."""
         try:                # read_arcsec's first attempt, inlined (the polling path)
-            xa, ya, status = self._parse_reading(self._query(self.command, self._where))
+            text = self._query(self.command, self._where)
+            m = self._answer.match(text)    # the usual answer: this kind, both axes valid
+            if m is not None:
+                xs, ys = m.groups()
+                xa, ya = float(xs), float(ys)
+                if not (_isfinite(xa) and _isfinite(ya)):
+                    m = None                # the general parse raises: out of any range
+            if m is None:                   # anything else: the general parse judges it
+                xa, ya, status = self._parse_reading(text)
+                if status[2] != "3":
+                    self._invalid(status)   # DeviceFault: not retried
         except (DeviceTimeout, ProtocolError) as exc:
             xa, ya, status = self._read_retried(exc)
-        if status[2] != "3":
-            self._invalid(status)
+            if status[2] != "3":
+                self._invalid(status)
         t = self.clock.now()
-        if self.swap_xy:
+        kx, ox, ky, oy, swap = self._map
+        if swap:
             xa, ya = ya, xa
-        x = self.sign[0] * self.scale[0] * xa * ARCSEC + self.offset[0]
-        y = self.sign[1] * self.scale[1] * ya * ARCSEC + self.offset[1]
-        return make_truth(x, y, t)
+        return make_truth(kx * xa * ARCSEC + ox, ky * ya * ARCSEC + oy, t)
 
     def device_info(self) -> dict:
         """Serial number, calibration date (dd, mm, yyyy) and focal length (mm), from ``d``."""

@@ -187,3 +187,62 @@ def test_readings_do_not_reconfigure_the_port_each_read(plant):
             assert sets == []
         finally:
             s.close()
+
+
+class _Answering:
+    """A port that answers every request with the next of ``answers`` (bytes, CR added)."""
+
+    timeout = 0.3
+
+    def __init__(self, answers):
+        self.answers, self.pending = list(answers), b""
+
+    def write(self, data):
+        self.pending += self.answers.pop(0) + b"\r"
+        return len(data)
+
+    @property
+    def in_waiting(self):
+        return len(self.pending)
+
+    def read(self, n=1):
+        out, self.pending = self.pending[:n], self.pending[n:]
+        return out
+
+    def reset_input_buffer(self):
+        self.pending = b""
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+@pytest.mark.parametrize("answer", [b"4 003 -12.5 3.25", b"4 103 1 -2", b"2 103 +0.001 -1000.000",
+                                    b"2 003 .5 7.", b"4 003 1.5 2\t", b"4 001 1 2", b"2 102 1 2",
+                                    b"4 000 1 2", b"4 003 " + b"9" * 400 + b" 1", b"4 003 1 2 3",
+                                    b"4  003 1 2", b"3 003 1 2", b"4 013 1 2", b"4 003 1 - 2"])
+def test_read_judges_every_answer_as_the_general_parse(plant, mode, answer):
+    """read()'s short way for the usual answer takes exactly what parse_measurement and the
+    kind/validity checks take, with the same values; anything else gets their error."""
+    s = ElcomatSensor("loop://", retries=0, mode=mode, scale=(2.0, 0.5), sign=(-1, 1),
+                      offset=(0.25, -0.125), clock=plant.clock, name="ac")
+    s._ser.close()
+    s._ser = _Answering([answer])
+    try:
+        try:
+            kind, status, xa, ya = parse_measurement(answer.decode())
+            if kind != s.kind:
+                raise ProtocolError("ac", f"answer of type {kind}, expected {s.kind}", s._where)
+            if status[2] != "3":
+                raise DeviceFault("ac", "no valid", s._where)
+            want = (-2.0 * xa * ARCSEC + 0.25, 0.5 * ya * ARCSEC - 0.125)
+        except (ProtocolError, DeviceFault) as exc:
+            with pytest.raises(type(exc)) as info:
+                s.read()
+            assert str(info.value).startswith("ac [")
+            assert "type" not in str(exc) or f"expected {s.kind}" in str(info.value)
+        else:
+            r = s.read()
+            assert (r.x, r.y) == want
+    finally:
+        s.close()
