@@ -102,6 +102,7 @@ class ElcomatSensor(TruthSensor):
         self._dead: str | None = None
         self.transactions = 0
         self._slack = slack_s(self.timeout)
+        self._port_timeout = self.timeout     # the port's read timeout, as last set here
         try:
             self._ser = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
                                               timeout=self.timeout, write_timeout=self.timeout)
@@ -161,9 +162,10 @@ class ElcomatSensor(TruthSensor):
                 try:
                     waiting = ser.in_waiting
                     if not waiting:     # block for the first byte, at most until about the deadline
-                        t = ser.timeout
-                        if t is None or not remaining - slack <= t <= remaining + slack:
+                        t = self._port_timeout      # what ser.timeout is (only this driver sets it)
+                        if not remaining - slack <= t <= remaining + slack:
                             ser.timeout = remaining
+                            self._port_timeout = remaining
                     buf += ser.read(waiting or 1)
                 except (serial.SerialException, OSError) as exc:
                     self._dead = f"port lost: {exc}"

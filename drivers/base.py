@@ -162,7 +162,8 @@ def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
             else:
                 many = getattr(link, "axis_statuses", None)
                 if many is not None:
-                    return list(many(axes))
+                    out = many(axes)
+                    return out if type(out) is list else list(out)   # a new list: as it is
     return [a.status() for a in axes]
 
 

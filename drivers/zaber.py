@@ -142,13 +142,14 @@ _tuple_new = tuple.__new__
 
 
 _POS_LIMIT = 2**63
+_POS_MIN = -_POS_LIMIT
 
 
 def _position(text: str) -> int:
     """A position from a reply; ValueError unless a plain integer that fits 64 bits (a reply
     without checksum may carry any run of digits)."""
     v = int(text)
-    if not -_POS_LIMIT <= v < _POS_LIMIT:
+    if not _POS_MIN <= v < _POS_LIMIT:
         raise ValueError(text)
     return v
 
@@ -175,6 +176,7 @@ class ZaberLink:
         self._dead: str | None = None
         self.transactions = 0
         self._slack = slack_s(self.timeout)
+        self._port_timeout = self.timeout     # the port's read timeout, as last set here
         self._requests: dict[tuple, tuple[bytes, bytes, int]] = {}
         self._who: dict[int, str] = {}
         try:
@@ -303,9 +305,10 @@ class ZaberLink:
                 try:
                     waiting = ser.in_waiting
                     if not waiting:     # block for the first byte, at most until about the deadline
-                        t = ser.timeout
-                        if t is None or not remaining - slack <= t <= remaining + slack:
+                        t = self._port_timeout      # what ser.timeout is (only this link sets it)
+                        if not remaining - slack <= t <= remaining + slack:
                             ser.timeout = remaining
+                            self._port_timeout = remaining
                     buf += ser.read(waiting or 1)
                 except (serial.SerialException, OSError) as exc:
                     self._dead = f"port lost: {exc}"
@@ -383,7 +386,7 @@ class ZaberLink:
         for ax in group:
             try:
                 pos = int(values[ax.axis - 1])
-                if not -_POS_LIMIT <= pos < _POS_LIMIT:   # see _position
+                if not _POS_MIN <= pos < _POS_LIMIT:   # see _position
                     raise ValueError(pos)
             except (IndexError, ValueError):
                 raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
@@ -523,7 +526,7 @@ class ZaberAxis(Axis):
         t = self.clock.now()
         try:
             position = int(reply.data)
-            if not -_POS_LIMIT <= position < _POS_LIMIT:   # see _position
+            if not _POS_MIN <= position < _POS_LIMIT:   # see _position
                 raise ValueError(position)
         except ValueError:
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
