@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import abc
 import collections
-from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 RETRY_NOTES_MAX = 1000  # notes kept per link between two drains (older ones are counted only)
 
 
-@dataclass(frozen=True)
-class AxisStatus:
+class AxisStatus(NamedTuple):
     """Snapshot of one axis: position in steps, flags, and the time it was read (s)."""
 
     position: int
@@ -27,16 +25,14 @@ class AxisStatus:
     t: float
 
 
-@dataclass(frozen=True)
-class EncoderReading:
+class EncoderReading(NamedTuple):
     """An encoder value in counts, read at clock time ``t`` (s)."""
 
     counts: int
     t: float
 
 
-@dataclass(frozen=True)
-class TruthReading:
+class TruthReading(NamedTuple):
     """Two angles in radians measured by the truth sensor, at clock time ``t`` (s)."""
 
     x: float
@@ -105,35 +101,22 @@ class TruthSensor(_Device):
         """Read both angles (radians)."""
 
 
-# Constructors of the frozen records for polling paths: they store straight into a new
-# instance's __dict__, where the generated __init__ goes through object.__setattr__ field by
-# field (about three times the time; a keyword update() builds a dict first). Same object,
-# same equality and hash; these records have no __post_init__.
-_new = object.__new__
+# The records are named tuples: immutable (no attribute can be set or added), compared and
+# hashed by value, built in a fraction of a frozen dataclass's time (the polling paths make
+# one per axis and reading). Constructors for those paths, without the generated __new__'s
+# Python frame: the same objects.
+_tuple_new = tuple.__new__
 
 
 def make_status(position: int, moving: bool, enabled: bool, homed: bool, fault: str | None,
                 t: float) -> AxisStatus:
     """``AxisStatus(position, moving, enabled, homed, fault, t)``, built faster."""
-    obj = _new(AxisStatus)
-    d = obj.__dict__
-    d["position"] = position
-    d["moving"] = moving
-    d["enabled"] = enabled
-    d["homed"] = homed
-    d["fault"] = fault
-    d["t"] = t
-    return obj
+    return _tuple_new(AxisStatus, (position, moving, enabled, homed, fault, t))
 
 
 def make_truth(x: float, y: float, t: float) -> TruthReading:
     """``TruthReading(x, y, t)``, built faster."""
-    obj = _new(TruthReading)
-    d = obj.__dict__
-    d["x"] = x
-    d["y"] = y
-    d["t"] = t
-    return obj
+    return _tuple_new(TruthReading, (x, y, t))
 
 
 def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:

@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import serial
 
-from drivers.base import Axis, AxisStatus, make_status, note_retry
+from drivers.base import Axis, AxisStatus, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -392,10 +392,10 @@ class ZaberLink:
                 raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
                                     "get pos") from None
             if idle:
-                out.append(make_status(pos, False, True, True, None, t))
+                out.append(_tuple_new(AxisStatus, (pos, False, True, True, None, t)))   # make_status
             elif clean and ax._target is not None and pos != ax._target:
                 # short of the target it was sent to: still on its way
-                out.append(make_status(pos, True, True, True, None, t))
+                out.append(_tuple_new(AxisStatus, (pos, True, True, True, None, t)))
             else:                # at its target, or unknown: only its own reply can tell
                 out.append(ax.status())
         return out
@@ -532,7 +532,7 @@ class ZaberAxis(Axis):
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
                                 "get pos") from None
         if reply.flag == "--":              # nothing to report: the usual reply
-            return make_status(position, reply.busy, True, True, None, t)
+            return _tuple_new(AxisStatus, (position, reply.busy, True, True, None, t))   # make_status
         flags = [reply.flag]
         if reply.flag[0] in "FW" and reply.flag != "WR":
             flags = self.warnings()
