@@ -137,16 +137,18 @@ def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
 def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
     """Read several axes' status, in one transaction where their driver can batch them."""
     if axes:
-        link = getattr(axes[0], "link", None)
-        if link is not None:
+        try:            # attribute reads rather than getattr() calls: this is each frame's poll
+            link = axes[0].link
             for a in axes:
-                if getattr(a, "link", None) is not link:
+                if a.link is not link:
+                    link = None
                     break
-            else:
-                many = getattr(link, "axis_statuses", None)
-                if many is not None:
-                    out = many(axes)
-                    return out if type(out) is list else list(out)   # a new list: as it is
+            many = link.axis_statuses       # AttributeError when link is None or lacks it
+        except AttributeError:
+            many = None
+        if many is not None:
+            out = many(axes)
+            return out if type(out) is list else list(out)   # a new list: as it is
     return [a.status() for a in axes]
 
 
