@@ -74,7 +74,6 @@ def lrc(body: bytes) -> int:
     return (-sum(body)) & 0xFF
 
 
-_DIGIT_SUM = [sum(str(i).encode()) for i in range(100)]   # byte sum of each message id's text
 
 
 class Reply(NamedTuple):
@@ -177,7 +176,7 @@ class ZaberLink:
         self.transactions = 0
         self._slack = slack_s(self.timeout)
         self._port_timeout = self.timeout     # the port's read timeout, as last set here
-        self._requests: dict[tuple, tuple[bytes, bytes, int]] = {}
+        self._requests: dict[tuple, list] = {}
         self._who: dict[int, str] = {}
         try:
             self._ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N",
@@ -274,15 +273,12 @@ class ZaberLink:
             raise DeviceDisconnected(who, self._dead or "port closed", command)
         msg_id = self._next_id
         self._next_id = (msg_id + 1) % 100
-        key = (device, axis, command)
-        parts = self._requests.get(key)
-        if parts is None:
-            parts = self._request_parts(key)
-        head, tail, total = parts
-        if self.checksum:       # the LRC of "dev axis id command": its fixed part's sum plus the id's
-            msg = b"/%s%d%s:%02X\n" % (head, msg_id, tail, -(total + _DIGIT_SUM[msg_id]) & 0xFF)
-        else:
-            msg = b"/%s%d%s\n" % (head, msg_id, tail)
+        frames = self._requests.get((device, axis, command))
+        if frames is None:
+            frames = self._request_frames(device, axis, command)
+        msg = frames[msg_id]    # this request with this message id, as sent before
+        if msg is None:
+            msg = frames[msg_id] = self._frame(device, axis, command, msg_id)
         self.transactions += 1
         try:
             ser.write(msg)
@@ -327,15 +323,20 @@ class ZaberLink:
                 continue        # a late reply to an earlier request: not ours
             return reply
 
-    def _request_parts(self, key) -> tuple[bytes, bytes, int]:
-        """(``b"dev axis "``, ``b" command"``, their byte sum) for ``key``, remembered (a
-        bench sends a handful of distinct commands; the cache is bounded all the same)."""
-        device, axis, command = key
-        head, tail = f"{device} {axis} ".encode("ascii"), f" {command}".encode("ascii")
+    def _request_frames(self, device: int, axis: int, command: str) -> list:
+        """The frames of one request, one slot per message id (filled as each id is first
+        used), remembered: a poll sends the same few requests over and over. Bounded: a
+        bench also sends many distinct ones once (each ``move abs`` target)."""
         if len(self._requests) >= 256:
             self._requests.clear()
-        parts = self._requests[key] = (head, tail, sum(head) + sum(tail))
-        return parts
+        frames = self._requests[(device, axis, command)] = [None] * 100
+        return frames
+
+    def _frame(self, device: int, axis: int, command: str, msg_id: int) -> bytes:
+        """``/dev axis id command[:CC]\\n`` (the checksum when ``checksum`` is on: fixed, like
+        the rest of the link's settings, once it is open)."""
+        body = f"{device} {axis} {msg_id} {command}".encode("ascii")
+        return b"/%s:%02X\n" % (body, lrc(body)) if self.checksum else b"/%s\n" % body
 
     def _flush(self) -> None:
         self._buf.clear()
