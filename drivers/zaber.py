@@ -348,7 +348,9 @@ class ZaberLink:
     # -- batching hook for drivers.base.axis_statuses -----------------------------
     def axis_statuses(self, axes) -> list[AxisStatus]:
         """Status of several axes on this port, one ``get pos`` per device where unambiguous."""
-        with self.lock:
+        lock = self.lock
+        lock.acquire()          # not "with": acquire/release in try/finally cost half of it
+        try:
             if len(axes) > 1:
                 device = axes[0].device
                 for ax in axes:
@@ -364,6 +366,8 @@ class ZaberLink:
                 for ax, st in zip(group, self._device_statuses(device, group)):
                     out[id(ax)] = st
             return [out[id(ax)] for ax in axes]
+        finally:
+            lock.release()
 
     def _device_statuses(self, device: int, group) -> list[AxisStatus]:
         """Status of the axes ``group`` of one device, in order (lock held)."""
@@ -517,13 +521,17 @@ class ZaberAxis(Axis):
         if self._closed:        # _req, inlined (the polling path)
             raise DeviceDisconnected(self.name, "axis closed", "get pos")
         link = self.link
-        with link.lock:         # link.request(..., retry=True), its first attempt inlined
+        lock = link.lock        # link.request(..., retry=True), its first attempt inlined
+        lock.acquire()          # (not "with": see ZaberLink.axis_statuses)
+        try:
             try:
                 reply = link._exchange(self.device, self.axis, "get pos", self.name)
             except (DeviceTimeout, ProtocolError) as exc:
                 reply = link._request_again(self.device, self.axis, "get pos", True, self.name, None, exc)
             if not reply.ok:
                 reply = link._request_again(self.device, self.axis, "get pos", True, self.name, reply, None)
+        finally:
+            lock.release()
         t = self.clock.now()
         try:
             position = int(reply.data)
