@@ -356,54 +356,50 @@ class ZaberLink:
                 for ax in axes:
                     if ax.device != device:
                         break
-                else:                   # the usual case: every axis on one device
-                    return self._device_statuses(device, axes)
-            out: dict[int, AxisStatus] = {}
+                else:   # the usual case, every axis on one device: the polling path, in this
+                    who = self._who.get(device)         # frame (one call less per poll)
+                    if who is None:
+                        who = self._who[device] = f"{self.name} {device}"
+                    try:                    # request()'s first attempt, inlined (the polling path)
+                        reply = self._exchange(device, 0, "get pos", who)
+                    except (DeviceTimeout, ProtocolError) as exc:
+                        reply = self._request_again(device, 0, "get pos", True, who, None, exc)
+                    if not reply.ok:
+                        reply = self._request_again(device, 0, "get pos", True, who, reply, None)
+                    t = self.clock.now()
+                    values = reply.data.split()
+                    flag = reply.flag
+                    clean = flag == "--" or flag[0] == "N"
+                    idle = clean and not reply.busy
+                    out = []
+                    for ax in axes:
+                        try:
+                            pos = int(values[ax.axis - 1])
+                            if not _POS_MIN <= pos < _POS_LIMIT:   # see _position
+                                raise ValueError(pos)
+                        except (IndexError, ValueError):
+                            raise ProtocolError(ax.name, f"no position for axis {ax.axis} in "
+                                                f"{reply.data!r}", "get pos") from None
+                        if idle:
+                            out.append(_tuple_new(AxisStatus, (pos, False, True, True, None, t)))
+                        elif clean and ax._target is not None and pos != ax._target:
+                            # short of the target it was sent to: still on its way
+                            out.append(_tuple_new(AxisStatus, (pos, True, True, True, None, t)))
+                        else:                # at its target, or unknown: only its own reply can tell
+                            out.append(ax.status())
+                    return out
+            if len(axes) == 1:
+                return [axes[0].status()]
+            by_id: dict[int, AxisStatus] = {}
             by_device: dict[int, list] = {}
             for ax in axes:
                 by_device.setdefault(ax.device, []).append(ax)
-            for device, group in by_device.items():
-                for ax, st in zip(group, self._device_statuses(device, group)):
-                    out[id(ax)] = st
-            return [out[id(ax)] for ax in axes]
+            for group in by_device.values():    # each device's axes: the case above, or one axis
+                for ax, st in zip(group, self.axis_statuses(group)):
+                    by_id[id(ax)] = st
+            return [by_id[id(ax)] for ax in axes]
         finally:
             lock.release()
-
-    def _device_statuses(self, device: int, group) -> list[AxisStatus]:
-        """Status of the axes ``group`` of one device, in order (lock held)."""
-        if len(group) == 1:
-            return [group[0].status()]
-        who = self._who.get(device)
-        if who is None:
-            who = self._who[device] = f"{self.name} {device}"
-        try:                    # request()'s first attempt, inlined (the polling path)
-            reply = self._exchange(device, 0, "get pos", who)
-        except (DeviceTimeout, ProtocolError) as exc:
-            reply = self._request_again(device, 0, "get pos", True, who, None, exc)
-        if not reply.ok:
-            reply = self._request_again(device, 0, "get pos", True, who, reply, None)
-        t = self.clock.now()
-        values = reply.data.split()
-        flag = reply.flag
-        clean = flag == "--" or flag[0] == "N"
-        idle = clean and not reply.busy
-        out = []
-        for ax in group:
-            try:
-                pos = int(values[ax.axis - 1])
-                if not _POS_MIN <= pos < _POS_LIMIT:   # see _position
-                    raise ValueError(pos)
-            except (IndexError, ValueError):
-                raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
-                                    "get pos") from None
-            if idle:
-                out.append(_tuple_new(AxisStatus, (pos, False, True, True, None, t)))   # make_status
-            elif clean and ax._target is not None and pos != ax._target:
-                # short of the target it was sent to: still on its way
-                out.append(_tuple_new(AxisStatus, (pos, True, True, True, None, t)))
-            else:                # at its target, or unknown: only its own reply can tell
-                out.append(ax.status())
-        return out
 
 
 class ZaberAxis(Axis):
