@@ -41,7 +41,7 @@ import time
 
 import serial
 
-from drivers.base import TruthReading, TruthSensor, make_truth, note_retry
+from drivers.base import TruthReading, TruthSensor, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -50,6 +50,7 @@ from drivers.serial_io import slack_s
 
 ARCSEC = math.pi / 648000.0
 _isfinite = math.isfinite
+_tuple_new = tuple.__new__
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _MEASUREMENT = re.compile(rf"^([1-4]) ([01]0[0-3]) ({_NUMBER}) ({_NUMBER})$")
 _DEVICE_DATA = re.compile(r"^8 (\d+) (\d{1,2}) (\d{1,2}) (\d{4}) (\d+)$")
@@ -245,7 +246,7 @@ class ElcomatSensor(TruthSensor):
         kx, ox, ky, oy, swap = self._map
         if swap:
             xa, ya = ya, xa
-        return make_truth(kx * xa * ARCSEC + ox, ky * ya * ARCSEC + oy, t)
+        return _tuple_new(TruthReading, (kx * xa * ARCSEC + ox, ky * ya * ARCSEC + oy, t))   # make_truth
 
     def device_info(self) -> dict:
         """Serial number, calibration date (dd, mm, yyyy) and focal length (mm), from ``d``."""
