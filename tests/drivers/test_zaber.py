@@ -197,6 +197,31 @@ def test_daisy_chain_one_request_per_device(plant):
             a.close(); b.close()
 
 
+def test_two_devices_of_two_axes_one_request_each_in_the_callers_order(plant):
+    """Axes of two devices, asked for interleaved: one get pos per device (the one-device
+    batch, taken for each device's group), the statuses back in the order asked."""
+    with ZaberEmulator(plant, {1: ("ns", "ew"), 2: ("ew", "ns")}).start() as emu:
+        axes = {(d, a): ZaberAxis.from_config({"port": emu.address, "device": d, "axis": a},
+                                              name=f"d{d}a{a}", clock=plant.clock)
+                for d in (1, 2) for a in (1, 2)}
+        try:
+            order = [axes[2, 1], axes[1, 1], axes[2, 2], axes[1, 2]]
+            for ax in order:
+                ax.enable()
+                ax.home()
+            settle(order, plant.clock)
+            axes[1, 1].move_to(500)           # plant ns: device 1 axis 1, device 2 axis 2
+            settle(order, plant.clock)
+            before = emu.requests
+            sts = axis_statuses(order)
+            assert emu.requests - before == 2
+            assert [s.position for s in sts] == [0, 500, 500, 0]
+            assert not any(s.moving for s in sts)
+        finally:
+            for ax in axes.values():
+                ax.close()
+
+
 def test_stop_and_estop_interrupt_a_move(pair, plant):
     ns, ew = pair
     ns.enable(); ew.enable()
