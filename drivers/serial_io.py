@@ -11,7 +11,9 @@ reconfigures a POSIX port (``tcgetattr``/``tcsetattr`` and more) on every assign
 on a fast link cost the drivers a tenth of their rate when it was done before every read.
 So it is set only when it is off the time left to the deadline by more than a slack
 (:func:`slack_s`: 5 ms, or a tenth of the timeout if that is less): a read then ends at
-most that slack after the deadline, or wakes early and the loop reads again.
+most that slack after the deadline, or wakes early and the loop reads again. The driver
+compares with the value it last set (``_port_timeout``, the open timeout at first), not
+with ``ser.timeout`` (a Python property call on each read): it alone sets the timeout.
 """
 from __future__ import annotations
 
