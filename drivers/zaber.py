@@ -367,19 +367,20 @@ class ZaberLink:
                     if not reply.ok:
                         reply = self._request_again(device, 0, "get pos", True, who, reply, None)
                     t = self.clock.now()
-                    values = reply.data.split()
-                    flag = reply.flag
+                    _, _, _, _, busy, flag, data = reply
+                    values = data.split()
+                    short = len(data) < 19      # every value under 19 characters: within 64 bits
                     clean = flag == "--" or flag[0] == "N"
-                    idle = clean and not reply.busy
+                    idle = clean and not busy
                     out = []
                     for ax in axes:
                         try:
                             pos = int(values[ax.axis - 1])
-                            if not _POS_MIN <= pos < _POS_LIMIT:   # see _position
+                            if not (short or _POS_MIN <= pos < _POS_LIMIT):   # see _position
                                 raise ValueError(pos)
                         except (IndexError, ValueError):
                             raise ProtocolError(ax.name, f"no position for axis {ax.axis} in "
-                                                f"{reply.data!r}", "get pos") from None
+                                                f"{data!r}", "get pos") from None
                         if idle:
                             out.append(_tuple_new(AxisStatus, (pos, False, True, True, None, t)))
                         elif clean and ax._target is not None and pos != ax._target:

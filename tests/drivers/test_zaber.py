@@ -356,3 +356,53 @@ def test_polling_does_not_reconfigure_the_port_each_read(pair, plant):
         axis_statuses([ns, ew])
         ns.status()
     assert sets == []
+
+
+class _Replying:
+    """A port answering each Zaber request with ``text`` (``{id}`` replaced, checksum added)."""
+
+    timeout = 0.5
+
+    def __init__(self, text: str):
+        self.text, self.pending = text, b""
+
+    def write(self, data):
+        msg_id = data[1:].split(b" ")[2].decode()
+        body = ("01 0 " + msg_id + " " + self.text).encode()
+        self.pending += b"@" + body + b":%02X\r\n" % lrc(body)
+        return len(data)
+
+    @property
+    def in_waiting(self):
+        return len(self.pending)
+
+    def read(self, n=1):
+        out, self.pending = self.pending[:n], self.pending[n:]
+        return out
+
+    def reset_input_buffer(self):
+        self.pending = b""
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("data, want", [
+    ("12 -34", [12, -34]),
+    ("9223372036854775807 -9223372036854775808", [2**63 - 1, -2**63]),
+    ("999999999999999999 1", [10**18 - 1, 1]),
+    ("9223372036854775808 0", None), ("0 -9223372036854775809", None), ("5", None), ("5 x", None)])
+def test_batched_positions_are_64_bit_integers(data, want):
+    """The one-device batch takes each axis's value as a 64-bit integer, as status() does."""
+    link = ZaberLink("loop://", name="zb", timeout=0.2, retries=0)
+    link._ser.close()
+    link._ser = _Replying("OK IDLE -- " + data)
+    axes = [ZaberAxis(link, 1, 1, name="a1"), ZaberAxis(link, 1, 2, name="a2")]
+    try:
+        if want is None:
+            with pytest.raises(ProtocolError, match=r"a[12] \[get pos\]: no position for axis [12] in"):
+                axis_statuses(axes)
+        else:
+            assert [s.position for s in axis_statuses(axes)] == want
+    finally:
+        link._ser = None
