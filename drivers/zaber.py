@@ -126,12 +126,13 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
         data = data.decode("ascii")
     except (UnicodeDecodeError, ValueError, IndexError):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where) from None
-    if (flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or len(flag) != 2
-            or not (flag == b"--" or flag.isalpha() and flag.isupper()) or not data):
+    if flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or not data:
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
-    text = _FLAG_TEXT.get(flag)
-    if text is None:    # checked above: "--" or two capitals, so at most 677 entries
-        text = _FLAG_TEXT[flag] = flag.decode("ascii")
+    text = _FLAG_TEXT.get(flag)     # a flag seen before has passed the check below
+    if text is None:
+        if len(flag) != 2 or not (flag == b"--" or flag.isalpha() and flag.isupper()):
+            raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
+        text = _FLAG_TEXT[flag] = flag.decode("ascii")   # "--" or two capitals: <= 677 entries
     # Reply(...) without the generated __new__'s Python frame: the same tuple subclass
     return _tuple_new(Reply, (device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data))
 
