@@ -41,7 +41,7 @@ import time
 
 import serial
 
-from drivers.base import TruthReading, TruthSensor, make_truth, note_retry
+from drivers.base import TruthReading, TruthSensor, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -49,6 +49,8 @@ from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault,
 from drivers.serial_io import slack_s
 
 ARCSEC = math.pi / 648000.0
+_isfinite = math.isfinite
+_tuple_new = tuple.__new__
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _MEASUREMENT = re.compile(rf"^([1-4]) ([01]0[0-3]) ({_NUMBER}) ({_NUMBER})$")
 _DEVICE_DATA = re.compile(r"^8 (\d+) (\d{1,2}) (\d{1,2}) (\d{4}) (\d+)$")
@@ -90,11 +92,18 @@ class ElcomatSensor(TruthSensor):
         self._where = self.command.decode()
         self.kind = 4 if mode == "absolute" else 2
         self.scale, self.sign, self.offset, self.swap_xy = tuple(scale), tuple(sign), tuple(offset), swap_xy
+        # the polling path's share of the above, fixed at construction like them: the answer
+        # it takes whole (kind, both axes valid: what the general parse then checks, in one
+        # match), and sign * scale per axis (the mapping's first product, so the same floats)
+        self._answer = re.compile(rf"^{self.kind} [01]03 ({_NUMBER}) ({_NUMBER})$")
+        self._map = (self.sign[0] * self.scale[0], self.offset[0], self.sign[1] * self.scale[1],
+                     self.offset[1], bool(swap_xy))
         self.clock = clock or REAL_CLOCK
         self._buf = bytearray()
         self._dead: str | None = None
         self.transactions = 0
         self._slack = slack_s(self.timeout)
+        self._port_timeout = self.timeout     # the port's read timeout, as last set here
         try:
             self._ser = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
                                               timeout=self.timeout, write_timeout=self.timeout)
@@ -154,9 +163,10 @@ class ElcomatSensor(TruthSensor):
                 try:
                     waiting = ser.in_waiting
                     if not waiting:     # block for the first byte, at most until about the deadline
-                        t = ser.timeout
-                        if t is None or not remaining - slack <= t <= remaining + slack:
+                        t = self._port_timeout      # what ser.timeout is (only this driver sets it)
+                        if not remaining - slack <= t <= remaining + slack:
                             ser.timeout = remaining
+                            self._port_timeout = remaining
                     buf += ser.read(waiting or 1)
                 except (serial.SerialException, OSError) as exc:
                     self._dead = f"port lost: {exc}"
@@ -217,17 +227,26 @@ class ElcomatSensor(TruthSensor):
     def read(self) -> TruthReading:
         """Both angles in rad (mapping in the module docstring), at the clock time of the answer."""
         try:                # read_arcsec's first attempt, inlined (the polling path)
-            xa, ya, status = self._parse_reading(self._query(self.command, self._where))
+            text = self._query(self.command, self._where)
+            m = self._answer.match(text)    # the usual answer: this kind, both axes valid
+            if m is not None:
+                xs, ys = m.groups()
+                xa, ya = float(xs), float(ys)
+                if not (_isfinite(xa) and _isfinite(ya)):
+                    m = None                # the general parse raises: out of any range
+            if m is None:                   # anything else: the general parse judges it
+                xa, ya, status = self._parse_reading(text)
+                if status[2] != "3":
+                    self._invalid(status)   # DeviceFault: not retried
         except (DeviceTimeout, ProtocolError) as exc:
             xa, ya, status = self._read_retried(exc)
-        if status[2] != "3":
-            self._invalid(status)
+            if status[2] != "3":
+                self._invalid(status)
         t = self.clock.now()
-        if self.swap_xy:
+        kx, ox, ky, oy, swap = self._map
+        if swap:
             xa, ya = ya, xa
-        x = self.sign[0] * self.scale[0] * xa * ARCSEC + self.offset[0]
-        y = self.sign[1] * self.scale[1] * ya * ARCSEC + self.offset[1]
-        return make_truth(x, y, t)
+        return _tuple_new(TruthReading, (kx * xa * ARCSEC + ox, ky * ya * ARCSEC + oy, t))   # make_truth
 
     def device_info(self) -> dict:
         """Serial number, calibration date (dd, mm, yyyy) and focal length (mm), from ``d``."""

@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import abc
 import collections
-from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 RETRY_NOTES_MAX = 1000  # notes kept per link between two drains (older ones are counted only)
 
 
-@dataclass(frozen=True)
-class AxisStatus:
+class AxisStatus(NamedTuple):
     """Snapshot of one axis: position in steps, flags, and the time it was read (s)."""
 
     position: int
@@ -27,16 +25,14 @@ class AxisStatus:
     t: float
 
 
-@dataclass(frozen=True)
-class EncoderReading:
+class EncoderReading(NamedTuple):
     """An encoder value in counts, read at clock time ``t`` (s)."""
 
     counts: int
     t: float
 
 
-@dataclass(frozen=True)
-class TruthReading:
+class TruthReading(NamedTuple):
     """Two angles in radians measured by the truth sensor, at clock time ``t`` (s)."""
 
     x: float
@@ -105,25 +101,22 @@ class TruthSensor(_Device):
         """Read both angles (radians)."""
 
 
-# Constructors of the frozen records for polling paths: they fill a new instance's __dict__ at
-# once, where the generated __init__ goes through object.__setattr__ field by field (about
-# twice the time). Same object, same equality and hash; these records have no __post_init__.
-_new = object.__new__
+# The records are named tuples: immutable (no attribute can be set or added), compared and
+# hashed by value, built in a fraction of a frozen dataclass's time (the polling paths make
+# one per axis and reading). Constructors for those paths, without the generated __new__'s
+# Python frame: the same objects.
+_tuple_new = tuple.__new__
 
 
 def make_status(position: int, moving: bool, enabled: bool, homed: bool, fault: str | None,
                 t: float) -> AxisStatus:
     """``AxisStatus(position, moving, enabled, homed, fault, t)``, built faster."""
-    obj = _new(AxisStatus)
-    obj.__dict__.update(position=position, moving=moving, enabled=enabled, homed=homed, fault=fault, t=t)
-    return obj
+    return _tuple_new(AxisStatus, (position, moving, enabled, homed, fault, t))
 
 
 def make_truth(x: float, y: float, t: float) -> TruthReading:
     """``TruthReading(x, y, t)``, built faster."""
-    obj = _new(TruthReading)
-    obj.__dict__.update(x=x, y=y, t=t)
-    return obj
+    return _tuple_new(TruthReading, (x, y, t))
 
 
 def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
@@ -144,15 +137,18 @@ def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
 def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
     """Read several axes' status, in one transaction where their driver can batch them."""
     if axes:
-        link = getattr(axes[0], "link", None)
-        if link is not None:
+        try:            # attribute reads rather than getattr() calls: this is each frame's poll
+            link = axes[0].link
             for a in axes:
-                if getattr(a, "link", None) is not link:
+                if a.link is not link:
+                    link = None
                     break
-            else:
-                many = getattr(link, "axis_statuses", None)
-                if many is not None:
-                    return list(many(axes))
+            many = link.axis_statuses       # AttributeError when link is None or lacks it
+        except AttributeError:
+            many = None
+        if many is not None:
+            out = many(axes)
+            return out if type(out) is list else list(out)   # a new list: as it is
     return [a.status() for a in axes]
 
 

@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import serial
 
-from drivers.base import Axis, AxisStatus, make_status, note_retry
+from drivers.base import Axis, AxisStatus, note_retry
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_int, cfg_number, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
@@ -74,7 +74,6 @@ def lrc(body: bytes) -> int:
     return (-sum(body)) & 0xFF
 
 
-_DIGIT_SUM = [sum(str(i).encode()) for i in range(100)]   # byte sum of each message id's text
 
 
 class Reply(NamedTuple):
@@ -127,26 +126,30 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
         data = data.decode("ascii")
     except (UnicodeDecodeError, ValueError, IndexError):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where) from None
-    if (flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or len(flag) != 2
-            or not (flag == b"--" or flag.isalpha() and flag.isupper()) or not data):
+    if flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or not data:
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
-    text = _FLAG_TEXT.get(flag)
-    if text is None:    # checked above: "--" or two capitals, so at most 677 entries
-        text = _FLAG_TEXT[flag] = flag.decode("ascii")
-    return Reply(device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data)
+    text = _FLAG_TEXT.get(flag)     # a flag seen before has passed the check below
+    if text is None:
+        if len(flag) != 2 or not (flag == b"--" or flag.isalpha() and flag.isupper()):
+            raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
+        text = _FLAG_TEXT[flag] = flag.decode("ascii")   # "--" or two capitals: <= 677 entries
+    # Reply(...) without the generated __new__'s Python frame: the same tuple subclass
+    return _tuple_new(Reply, (device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data))
 
 
 _FLAG_TEXT: dict[bytes, str] = {}     # reply flags as text, decoded once each
+_tuple_new = tuple.__new__
 
 
 _POS_LIMIT = 2**63
+_POS_MIN = -_POS_LIMIT
 
 
 def _position(text: str) -> int:
     """A position from a reply; ValueError unless a plain integer that fits 64 bits (a reply
     without checksum may carry any run of digits)."""
     v = int(text)
-    if not -_POS_LIMIT <= v < _POS_LIMIT:
+    if not _POS_MIN <= v < _POS_LIMIT:
         raise ValueError(text)
     return v
 
@@ -173,7 +176,8 @@ class ZaberLink:
         self._dead: str | None = None
         self.transactions = 0
         self._slack = slack_s(self.timeout)
-        self._requests: dict[tuple, tuple[bytes, bytes, int]] = {}
+        self._port_timeout = self.timeout     # the port's read timeout, as last set here
+        self._requests: dict[tuple, list] = {}
         self._who: dict[int, str] = {}
         try:
             self._ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N",
@@ -270,15 +274,12 @@ class ZaberLink:
             raise DeviceDisconnected(who, self._dead or "port closed", command)
         msg_id = self._next_id
         self._next_id = (msg_id + 1) % 100
-        key = (device, axis, command)
-        parts = self._requests.get(key)
-        if parts is None:
-            parts = self._request_parts(key)
-        head, tail, total = parts
-        if self.checksum:       # the LRC of "dev axis id command": its fixed part's sum plus the id's
-            msg = b"/%s%d%s:%02X\n" % (head, msg_id, tail, -(total + _DIGIT_SUM[msg_id]) & 0xFF)
-        else:
-            msg = b"/%s%d%s\n" % (head, msg_id, tail)
+        frames = self._requests.get((device, axis, command))
+        if frames is None:
+            frames = self._request_frames(device, axis, command)
+        msg = frames[msg_id]    # this request with this message id, as sent before
+        if msg is None:
+            msg = frames[msg_id] = self._frame(device, axis, command, msg_id)
         self.transactions += 1
         try:
             ser.write(msg)
@@ -301,9 +302,10 @@ class ZaberLink:
                 try:
                     waiting = ser.in_waiting
                     if not waiting:     # block for the first byte, at most until about the deadline
-                        t = ser.timeout
-                        if t is None or not remaining - slack <= t <= remaining + slack:
+                        t = self._port_timeout      # what ser.timeout is (only this link sets it)
+                        if not remaining - slack <= t <= remaining + slack:
                             ser.timeout = remaining
+                            self._port_timeout = remaining
                     buf += ser.read(waiting or 1)
                 except (serial.SerialException, OSError) as exc:
                     self._dead = f"port lost: {exc}"
@@ -322,15 +324,20 @@ class ZaberLink:
                 continue        # a late reply to an earlier request: not ours
             return reply
 
-    def _request_parts(self, key) -> tuple[bytes, bytes, int]:
-        """(``b"dev axis "``, ``b" command"``, their byte sum) for ``key``, remembered (a
-        bench sends a handful of distinct commands; the cache is bounded all the same)."""
-        device, axis, command = key
-        head, tail = f"{device} {axis} ".encode("ascii"), f" {command}".encode("ascii")
+    def _request_frames(self, device: int, axis: int, command: str) -> list:
+        """The frames of one request, one slot per message id (filled as each id is first
+        used), remembered: a poll sends the same few requests over and over. Bounded: a
+        bench also sends many distinct ones once (each ``move abs`` target)."""
         if len(self._requests) >= 256:
             self._requests.clear()
-        parts = self._requests[key] = (head, tail, sum(head) + sum(tail))
-        return parts
+        frames = self._requests[(device, axis, command)] = [None] * 100
+        return frames
+
+    def _frame(self, device: int, axis: int, command: str, msg_id: int) -> bytes:
+        """``/dev axis id command[:CC]\\n`` (the checksum when ``checksum`` is on: fixed, like
+        the rest of the link's settings, once it is open)."""
+        body = f"{device} {axis} {msg_id} {command}".encode("ascii")
+        return b"/%s:%02X\n" % (body, lrc(body)) if self.checksum else b"/%s\n" % body
 
     def _flush(self) -> None:
         self._buf.clear()
@@ -342,58 +349,59 @@ class ZaberLink:
     # -- batching hook for drivers.base.axis_statuses -----------------------------
     def axis_statuses(self, axes) -> list[AxisStatus]:
         """Status of several axes on this port, one ``get pos`` per device where unambiguous."""
-        with self.lock:
+        lock = self.lock
+        lock.acquire()          # not "with": acquire/release in try/finally cost half of it
+        try:
             if len(axes) > 1:
                 device = axes[0].device
                 for ax in axes:
                     if ax.device != device:
                         break
-                else:                   # the usual case: every axis on one device
-                    return self._device_statuses(device, axes)
-            out: dict[int, AxisStatus] = {}
+                else:   # the usual case, every axis on one device: the polling path, in this
+                    who = self._who.get(device)         # frame (one call less per poll)
+                    if who is None:
+                        who = self._who[device] = f"{self.name} {device}"
+                    try:                    # request()'s first attempt, inlined (the polling path)
+                        reply = self._exchange(device, 0, "get pos", who)
+                    except (DeviceTimeout, ProtocolError) as exc:
+                        reply = self._request_again(device, 0, "get pos", True, who, None, exc)
+                    if not reply.ok:
+                        reply = self._request_again(device, 0, "get pos", True, who, reply, None)
+                    t = self.clock.now()
+                    _, _, _, _, busy, flag, data = reply
+                    values = data.split()
+                    short = len(data) < 19      # every value under 19 characters: within 64 bits
+                    clean = flag == "--" or flag[0] == "N"
+                    idle = clean and not busy
+                    out = []
+                    for ax in axes:
+                        try:
+                            pos = int(values[ax.axis - 1])
+                            if not (short or _POS_MIN <= pos < _POS_LIMIT):   # see _position
+                                raise ValueError(pos)
+                        except (IndexError, ValueError):
+                            raise ProtocolError(ax.name, f"no position for axis {ax.axis} in "
+                                                f"{data!r}", "get pos") from None
+                        if idle:
+                            out.append(_tuple_new(AxisStatus, (pos, False, True, True, None, t)))
+                        elif clean and ax._target is not None and pos != ax._target:
+                            # short of the target it was sent to: still on its way
+                            out.append(_tuple_new(AxisStatus, (pos, True, True, True, None, t)))
+                        else:                # at its target, or unknown: only its own reply can tell
+                            out.append(ax.status())
+                    return out
+            if len(axes) == 1:
+                return [axes[0].status()]
+            by_id: dict[int, AxisStatus] = {}
             by_device: dict[int, list] = {}
             for ax in axes:
                 by_device.setdefault(ax.device, []).append(ax)
-            for device, group in by_device.items():
-                for ax, st in zip(group, self._device_statuses(device, group)):
-                    out[id(ax)] = st
-            return [out[id(ax)] for ax in axes]
-
-    def _device_statuses(self, device: int, group) -> list[AxisStatus]:
-        """Status of the axes ``group`` of one device, in order (lock held)."""
-        if len(group) == 1:
-            return [group[0].status()]
-        who = self._who.get(device)
-        if who is None:
-            who = self._who[device] = f"{self.name} {device}"
-        try:                    # request()'s first attempt, inlined (the polling path)
-            reply = self._exchange(device, 0, "get pos", who)
-        except (DeviceTimeout, ProtocolError) as exc:
-            reply = self._request_again(device, 0, "get pos", True, who, None, exc)
-        if not reply.ok:
-            reply = self._request_again(device, 0, "get pos", True, who, reply, None)
-        t = self.clock.now()
-        values = reply.data.split()
-        flag = reply.flag
-        clean = flag == "--" or flag[0] == "N"
-        idle = clean and not reply.busy
-        out = []
-        for ax in group:
-            try:
-                pos = int(values[ax.axis - 1])
-                if not -_POS_LIMIT <= pos < _POS_LIMIT:   # see _position
-                    raise ValueError(pos)
-            except (IndexError, ValueError):
-                raise ProtocolError(ax.name, f"no position for axis {ax.axis} in {reply.data!r}",
-                                    "get pos") from None
-            if idle:
-                out.append(make_status(pos, False, True, True, None, t))
-            elif clean and ax._target is not None and pos != ax._target:
-                # short of the target it was sent to: still on its way
-                out.append(make_status(pos, True, True, True, None, t))
-            else:                # at its target, or unknown: only its own reply can tell
-                out.append(ax.status())
-        return out
+            for group in by_device.values():    # each device's axes: the case above, or one axis
+                for ax, st in zip(group, self.axis_statuses(group)):
+                    by_id[id(ax)] = st
+            return [by_id[id(ax)] for ax in axes]
+        finally:
+            lock.release()
 
 
 class ZaberAxis(Axis):
@@ -510,17 +518,28 @@ class ZaberAxis(Axis):
         """``get pos`` (one exchange); plus ``warnings`` when the top flag may hide others."""
         if self._closed:        # _req, inlined (the polling path)
             raise DeviceDisconnected(self.name, "axis closed", "get pos")
-        reply = self.link.request(self.device, self.axis, "get pos", retry=True, who=self.name)
+        link = self.link
+        lock = link.lock        # link.request(..., retry=True), its first attempt inlined
+        lock.acquire()          # (not "with": see ZaberLink.axis_statuses)
+        try:
+            try:
+                reply = link._exchange(self.device, self.axis, "get pos", self.name)
+            except (DeviceTimeout, ProtocolError) as exc:
+                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, None, exc)
+            if not reply.ok:
+                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, reply, None)
+        finally:
+            lock.release()
         t = self.clock.now()
         try:
             position = int(reply.data)
-            if not -_POS_LIMIT <= position < _POS_LIMIT:   # see _position
+            if not _POS_MIN <= position < _POS_LIMIT:   # see _position
                 raise ValueError(position)
         except ValueError:
             raise ProtocolError(self.name, f"position {reply.data[:40]!r} is not a 64-bit integer",
                                 "get pos") from None
         if reply.flag == "--":              # nothing to report: the usual reply
-            return make_status(position, reply.busy, True, True, None, t)
+            return _tuple_new(AxisStatus, (position, reply.busy, True, True, None, t))   # make_status
         flags = [reply.flag]
         if reply.flag[0] in "FW" and reply.flag != "WR":
             flags = self.warnings()
