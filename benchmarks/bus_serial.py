@@ -128,10 +128,14 @@ def _zaber_raw(port, device: int, axis: int, command: str, n_values: int):
         body = prefix + str(mid).encode() + cmd
         return b"/" + body + b":%02X\n" % lrc(body)
 
+    # the 100 request frames built once, as the driver caches its requests' frames (parity:
+    # neither side rebuilds a frame it has sent before)
+    frames = [message(mid) for mid in range(100)]
+
     def fn():
         mid = state["id"]
         state["id"] = (mid + 1) % 100
-        port.write(message(mid))
+        port.write(frames[mid])
         deadline = time.monotonic() + RAW_TIMEOUT_S
         while True:
             line = _read_line(port, buf, b"\n", deadline).rstrip(b"\r\n")
