@@ -41,6 +41,17 @@ max_urad = 100000.0
 BOX_FRAMES = 15  # 5 x 3 frames of 1 deg over the 4 x 2 deg box
 
 
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """``bench ARGV`` in-process: (exit code, stdout, stderr); argparse's exits included."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse errors
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
 def scene_text(name: str = "matrix", threshold: int = 400, action: str = "abort") -> str:
     """The 15-frame box scene (dwell 0, lenient criteria) with a lost-step rule."""
     return SCENE.format(name=name, threshold=threshold, action=action)

@@ -4,8 +4,6 @@ rig or a Modbus profile each gives exit 2 with one line naming the file, no trac
 opened, and never reads without end (``/dev/zero`` would grow to gigabytes)."""
 from __future__ import annotations
 
-import contextlib
-import io
 import resource
 from pathlib import Path
 
@@ -13,11 +11,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import bench.rig
-from bench.cli import main
 from drivers import files
 from drivers.errors import ConfigurationError
 from drivers.modbus import load_profile
+from reliability_harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"
@@ -25,23 +22,8 @@ HYP = settings(max_examples=40, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
-@pytest.fixture
-def no_rig_opened(monkeypatch):
-    calls = []
-
-    def refuse(*a, **kw):
-        calls.append(a)
-        raise AssertionError("a rig was opened for a bad file")
-
-    monkeypatch.setattr(bench.rig, "open_rig", refuse)
-    return calls
 
 
 def _refused(code, err, path, words):
@@ -62,7 +44,7 @@ def test_dev_zero_is_refused_without_reading_it_all(no_rig_opened, tmp_path, whi
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
     resource.setrlimit(resource.RLIMIT_AS, (4 << 30, hard))  # reading /dev/zero whole would hit it
     try:
-        code, out, err = _run(_as(which, Path("/dev/zero"), tmp_path))
+        code, out, err = run_cli(_as(which, Path("/dev/zero"), tmp_path))
     finally:
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
     _refused(code, err, "/dev/zero", "larger than the 1024 KiB")
@@ -73,7 +55,7 @@ def test_dev_zero_is_refused_without_reading_it_all(no_rig_opened, tmp_path, whi
 def test_a_file_over_one_mib_is_refused_naming_the_bound(no_rig_opened, tmp_path, which):
     p = tmp_path / "big.toml"
     p.write_text(POINT.read_text() + "#" * files.MAX_INPUT_BYTES + "\n")
-    code, out, err = _run(_as(which, p, tmp_path))
+    code, out, err = run_cli(_as(which, p, tmp_path))
     _refused(code, err, str(p), f"MAX_INPUT_BYTES = {files.MAX_INPUT_BYTES}")
 
 
@@ -82,7 +64,7 @@ def test_a_file_of_exactly_the_bound_is_read(tmp_path):
     text = POINT.read_text()
     p.write_text(text + "#" * (files.MAX_INPUT_BYTES - len(text.encode()) - 1) + "\n")
     assert p.stat().st_size == files.MAX_INPUT_BYTES
-    code, out, err = _run(["plan", str(p)])
+    code, out, err = run_cli(["plan", str(p)])
     assert code == 0, err
 
 
@@ -95,7 +77,7 @@ def test_deeply_nested_toml_is_refused(no_rig_opened, tmp_path, which, depth, ki
         p.write_text("a = " + "[" * depth + "]" * depth + "\n")
     else:
         p.write_text("a = " + "{b = " * depth + "1" + "}" * depth + "\n")
-    code, out, err = _run(_as(which, p, tmp_path))
+    code, out, err = run_cli(_as(which, p, tmp_path))
     assert code == 2, err
     line, = err.splitlines()
     # beyond the recursion limit it is "nested too deeply"; an oversized file is refused first
@@ -109,7 +91,7 @@ def test_deeply_nested_toml_is_refused(no_rig_opened, tmp_path, which, depth, ki
 def test_binary_files_are_refused_naming_the_file(no_rig_opened, tmp_path, which, blob):
     p = tmp_path / f"blob-{which}.toml"
     p.write_bytes(blob)
-    code, out, err = _run(_as(which, p, tmp_path))
+    code, out, err = run_cli(_as(which, p, tmp_path))
     assert code == 2, err
     line, = err.splitlines()
     assert line.startswith(f"bench: {p}") and "Traceback" not in err, line

@@ -5,9 +5,7 @@ naming the file and the key, no traceback, no rig opened (so nothing can move) a
 log written. Most examples run in-process through ``bench.cli.main``, a few as subprocesses."""
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import math
 import re
 import subprocess
@@ -20,9 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import bench.rig
 from bench.cli import main
 from bench.config import DEFAULT_RIG, estimate_frames
+from reliability_harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -179,27 +177,8 @@ def bad_file(draw, base, numbers, ints, strings, required):
     return data, key, how
 
 
-def _run(argv: list[str]) -> tuple[int, str, str]:
-    err, out = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse errors
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
 
 
-@pytest.fixture
-def no_rig_opened(monkeypatch):
-    """Fail if anything opens a rig (the only way to move an axis); returns the call list."""
-    calls = []
-
-    def refuse(*a, **kw):
-        calls.append(a)
-        raise AssertionError("a rig was opened for bad input")
-
-    monkeypatch.setattr(bench.rig, "open_rig", refuse)
-    return calls
 
 
 def _assert_refused(code, out, err, path: Path, key: str | None, folder: Path, calls):
@@ -231,7 +210,7 @@ def test_generated_bad_scenes_exit_2_naming_file_and_key(no_rig_opened, case, co
         path = folder / "scene.toml"
         path.write_text(to_toml(data))
         argv = [command, str(path)] + (["--out", str(folder / "out")] if command == "scan" else [])
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         _assert_refused(code, out, err, path, key, folder, no_rig_opened)
 
 
@@ -251,7 +230,7 @@ def test_generated_bad_rigs_exit_2_naming_file_and_key(no_rig_opened, case, comm
         rig.write_text(to_toml(data))
         argv = [command, str(scene), "--rig", str(rig)]
         argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         _assert_refused(code, out, err, rig, key, folder, no_rig_opened)
 
 
@@ -281,7 +260,7 @@ def test_any_text_from_the_file_stays_on_one_line(no_rig_opened, which, name, va
         sp, rp = folder / "scene.toml", folder / "rig.toml"
         sp.write_text(to_toml(files["scene"]), encoding="utf-8")
         rp.write_text(to_toml(files["rig"]), encoding="utf-8")
-        code, out, err = _run(["scan", str(sp), "--rig", str(rp), "--out", str(folder / "out")])
+        code, out, err = run_cli(["scan", str(sp), "--rig", str(rp), "--out", str(folder / "out")])
         named = sp if which == "scene" else rp
         _assert_refused(code, out, err, named, None, folder, no_rig_opened)
         assert err.startswith(f"bench: {named}:")
@@ -332,7 +311,7 @@ def test_targets_beyond_limits_or_reach_exit_2_before_any_motion(no_rig_opened, 
         rp.write_text(to_toml(rig))
         argv = [command, str(sp), "--rig", str(rp)]
         argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         files = {"rig": rp, "scene": sp}
         hits = [files[f] for f, key in allowed
                 if re.match(re.escape(f"bench: {files[f]}:") + r"\S*" + re.escape(key) + ":", err)]
@@ -372,7 +351,7 @@ def test_absurd_grid_sizes_exit_2_without_planning(no_rig_opened, case, command)
         sp = folder / "scene.toml"
         sp.write_text(to_toml(scene))
         argv = [command, str(sp)] + (["--out", str(folder / "out")] if command == "scan" else [])
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         _assert_refused(code, out, err, sp, key, folder, no_rig_opened)
         assert "limit of 100000" in err
 
@@ -404,7 +383,7 @@ def test_broken_toml_exits_2_naming_the_file_and_line(no_rig_opened, which, junk
         rp.write_text(texts["rig"])
         argv = [command, str(sp), "--rig", str(rp)]
         argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         named = sp if which == "scene" else rp
         _assert_refused(code, out, err, named, None, folder, no_rig_opened)
         try:
@@ -420,9 +399,9 @@ def test_broken_toml_exits_2_naming_the_file_and_line(no_rig_opened, which, junk
 def test_non_utf8_and_missing_files_exit_2(no_rig_opened, tmp_path):
     sp = tmp_path / "scene.toml"
     sp.write_bytes(b"name = \"\xff\xfe\"\n")
-    code, out, err = _run(["plan", str(sp)])
+    code, out, err = run_cli(["plan", str(sp)])
     assert (code, err) == (2, f"bench: {sp}:1: not UTF-8 text (a TOML file must be UTF-8)\n")
-    code, out, err = _run(["scan", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "out")])
+    code, out, err = run_cli(["scan", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "out")])
     assert (code, err) == (2, f"bench: {tmp_path / 'nope.toml'}: no such file\n")
     assert not (tmp_path / "out").exists() and no_rig_opened == []
 
@@ -543,7 +522,7 @@ def test_denormal_huge_and_non_finite_numbers_anywhere_exit_2_naming_the_key(no_
                     sp, rp = folder / "scene.toml", folder / "rig.toml"
                     sp.write_text(to_toml(files["scene"]))
                     rp.write_text(to_toml(files["rig"]))
-                    code, out, err = _run(["plan", str(sp), "--rig", str(rp)])
+                    code, out, err = run_cli(["plan", str(sp), "--rig", str(rp)])
                 named = sp if which == "scene" else rp
                 lines = err.splitlines()
                 if not (code == 2 and len(lines) == 1
@@ -618,6 +597,6 @@ def test_physically_impossible_rigs_exit_2_naming_the_key_before_any_motion(no_r
         rp.write_text(to_toml(rig))
         argv = [command, str(sp), "--rig", str(rp)]
         argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = _run(argv)
+        code, out, err = run_cli(argv)
         _assert_refused(code, out, err, sp if which == "scene" else rp, key, folder,
                         no_rig_opened)

@@ -12,7 +12,6 @@ storage exits 4 before anything moves."""
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import resource
 import shutil
@@ -25,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
+from reliability_harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"
@@ -32,11 +32,6 @@ BOX = ROOT / "tests" / "reliability" / "scenes" / "crash_box.toml"  # 36 frames,
 PAGE = 4096
 
 
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +39,8 @@ def intact(tmp_path_factory):
     """A completed 20-frame run and a copy stopped after 10 frames (for --resume), each in a
     log folded into its main file (no WAL), and the intact log's report summary."""
     d = tmp_path_factory.mktemp("intact")
-    assert _run(["scan", str(POINT), "--out", str(d / "runs")])[0] == 0
-    code, out, err = _run(["report", "1", "--log", str(d / "runs" / "runlog.sqlite"),
+    assert run_cli(["scan", str(POINT), "--out", str(d / "runs")])[0] == 0
+    code, out, err = run_cli(["report", "1", "--log", str(d / "runs" / "runlog.sqlite"),
                            "--out", str(d / "rep"), "--plots", "none"])
     assert code == 0, err
     summary = json.loads((d / "rep" / "summary.json").read_text())
@@ -70,7 +65,7 @@ def test_each_overwritten_page_is_refused_or_harmless(intact, tmp_path):
         data = bytearray(log.read_bytes())
         data[page * PAGE:(page + 1) * PAGE] = bytes((i * 131 + page) % 251 for i in range(PAGE))
         bad.write_bytes(bytes(data))
-        code, out, err = _run(["report", "1", "--log", str(bad), "--out", str(d / "rep"),
+        code, out, err = run_cli(["report", "1", "--log", str(bad), "--out", str(d / "rep"),
                                "--plots", "none"])
         if code == 0:  # the page held nothing the run's report reads: the same report
             got = json.loads((d / "rep" / "summary.json").read_text())
@@ -93,7 +88,7 @@ def test_a_damaged_log_cannot_be_resumed(intact, tmp_path):
     data = bytearray(log.read_bytes())
     data[2 * PAGE:3 * PAGE] = b"\xa5" * PAGE
     (out / "runlog.sqlite").write_bytes(bytes(data))
-    code, so, err = _run(["scan", str(POINT), "--out", str(out), "--resume", "1"])
+    code, so, err = run_cli(["scan", str(POINT), "--out", str(out), "--resume", "1"])
     assert code == 2 and "damaged" in err and "completed" not in so, err
 
 
@@ -104,7 +99,7 @@ def test_a_report_never_writes_to_the_log(intact, tmp_path):
     copy = d / "runlog.sqlite"
     shutil.copy(log, copy)
     before = copy.read_bytes()
-    code, out, err = _run(["report", "1", "--log", str(copy), "--out", str(tmp_path / "rep"),
+    code, out, err = run_cli(["report", "1", "--log", str(copy), "--out", str(tmp_path / "rep"),
                            "--plots", "none"])
     assert code == 0, err
     assert copy.read_bytes() == before
@@ -171,7 +166,7 @@ def _check_storage_fault_exit(p, db: Path) -> str:
 def test_a_full_disk_mid_run_exits_4_and_resume_completes_the_run(tmp_path):
     out = tmp_path / "runs"
     db = out / "runlog.sqlite"
-    code, so, err = _run(["scan", str(BOX), "--out", str(out)])   # run 1: the log holds a run
+    code, so, err = run_cli(["scan", str(BOX), "--out", str(out)])   # run 1: the log holds a run
     assert code == 0, err
     run1 = _rows(db, 1)
     assert len(run1) == 36
@@ -196,7 +191,7 @@ def test_a_full_disk_mid_run_exits_4_and_resume_completes_the_run(tmp_path):
         assert "could not be marked aborted either" in line and "--resume 2" in line, line
     assert _rows(db, 1) == run1
     # space is back: --resume finishes the run, every frame once, nothing logged before changed
-    code, so, err = _run(["scan", str(BOX), "--out", str(out), "--resume", "2"])
+    code, so, err = run_cli(["scan", str(BOX), "--out", str(out), "--resume", "2"])
     assert code == 0, err
     assert _run_row(db, 2) == ("completed", None)
     after = _rows(db, 2)
