@@ -253,11 +253,10 @@ class Pacing:
 
     @classmethod
     def of(cls, options=None) -> "Pacing":
-        """The pacing of ``options`` (an ``EngineOptions``; None: the engine's defaults)."""
+        """The pacing of ``options`` (an ``EngineOptions``; None: the engine's defaults, which
+        are this class's: tests/bench/test_estimate.py keeps the two equal)."""
         if options is None:
-            from bench.engine import EngineOptions  # the engine imports the planner
-
-            options = EngineOptions()
+            return cls()
         return cls(options.poll_s, options.predict_moves, options.predict_margin,
                    options.sample_s, options.stable_samples)
 

@@ -13,3 +13,22 @@ def test_import_contracts_hold():
                          capture_output=True, text=True)
     assert "Contracts: 4 kept, 0 broken." in out.stdout, out.stdout + out.stderr
     assert out.returncode == 0
+
+
+# The one import cycle left (config loads a scene's calibration file through bench.calibrate,
+# which reads TOML tables through bench.config): the schema layer of the redesign removes it.
+KNOWN_CYCLES = {("bench.calibrate", "bench.config")}
+
+
+def test_no_new_import_cycles():
+    """No module imports (directly or not, function-level imports included) a module that
+    imports it back, beyond KNOWN_CYCLES: a ratchet, so a new cycle fails here."""
+    import grimp
+
+    graph = grimp.build_graph("bench", "drivers", "fakes")
+    cycles = set()
+    for m in graph.modules:
+        for imp in graph.find_modules_directly_imported_by(m):
+            if imp != m and graph.chain_exists(importer=imp, imported=m):
+                cycles.add(tuple(sorted((m, imp))))
+    assert cycles <= KNOWN_CYCLES, sorted(cycles - KNOWN_CYCLES)

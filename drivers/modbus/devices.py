@@ -22,7 +22,7 @@ from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_choice, cfg_int, cfg_seconds
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout,
                             ProtocolError)
-from drivers.modbus.link import (DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT, LinkSettings,
+from drivers.modbus.link import (BatchReads, DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT, LinkSettings,
                                  ModbusLink, parse_tcp, where_of)
 from drivers.modbus.profile import Profile, Register, load_profile
 
@@ -128,7 +128,7 @@ class _ModbusDevice:
         )
         profile = load_profile(cfg["profile"])
         channel = cfg_int(name, cfg, "channel", 0, 0, 15)
-        link = ModbusLink.shared(settings)
+        link = ModbusLink.shared(settings, BatchReads(read_statuses, read_positions))
         try:
             return cls(link, unit, profile, name=name, clock=clock, channel=channel)
         except BaseException:

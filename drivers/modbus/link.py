@@ -17,6 +17,7 @@ import struct
 import threading
 from collections import Counter
 from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import serial
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
@@ -76,6 +77,7 @@ class ModbusLink:
         self._users = 0
         self._mapped: dict[int, tuple[int, ...]] = {}
         self._plans: dict[tuple, list] = {}
+        self._batch: BatchReads | None = None  # set by shared(): the devices' batched readers
         tcp = parse_tcp(settings.port)
         self.transport = "tcp" if tcp else "rtu"
         if tcp:
@@ -94,8 +96,10 @@ class ModbusLink:
 
     # -- sharing -------------------------------------------------------------------------
     @classmethod
-    def shared(cls, settings: LinkSettings) -> "ModbusLink":
-        """The link for ``settings.port`` (created on first use); call ``release()`` when done."""
+    def shared(cls, settings: LinkSettings, batch: "BatchReads | None" = None) -> "ModbusLink":
+        """The link for ``settings.port`` (created on first use); call ``release()`` when done.
+        ``batch``: the devices' batched readers, which the link's batching hooks call (handed
+        in by drivers.modbus.devices, so that this module need not import it)."""
         with _registry_lock:
             link = _registry.get(settings.port)
             if link is None:
@@ -103,6 +107,8 @@ class ModbusLink:
             elif link.settings != settings:
                 raise ConfigurationError(settings.port, f"port already open with {link.settings}, "
                                          f"not {settings}", "port")
+            if batch is not None:
+                link._batch = batch
             link._users += 1
             return link
 
@@ -320,7 +326,7 @@ class ModbusLink:
         # the poller devices.read_statuses compiled for exactly these axes, called directly
         poll = self._plans.get((True, *axes))
         if poll is None:
-            return _devices().read_statuses(self, axes)
+            return self._batch.statuses(self, axes)
         with self.lock:
             return poll()
 
@@ -328,21 +334,17 @@ class ModbusLink:
         """Readings of several encoders on this link: one read per unit where the maps allow."""
         poll = self._plans.get((False, *encoders))
         if poll is None:
-            return _devices().read_positions(self, encoders)
+            return self._batch.positions(self, encoders)
         with self.lock:
             return poll()
 
 
-_DEVICES = None
+class BatchReads(NamedTuple):
+    """The batched readers of the devices on a link (``drivers.modbus.devices``): each takes
+    (link, devices) and returns their statuses or positions in as few reads as the maps allow."""
 
-
-def _devices():
-    # drivers.modbus.devices imports this module: resolve it once, at first use
-    global _DEVICES
-    if _DEVICES is None:
-        from drivers.modbus import devices
-        _DEVICES = devices
-    return _DEVICES
+    statuses: Callable
+    positions: Callable
 
 
 def where_of(unit, table, address, count, what):

@@ -235,3 +235,11 @@ def test_settle_estimate_s_overrides_the_model(tmp_path):
     d["settle_estimate_s"] = 5.0  # beyond the rule's timeout: the timeout bounds it
     assert make_plan(scene, rig_from_dict(d, "o.toml")).settle_s == \
         pytest.approx(0.4 * len(plan.frames), rel=1e-12)
+
+
+def test_the_planners_pacing_defaults_are_the_engines():
+    """Pacing.of(None) (what bench plan uses) is the pacing of the engine's default options."""
+    from bench.engine import EngineOptions
+    from bench.planner import Pacing
+
+    assert Pacing.of(None) == Pacing.of(EngineOptions()) == Pacing()
