@@ -52,6 +52,9 @@ from pathlib import Path
 
 import numpy as np
 
+# the calibration file's loader lives with the other file loaders (bench.config); kept
+# importable from here for scripts written against earlier versions
+from bench.config import CalibrationFile, load_calibration  # noqa: F401
 from bench.errors import InputError
 from bench.model import Mirror
 
@@ -573,76 +576,6 @@ def write_calibration(cal: Calibration, path) -> Path:
     except OSError as exc:
         raise InputError(f"cannot write: {exc.strerror}", str(p)) from None
     return p
-
-
-@dataclass(frozen=True)
-class CalibrationFile:
-    """A loaded calibration file: the gimbal (commanded frame), the nominal mode it was fitted
-    on (the simulated plant's mode), the file's SHA-256, its provenance table, the mean
-    encoder-minus-commanded angle of its run (rad, ns/beta, ew/alpha; None when the file
-    does not say) and the rig it was fitted on (:func:`rig_identity` and its SHA-256 as
-    recorded; None in files written before calibrations recorded it, or by hand)."""
-
-    path: str
-    mirror: Mirror
-    nominal: str
-    sha256: str
-    provenance: dict
-    encoder_minus_commanded: tuple[float, float] | None = None
-    rig_identity: dict | None = None
-    rig_sha256: str | None = None
-
-    @property
-    def encoder_mirror(self) -> Mirror:
-        """The same gimbal for encoder angles: index offsets in the encoder frame (the
-        commanded-frame ones less the encoder-minus-commanded angle). A file that does not
-        give that angle takes the two frames as one."""
-        if self.encoder_minus_commanded is None:
-            return self.mirror
-        m, (d_b, d_a) = self.mirror, self.encoder_minus_commanded
-        return Mirror(m.outer_axis, m.inner_axis, m.rest_normal, beta0=m.beta0 - d_b,
-                      alpha0=m.alpha0 - d_a)
-
-
-# largest encoder-minus-commanded angle a calibration file may give (µrad): 10 degrees
-_MAX_EMC_URAD = math.radians(10.0) * URAD
-
-
-def load_calibration(path) -> CalibrationFile:
-    """Load and validate a calibration file; errors name the file and key (InputError)."""
-    import re
-
-    from bench.config import _mirror_from, _read_toml, _Table
-
-    name, data = _read_toml(path)
-    top = _Table(name, "", data)
-    mt = top.table("mirror", required=True)
-    if mt.data.get("mode") != "general":
-        mt.fail("mode", f'must be "general" in a calibration file, got {mt.data.get("mode")!r}')
-    mirror, _ = _mirror_from(mt)
-    ct = top.table("calibration", required=True)
-    nominal = ct.string("nominal_mode", choices=("planar", "y45", "x45", "general"))
-    emc = None
-    if ct.has("encoder_minus_commanded_urad"):
-        et = ct.table("encoder_minus_commanded_urad")
-        emc = tuple(et.number(k, lo=-_MAX_EMC_URAD, hi=_MAX_EMC_URAD) / URAD for k in ("ns", "ew"))
-        et.done()
-    identity = sha = None
-    if ct.has("rig_identity") or ct.has("rig_sha256"):
-        sha = ct.string("rig_sha256")
-        if not re.fullmatch(r"[0-9a-f]{64}", sha):
-            ct.fail("rig_sha256", f"must be 64 lower-case hex digits, got {sha!r}")
-        rt = ct.table("rig_identity", required=True)
-        for k, v in rt.data.items():
-            if not isinstance(v, (str, int, float, bool, list)):
-                rt.fail(k, f"must be a plain value, got a {type(v).__name__}")
-        identity = dict(rt.data)
-    provenance = dict(ct.data)  # free-form record of the fit: not validated
-    ct.used.update(ct.data)
-    ct.done()
-    top.done()
-    sha_file = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    return CalibrationFile(str(path), mirror, nominal, sha_file, provenance, emc, identity, sha)
 
 
 def _show(v) -> str:

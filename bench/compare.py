@@ -14,10 +14,10 @@ gimbal in its own frame: two frames of one gimbal differ by their index offsets 
 encoder-minus-commanded angle. :func:`compare_frame` takes the commanded-frame ``mirror``
 (the one the planner inverts) and that angle: the encoder angles less it, through
 ``mirror``, are the encoder angles through the encoder-frame gimbal
-(:attr:`bench.calibrate.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
+(:attr:`bench.config.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
 in), with no second Mirror built per frame. Uncalibrated the angle is zero (the rig's zeros are taken at
 their word); a calibration file records its run's mean
-(:attr:`bench.calibrate.CalibrationFile.encoder_minus_commanded`).
+(:attr:`bench.config.CalibrationFile.encoder_minus_commanded`).
 
 Speed: the engine compares every frame as it is measured, so :func:`compare_frame` runs on
 the model's scalar path (:mod:`bench.model.scalar`, plain floats: a few tens of µs a frame

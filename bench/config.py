@@ -8,6 +8,7 @@ expected. Unknown keys are errors with a did-you-mean; NaN, inf and wrong types 
 from __future__ import annotations
 
 import difflib
+import hashlib
 import math
 import re
 import sys
@@ -18,6 +19,7 @@ from typing import Any
 from bench.errors import InputError
 from drivers import files
 from tomllib import loads as tomllib_loads
+from bench import model
 from bench.model import earth as _earth
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
@@ -119,7 +121,7 @@ class Scene:
     criteria: Criteria
     output_stem: str
     description: str = ""
-    calibration: Any = None  # bench.calibrate.CalibrationFile when [mirror] calibration is given
+    calibration: Any = None  # CalibrationFile (below) when [mirror] calibration is given
     approach: str = "direct"  # final approach to each target: "direct" | "positive" | "negative"
     approach_overshoot: float = APPROACH_OVERSHOOT_DEG * _DEG  # mechanical, rad
 
@@ -431,8 +433,6 @@ DISK_RADIUS_DEG = math.degrees(math.asin(EARTH_A_KM / GEO_RADIUS_KM))
 
 def _mirror_from(t: _Table):
     mode = t.string("mode", "planar", choices=("planar", "y45", "x45", "general"))
-    from bench import model
-
     if mode == "general":
         outer = t.vector3("outer_axis")
         inner = t.vector3("inner_axis")
@@ -456,6 +456,76 @@ def mirror_from_table(data: dict, where: str):
     return _mirror_from(_Table(where, "mirror", data))
 
 
+# --------------------------------------------------------------------------- calibration files
+# (written by bench.calibrate; read here with the scenes that name them)
+
+@dataclass(frozen=True)
+class CalibrationFile:
+    """A loaded calibration file: the gimbal (commanded frame), the nominal mode it was fitted
+    on (the simulated plant's mode), the file's SHA-256, its provenance table, the mean
+    encoder-minus-commanded angle of its run (rad, ns/beta, ew/alpha; None when the file
+    does not say) and the rig it was fitted on (:func:`bench.calibrate.rig_identity` and its SHA-256 as
+    recorded; None in files written before calibrations recorded it, or by hand)."""
+
+    path: str
+    mirror: "model.Mirror"
+    nominal: str
+    sha256: str
+    provenance: dict
+    encoder_minus_commanded: tuple[float, float] | None = None
+    rig_identity: dict | None = None
+    rig_sha256: str | None = None
+
+    @property
+    def encoder_mirror(self) -> "model.Mirror":
+        """The same gimbal for encoder angles: index offsets in the encoder frame (the
+        commanded-frame ones less the encoder-minus-commanded angle). A file that does not
+        give that angle takes the two frames as one."""
+        if self.encoder_minus_commanded is None:
+            return self.mirror
+        m, (d_b, d_a) = self.mirror, self.encoder_minus_commanded
+        return model.Mirror(m.outer_axis, m.inner_axis, m.rest_normal, beta0=m.beta0 - d_b,
+                      alpha0=m.alpha0 - d_a)
+
+
+# largest encoder-minus-commanded angle a calibration file may give (µrad): 10 degrees
+_MAX_EMC_URAD = math.radians(10.0) * 1e6
+
+
+def load_calibration(path) -> CalibrationFile:
+    """Load and validate a calibration file; errors name the file and key (InputError)."""
+    name, data = _read_toml(path)
+    top = _Table(name, "", data)
+    mt = top.table("mirror", required=True)
+    if mt.data.get("mode") != "general":
+        mt.fail("mode", f'must be "general" in a calibration file, got {mt.data.get("mode")!r}')
+    mirror, _ = _mirror_from(mt)
+    ct = top.table("calibration", required=True)
+    nominal = ct.string("nominal_mode", choices=("planar", "y45", "x45", "general"))
+    emc = None
+    if ct.has("encoder_minus_commanded_urad"):
+        et = ct.table("encoder_minus_commanded_urad")
+        emc = tuple(et.number(k, lo=-_MAX_EMC_URAD, hi=_MAX_EMC_URAD) / 1e6 for k in ("ns", "ew"))
+        et.done()
+    identity = sha = None
+    if ct.has("rig_identity") or ct.has("rig_sha256"):
+        sha = ct.string("rig_sha256")
+        if not re.fullmatch(r"[0-9a-f]{64}", sha):
+            ct.fail("rig_sha256", f"must be 64 lower-case hex digits, got {sha!r}")
+        rt = ct.table("rig_identity", required=True)
+        for k, v in rt.data.items():
+            if not isinstance(v, (str, int, float, bool, list)):
+                rt.fail(k, f"must be a plain value, got a {type(v).__name__}")
+        identity = dict(rt.data)
+    provenance = dict(ct.data)  # free-form record of the fit: not validated
+    ct.used.update(ct.data)
+    ct.done()
+    top.done()
+    sha_file = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return CalibrationFile(str(path), mirror, nominal, sha_file, provenance, emc, identity, sha)
+
+
+
 def _calibration_from(t: _Table):
     """``[mirror] calibration = "cal.toml"`` (relative to the scene file): the gimbal that
     `bench calibrate` fitted; no other mirror key but ``mode = "general"`` may be given."""
@@ -465,8 +535,6 @@ def _calibration_from(t: _Table):
             t.used.add(key)
         elif key != "calibration":
             t.fail(key, "cannot be given with calibration (the calibration file sets the gimbal)")
-    from bench.calibrate import load_calibration
-
     path = Path(rel) if Path(rel).is_absolute() else Path(t.path).parent / rel
     if not path.is_file():
         t.fail("calibration", f"no such file {str(path)!r}")

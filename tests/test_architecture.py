@@ -15,14 +15,14 @@ def test_import_contracts_hold():
     assert out.returncode == 0
 
 
-# The one import cycle left (config loads a scene's calibration file through bench.calibrate,
-# which reads TOML tables through bench.config): the schema layer of the redesign removes it.
-KNOWN_CYCLES = {("bench.calibrate", "bench.config")}
+# Import cycles allowed: none (the last, bench.calibrate <-> bench.config, went when the
+# calibration file's loader moved into bench.config beside the scenes that name it).
+KNOWN_CYCLES: set = set()
 
 
 def test_no_new_import_cycles():
     """No module imports (directly or not, function-level imports included) a module that
-    imports it back, beyond KNOWN_CYCLES: a ratchet, so a new cycle fails here."""
+    imports it back: the package graph has no cycle."""
     import grimp
 
     graph = grimp.build_graph("bench", "drivers", "fakes")

@@ -65,7 +65,7 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
 
     scene = load_scene(scene_path)
     if calibration is not None:  # a bad file is bad input before any motion
-        from bench.calibrate import load_calibration
+        from bench.config import load_calibration
 
         load_calibration(calibration)
     rig_cfg = load_rig(rig_path)

@@ -201,7 +201,7 @@ def test_calibrated_scan_with_positive_approach(tmp_path, capsys):
     assert max(f["truth_err_urad"] for f in rms["positive"]) < 10.0
     # what is left is mostly the step quantisation (1 microstep = 4.9 µrad mechanical): the
     # calibrated model at the commanded whole steps misses the targets by 3.2 µrad RMS
-    from bench.calibrate import load_calibration
+    from bench.config import load_calibration
 
     m = load_calibration(tmp_path / "cal_positive.toml").mirror
     fr = rms["positive"]

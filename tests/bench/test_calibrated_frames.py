@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.calibrate import load_calibration
+from bench.config import load_calibration
 from bench.cli import main
 from bench.engine import run_scene
 from bench.runlog import RunLog

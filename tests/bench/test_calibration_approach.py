@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.calibrate import load_calibration
+from bench.config import load_calibration
 from bench.cli import main
 from bench.runlog import RunLog
 
