@@ -417,6 +417,15 @@ def _read_toml(path) -> tuple[str, dict]:
         raise InputError(str(exc), f"{name}:{exc.line}" if exc.line else name) from None
 
 
+def input_text(path) -> str:
+    """The text of an input file (a scene or rig the run log records), read with the same
+    bound as when it was parsed (drivers.files); InputError naming the file."""
+    try:
+        return files.read_text(path)
+    except files.FileProblem as exc:
+        raise InputError(str(exc), f"{path}:{exc.line}" if exc.line else str(path)) from None
+
+
 def _parse_toml(text: str, name: str) -> dict:
     """``text`` parsed as TOML; a syntax error is an InputError naming ``name`` and the line."""
     try:

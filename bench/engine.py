@@ -827,13 +827,13 @@ def _name(dev) -> str:
 def rig_text_of(rig_cfg) -> str:
     """The rig's full text for the log: the built-in default as JSON, the file's text, or
     (a rig built from a dict, with no file behind it) the validated configuration as JSON."""
-    from bench.config import DEFAULT_RIG, DEFAULT_RIG_NAME
+    from bench.config import DEFAULT_RIG, DEFAULT_RIG_NAME, input_text
 
     if rig_cfg.path == DEFAULT_RIG_NAME:
         return json.dumps(DEFAULT_RIG, sort_keys=True)
     p = Path(str(rig_cfg.path))
     if p.is_file():
-        return p.read_text(encoding="utf-8")
+        return input_text(p)
     return json.dumps(dataclasses.asdict(rig_cfg), sort_keys=True, default=str)
 
 
@@ -894,13 +894,13 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     ``start_paused`` creates ``<out_dir>/PAUSE`` once the rig is open: the run homes, then
     waits before its first frame until the file is removed.
     """
-    from bench.config import load_rig, load_scene
+    from bench.config import input_text, load_rig, load_scene
     from bench.planner import make_plan
     from bench.rig import open_rig
 
     path = Path(scene_path)
     scene = scene if scene is not None else load_scene(path)
-    scene_text = path.read_text(encoding="utf-8")
+    scene_text = input_text(path)
     if label is not None:  # a varied scene is another scene: make its hash say so
         scene_text += f"\n# varied by the bench: {label}\n"
     if calibration is not None:

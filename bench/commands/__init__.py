@@ -6,23 +6,25 @@ import argparse
 MAX_RUN_ID = 2 ** 63 - 1  # SQLite's largest INTEGER: run ids are its rowids
 
 
-def run_id(text: str) -> int:
-    """An argparse type: a run id, 1 .. 2**63 - 1 (a larger one cannot be in a run log)."""
+def _whole(text: str, lo: int, noun: str | None) -> int:
+    """``text`` as a whole number in [lo, MAX_RUN_ID], else an ArgumentTypeError (``noun``:
+    what the argument is, for the message)."""
+    be = f"must be {noun}" if noun else "must be"
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a run id (a whole number), got {text!r}") from None
-    if not 1 <= n <= MAX_RUN_ID:
-        raise argparse.ArgumentTypeError(f"must be a run id from 1 to {MAX_RUN_ID}, got {text}")
+        kind = " (a whole number)" if noun else " a whole number"
+        raise argparse.ArgumentTypeError(f"{be}{kind}, got {text!r}") from None
+    if not lo <= n <= MAX_RUN_ID:
+        raise argparse.ArgumentTypeError(f"{be} from {lo} to {MAX_RUN_ID}, got {text}")
     return n
+
+
+def run_id(text: str) -> int:
+    """An argparse type: a run id, 1 .. 2**63 - 1 (a larger one cannot be in a run log)."""
+    return _whole(text, 1, "a run id")
 
 
 def seed(text: str) -> int:
     """An argparse type: a plant seed, 0 .. 2**63 - 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if not 0 <= n <= MAX_RUN_ID:
-        raise argparse.ArgumentTypeError(f"must be from 0 to {MAX_RUN_ID}, got {text}")
-    return n
+    return _whole(text, 0, None)

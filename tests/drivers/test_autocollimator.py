@@ -12,6 +12,7 @@ from fakes.clock import SimClock
 from fakes.elcomat import ElcomatEmulator
 from fakes.faults import FaultInjector
 from fakes.plant import Plant, PlantConfig
+from stub_port import StubPort
 
 TOL = 1e-3 * ARCSEC      # the instrument prints 0.001"
 
@@ -189,7 +190,7 @@ def test_readings_do_not_reconfigure_the_port_each_read(plant):
             s.close()
 
 
-class _Answering:
+class _Answering(StubPort):
     """A port that answers every request with the next of ``answers`` (bytes, CR added)."""
 
     timeout = 0.3
@@ -197,23 +198,8 @@ class _Answering:
     def __init__(self, answers):
         self.answers, self.pending = list(answers), b""
 
-    def write(self, data):
-        self.pending += self.answers.pop(0) + b"\r"
-        return len(data)
-
-    @property
-    def in_waiting(self):
-        return len(self.pending)
-
-    def read(self, n=1):
-        out, self.pending = self.pending[:n], self.pending[n:]
-        return out
-
-    def reset_input_buffer(self):
-        self.pending = b""
-
-    def close(self):
-        pass
+    def answer(self, data):
+        return self.answers.pop(0) + b"\r"
 
 
 @pytest.mark.parametrize("mode", ["absolute", "relative"])

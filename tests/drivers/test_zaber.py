@@ -11,6 +11,7 @@ from drivers.errors import ProtocolError
 from fakes.clock import SimClock
 from fakes.plant import Plant, PlantConfig
 from fakes.zaber import ZaberEmulator
+from stub_port import StubPort
 
 
 @pytest.fixture
@@ -358,7 +359,7 @@ def test_polling_does_not_reconfigure_the_port_each_read(pair, plant):
     assert sets == []
 
 
-class _Replying:
+class _Replying(StubPort):
     """A port answering each Zaber request with ``text`` (``{id}`` replaced, checksum added)."""
 
     timeout = 0.5
@@ -366,25 +367,10 @@ class _Replying:
     def __init__(self, text: str):
         self.text, self.pending = text, b""
 
-    def write(self, data):
+    def answer(self, data):
         msg_id = data[1:].split(b" ")[2].decode()
         body = ("01 0 " + msg_id + " " + self.text).encode()
-        self.pending += b"@" + body + b":%02X\r\n" % lrc(body)
-        return len(data)
-
-    @property
-    def in_waiting(self):
-        return len(self.pending)
-
-    def read(self, n=1):
-        out, self.pending = self.pending[:n], self.pending[n:]
-        return out
-
-    def reset_input_buffer(self):
-        self.pending = b""
-
-    def close(self):
-        pass
+        return b"@" + body + b":%02X\r\n" % lrc(body)
 
 
 @pytest.mark.parametrize("data, want", [

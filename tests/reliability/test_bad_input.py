@@ -192,6 +192,17 @@ def _assert_refused(code, out, err, path: Path, key: str | None, folder: Path, c
     assert not (folder / "out").exists()  # no run log, no output folder: no run was started
 
 
+
+def _with_files(command: str, folder: Path, scene_text: str, rig_text: str):
+    """``bench plan|scan scene.toml --rig rig.toml`` (scan into folder/out) on these texts,
+    in-process: (code, out, err, scene path, rig path)."""
+    sp, rp = folder / "scene.toml", folder / "rig.toml"
+    sp.write_text(scene_text)
+    rp.write_text(rig_text)
+    argv = [command, str(sp), "--rig", str(rp)]
+    argv += ["--out", str(folder / "out")] if command == "scan" else []
+    return (*run_cli(argv), sp, rp)
+
 HYP = settings(max_examples=250, deadline=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])
@@ -224,13 +235,7 @@ def test_generated_bad_rigs_exit_2_naming_file_and_key(no_rig_opened, case, comm
     data, key, how = case
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        scene = folder / "scene.toml"
-        scene.write_text(to_toml(BASE_SCENE))
-        rig = folder / "rig.toml"
-        rig.write_text(to_toml(data))
-        argv = [command, str(scene), "--rig", str(rig)]
-        argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = run_cli(argv)
+        code, out, err, _, rig = _with_files(command, folder, to_toml(BASE_SCENE), to_toml(data))
         _assert_refused(code, out, err, rig, key, folder, no_rig_opened)
 
 
@@ -306,12 +311,7 @@ def test_targets_beyond_limits_or_reach_exit_2_before_any_motion(no_rig_opened, 
     scene, rig, allowed = case
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        sp, rp = folder / "scene.toml", folder / "rig.toml"
-        sp.write_text(to_toml(scene))
-        rp.write_text(to_toml(rig))
-        argv = [command, str(sp), "--rig", str(rp)]
-        argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = run_cli(argv)
+        code, out, err, sp, rp = _with_files(command, folder, to_toml(scene), to_toml(rig))
         files = {"rig": rp, "scene": sp}
         hits = [files[f] for f, key in allowed
                 if re.match(re.escape(f"bench: {files[f]}:") + r"\S*" + re.escape(key) + ":", err)]
@@ -373,17 +373,12 @@ def test_broken_toml_exits_2_naming_the_file_and_line(no_rig_opened, which, junk
     as a bad file (exit 2, naming the file)."""
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        sp, rp = folder / "scene.toml", folder / "rig.toml"
         texts = {"scene": to_toml(BASE_SCENE), "rig": to_toml(BASE_RIG)}
         lines = texts[which].splitlines()
         at = line % (len(lines) + 1)
         lines.insert(at, junk)
         texts[which] = "\n".join(lines) + "\n"
-        sp.write_text(texts["scene"])
-        rp.write_text(texts["rig"])
-        argv = [command, str(sp), "--rig", str(rp)]
-        argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = run_cli(argv)
+        code, out, err, sp, rp = _with_files(command, folder, texts["scene"], texts["rig"])
         named = sp if which == "scene" else rp
         _assert_refused(code, out, err, named, None, folder, no_rig_opened)
         try:
@@ -592,11 +587,6 @@ def test_physically_impossible_rigs_exit_2_naming_the_key_before_any_motion(no_r
     scene, rig, which, key = case
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        sp, rp = folder / "scene.toml", folder / "rig.toml"
-        sp.write_text(to_toml(scene))
-        rp.write_text(to_toml(rig))
-        argv = [command, str(sp), "--rig", str(rp)]
-        argv += ["--out", str(folder / "out")] if command == "scan" else []
-        code, out, err = run_cli(argv)
+        code, out, err, sp, rp = _with_files(command, folder, to_toml(scene), to_toml(rig))
         _assert_refused(code, out, err, sp if which == "scene" else rp, key, folder,
                         no_rig_opened)
