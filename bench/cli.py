@@ -41,7 +41,7 @@ import contextlib  # noqa: E402
 import importlib  # noqa: E402
 import threading  # noqa: E402
 
-from bench import __version__  # noqa: E402
+from bench import __version__, stop  # noqa: E402
 from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchError
 
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
@@ -72,32 +72,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class Stopped(KeyboardInterrupt):
-    """A stop signal before (or after) a run traps its own: nothing is moving yet."""
-
-
 @contextlib.contextmanager
-def _stop_signals_interrupt():
-    """SIGTERM, SIGHUP and SIGQUIT raise :class:`Stopped` (as Ctrl-C raises KeyboardInterrupt)
-    while a command runs, so that one during start-up exits 130 with a line, not -15 or a core
-    dump; a running scan traps them itself and stops the axes first."""
+def _stop_signals_recorded():
+    """While a command runs, SIGTERM, SIGHUP and SIGQUIT are recorded (:mod:`bench.stop`), not
+    raised into the code they interrupt: a scan checks the record at safe points before
+    anything moves (exit 130, one line, not -15 or a core dump), and traps them itself once it
+    runs; any other command exits 130 when it ends."""
+    stop.clear()
+    for name in _pending:  # came while importing: nothing has been opened or moved
+        stop.request(name)
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, _frame):
-        raise Stopped(f"stopped by {signal.Signals(signum).name}")
+        stop.request(signal.Signals(signum).name)
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)}
     if signal.getsignal(signal.SIGINT) is _remember:
         old[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        if _pending:  # came while importing: nothing has been opened or moved
-            raise Stopped(f"stopped by {_pending[0]}")
+        stop.check()
         yield
+        stop.check()  # one that came after the command's own last check
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        stop.clear()
 
 
 @contextlib.contextmanager
@@ -118,13 +119,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _stop_signals_interrupt(), _file_size_limit_is_a_storage_fault():
+        with _stop_signals_recorded(), _file_size_limit_is_a_storage_fault():
             code = args.func(args)
     except BenchError as exc:
         sys.stderr.write(f"bench: {exc}\n")
         return exc.exit_code
     except KeyboardInterrupt as exc:
-        sys.stderr.write(f"bench: {exc if isinstance(exc, Stopped) else 'interrupted'}\n")
+        sys.stderr.write(f"bench: {exc if isinstance(exc, stop.Stopped) else 'interrupted'}\n")
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # `bench plan ... | head`: the reader left. No traceback, and the
         # shell's code for a SIGPIPE'd writer (never 0: a scan cut short has not passed)

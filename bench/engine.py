@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
+from bench import stop
 from bench.compare import FrameColumns, compare_frame, summarize
 from bench.errors import (EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_STORAGE,
                           InputError, StorageFault)
@@ -337,6 +338,7 @@ class Engine:
                 self._event("resumed", self._resumed_note)
             for kind, message in self.start_events:
                 self._event(kind, message)
+            self._check_stop()  # a stop recorded during start-up: before homing moves anything
             self._prepare(homing=resume is not None)
             n_done = len(frames) - len(todo)
             for fr in todo:
@@ -577,6 +579,8 @@ class Engine:
 
         for s in STOP_SIGNALS:
             old[s] = signal.signal(s, handler)
+        if stop.requested is not None:  # recorded before this trap (start-up): taken over
+            self._stop_reason = stop.requested
 
         def restore():
             for s, h in old.items():
@@ -947,9 +951,11 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         opt.progress.write(f"warning: {forced}\n")
     with RunLog(out / "runlog.sqlite") as log:
         # a simulated plant has the scene's mirror (a calibrated one: the mode it was fitted on)
+        stop.check()  # a stop signal during start-up: before the rig opens ...
         ctx = open_rig(rig_cfg, mirror=cal.nominal if cal is not None else scene.mirror)
         rig = ctx.__enter__()  # a device that cannot be opened: DeviceError, no run started
         try:
+            stop.check()  # ... or while it opened (closed again below)
             if start_paused:
                 (out / "PAUSE").touch()
             eng = Engine(scene, plan, rig, log, scene_text=scene_text,

@@ -730,3 +730,24 @@ def test_a_log_that_turns_read_only_mid_run_is_a_storage_fault_from_sqlite_itsel
     res2, frames2, _, row2, plan = run(tmp_path, resume=1)  # writable again: finished
     assert (res2.exit_code, row2["status"], len(frames2)) == (0, "completed", 15)
     assert len({(f["repeat"], f["idx"]) for f in frames2}) == 15
+
+
+def test_a_stop_recorded_during_start_up_is_acted_on_before_the_rig_opens(tmp_path, monkeypatch):
+    """A signal outside a running scan is recorded (bench.stop), never raised into the code it
+    interrupts (it once broke the emulators' start-up half-way): run_scene checks the record
+    before opening the rig, and nothing is opened or logged."""
+    import bench.rig
+    from bench import stop
+    from bench.engine import run_scene
+
+    opened = []
+    monkeypatch.setattr(bench.rig, "open_rig", lambda *a, **kw: opened.append(a))
+    stop.request("SIGTERM")
+    try:
+        with pytest.raises(stop.Stopped, match="stopped by SIGTERM"):
+            run_scene(scene_file(tmp_path), out_dir=tmp_path / "out")
+    finally:
+        stop.clear()
+    assert opened == []
+    with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
+        assert log.runs() == []
