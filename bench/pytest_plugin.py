@@ -16,7 +16,7 @@ Fixtures:
                  (``--junitxml``).
 A :class:`SceneResult` is the engine's ``RunResult`` (``passed``, ``verdict``, ``summary``,
 ``exit_code``, ``status``, ...) plus the per-frame verdicts the report gives
-(:func:`bench.verdict.judge_frames`): ``frame_verdicts``, ``failing_frames`` (ids
+(:func:`bench.analysis.verdict.judge_frames`): ``frame_verdicts``, ``failing_frames`` (ids
 ``repeat/index``) and ``failing_count``; ``describe()`` is a one-line assertion message.
 A run whose log failed (disk full, I/O error, read-only: a storage fault) has ``exit_code`` 4,
 its ``reason`` names the log file and SQLite's reason, and the JUnit properties say so
@@ -64,7 +64,7 @@ class SceneResult:
 
     @property
     def statistics(self) -> dict:
-        """The run's statistics (:func:`bench.compare.summarize`)."""
+        """The run's statistics (:func:`bench.analysis.compare.summarize`)."""
         return self.result.summary
 
     def describe(self) -> str:
@@ -84,12 +84,12 @@ def _frame_verdicts(result, scene_path, scene=None):
     """The per-frame verdicts of a finished run, from its log (judged as the report judges),
     and None; or, when the log cannot be read back (a storage fault), no verdicts and why. The
     log is opened read-only: reading it back never writes (a full or read-only disk)."""
-    from bench.config import load_scene
+    from bench.scene.config import load_scene
     from bench.errors import StorageFault
     import sqlite3
 
-    from bench.runlog import RunLog, RunLogError, storage_fault
-    from bench.verdict import judge_frames
+    from bench.store.runlog import RunLog, RunLogError, storage_fault
+    from bench.analysis.verdict import judge_frames
 
     criteria = (scene if scene is not None else load_scene(scene_path)).criteria
     try:
@@ -109,7 +109,7 @@ class BenchRig:
     """The rig acceptance scripts run on: its configuration and where its runs are logged."""
 
     def __init__(self, rig_path: str | None, out_dir):
-        from bench.config import load_rig
+        from bench.scene.config import load_rig
 
         self.path = rig_path
         self.config = load_rig(rig_path)   # InputError (file:key) on a bad rig file
@@ -126,14 +126,14 @@ class BenchRig:
     def run_scene(self, scene_path, *, resume: int | None = None, **kw) -> SceneResult:
         """Run a scene on this rig; returns a :class:`SceneResult` (the engine's
         ``RunResult``: verdict, statistics, exit code; and the per-frame verdicts)."""
-        from bench.engine import run_scene as _run
+        from bench.run.engine import run_scene as _run
 
         result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume, **kw)
         return SceneResult(result, *_frame_verdicts(result, scene_path, kw.get("scene")))
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""
-        from bench.rig import open_rig
+        from bench.run.rig import open_rig
 
         return open_rig(self.config)
 

@@ -28,7 +28,7 @@ import tracemalloc  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from bench import paper  # noqa: E402
+from bench.model import paper  # noqa: E402
 from bench.model import Mirror, earth_point, los_from_scan_angles, pointing_error  # noqa: E402
 
 FIELD_EW = math.radians(23.0) / 2
@@ -193,7 +193,7 @@ def los_matrix_product(q, beta, alpha):
 
 
 def los_paper(mode, beta, alpha):
-    """The paper's corrected closed forms (bench.paper), naive numpy: (N, 3)."""
+    """The paper's corrected closed forms (bench.model.paper), naive numpy: (N, 3)."""
     sx, sy, sz, _, _ = paper.closed_form_vectors(mode, beta, alpha)
     return np.stack([sx, sy, sz], axis=-1)
 

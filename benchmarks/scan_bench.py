@@ -43,8 +43,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.engine import EngineOptions, run_scene  # noqa: E402
-from bench.runlog import FRAME_COLUMNS, RunLog  # noqa: E402
+from bench.run.engine import EngineOptions, run_scene  # noqa: E402
+from bench.store.runlog import FRAME_COLUMNS, RunLog  # noqa: E402
 
 OVERHEAD_TARGET_S = 1e-3
 LOG_TARGET_FPS = 20_000      # one transaction per frame, the engine's path
@@ -197,11 +197,11 @@ def measure_instant(scene_path: str, rig: str | None, out: Path, runs: int, arra
     """Engine runs of the scene on instant devices: (Timing of each run, the first run's
     frames without their wall times, its events as (kind, message)).
     ``array_path``: the comparison on compare_frame_array (the model's numpy path) instead."""
-    import bench.engine as engine
-    from bench.compare import compare_frame, compare_frame_array
-    from bench.config import load_rig, load_scene
-    from bench.engine import Engine
-    from bench.planner import make_plan
+    import bench.run.engine as engine
+    from bench.analysis.compare import compare_frame, compare_frame_array
+    from bench.scene.config import load_rig, load_scene
+    from bench.run.engine import Engine
+    from bench.scene.planner import make_plan
 
     scene = load_scene(scene_path)
     cfg = load_rig(rig)
@@ -248,9 +248,9 @@ def measure_instant(scene_path: str, rig: str | None, out: Path, runs: int, arra
 def measure_compare(scene_path: str, rig: str | None, calls: int) -> dict:
     """compare_frame per call (s), scalar path and array path, on the scene's own frames (the
     poses the planner commands, truth and ground errors as the scene has them)."""
-    from bench.compare import compare_frame, compare_frame_array
-    from bench.config import load_rig, load_scene
-    from bench.planner import make_plan
+    from bench.analysis.compare import compare_frame, compare_frame_array
+    from bench.scene.config import load_rig, load_scene
+    from bench.scene.planner import make_plan
 
     scene = load_scene(scene_path)
     cfg = load_rig(rig)

@@ -2,7 +2,7 @@
 
 1. Time to refuse a +-89 deg box (0.7 deg frames, ~94 000 first-pass candidates) on the
    default rig, whose soft limits it exceeds: refused from the region's bounds before any
-   frame is built (``bench.planner._refuse_from_bounds``). Target: well under a second
+   frame is built (``bench.scene.planner._refuse_from_bounds``). Target: well under a second
    (was 34 s and 0.9 GB here, 86 s and 1 GB on a slower machine). Wall time of
    ``make_plan`` in-process, best of ``--runs``, and of a ``bench plan`` subprocess (imports
    included).
@@ -37,9 +37,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.config import load_rig, load_scene  # noqa: E402
+from bench.scene.config import load_rig, load_scene  # noqa: E402
 from bench.errors import InputError  # noqa: E402
-from bench.planner import make_plan  # noqa: E402
+from bench.scene.planner import make_plan  # noqa: E402
 
 BOX = """name = "{name}"
 [mirror]
@@ -112,9 +112,9 @@ def planning_memory(folder: Path, rig, quick: bool) -> bool:
 
 
 def summary_memory(folder: Path, rig, quick: bool) -> None:
-    from bench import runlog
-    from bench.compare import FrameColumns, summarize
-    from bench.engine import run_scene
+    from bench.store import runlog
+    from bench.analysis.compare import FrameColumns, summarize
+    from bench.run.engine import run_scene
 
     path = ROOT / "scenes" / "full_disk.toml"
     scene = dataclasses.replace(load_scene(path), repeats=2 if quick else 10)

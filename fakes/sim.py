@@ -150,7 +150,7 @@ class SimulatedBench:
 
     @classmethod
     def from_rig(cls, rig, *, can_transport: str = "virtual", clock=None) -> "SimulatedBench":
-        """The simulated bench for a validated rig (``bench.config.RigConfig``, duck-typed).
+        """The simulated bench for a validated rig (``bench.scene.config.RigConfig``, duck-typed).
 
         Drivers map to protocols (``DRIVER_PROTOCOLS``), their ``params`` are passed on; the
         plant takes the rig's steps per revolution, gear ratio, speeds, encoder resolution,

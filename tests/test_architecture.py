@@ -11,12 +11,16 @@ def test_import_contracts_hold():
     exe = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or "lint-imports"
     out = subprocess.run([exe, str(ROOT / "pyproject.toml")], cwd=ROOT,
                          capture_output=True, text=True)
-    assert "Contracts: 4 kept, 0 broken." in out.stdout, out.stdout + out.stderr
+    import tomllib
+
+    n = len(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"])
+    assert n >= 10  # the package layering and the stages of the flow inside bench
+    assert f"Contracts: {n} kept, 0 broken." in out.stdout, out.stdout + out.stderr
     assert out.returncode == 0
 
 
-# Import cycles allowed: none (the last, bench.calibrate <-> bench.config, went when the
-# calibration file's loader moved into bench.config beside the scenes that name it).
+# Import cycles allowed: none (the last, bench.analysis.calibrate <-> bench.scene.config, went when the
+# calibration file's loader moved into bench.scene.config beside the scenes that name it).
 KNOWN_CYCLES: set = set()
 
 

@@ -1,7 +1,7 @@
 """Scalar paths of the model: one pose, one line of sight, one Earth point, in plain Python
 floats (``math``), for per-frame use where numpy's per-call cost (a few µs per ufunc on
 2-element arrays) is most of the work. The engine's per-frame comparison
-(:func:`bench.compare.compare_frame`) runs on these.
+(:func:`bench.analysis.compare.compare_frame`) runs on these.
 
 Same numerics as the array path: every function repeats, operation for operation and in the
 same order, what its array counterpart does per element (``Mirror.forward`` ->

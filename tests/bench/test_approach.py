@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.config import DEFAULT_RIG, load_rig, load_scene
+from bench.scene.config import DEFAULT_RIG, load_rig, load_scene
 from bench.errors import InputError
-from bench.planner import make_plan, move_time, overshoot_steps
-from bench.runlog import RunLog
+from bench.scene.planner import make_plan, move_time, overshoot_steps
+from bench.store.runlog import RunLog
 from fakes.plant import AxisConfig, HiddenErrors
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -153,7 +153,7 @@ def test_approach_moves_counted_as_planned(spread_runs):
 
 
 def test_run_summary_counts_approach_moves(tmp_path, capsys):
-    from bench.engine import run_scene
+    from bench.run.engine import run_scene
 
     p = tmp_path / "spread.toml"
     p.write_text(SPREAD.format(scan=approach("positive")))
@@ -201,7 +201,7 @@ def test_calibrated_scan_with_positive_approach(tmp_path, capsys):
     assert max(f["truth_err_urad"] for f in rms["positive"]) < 10.0
     # what is left is mostly the step quantisation (1 microstep = 4.9 µrad mechanical): the
     # calibrated model at the commanded whole steps misses the targets by 3.2 µrad RMS
-    from bench.config import load_calibration
+    from bench.scene.config import load_calibration
 
     m = load_calibration(tmp_path / "cal_positive.toml").mirror
     fr = rms["positive"]

@@ -1,4 +1,4 @@
-"""Pointing-model calibration (bench.calibrate, `bench calibrate`): synthetic fits recover a
+"""Pointing-model calibration (bench.analysis.calibrate, `bench calibrate`): synthetic fits recover a
 known gimbal, degenerate terms are reported with what absorbs them, bad input is one line and
 exit 2, and end to end on the simulated rig a calibrated scan points better."""
 from __future__ import annotations
@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.calibrate import (TERMS, calibrate_run, effective_terms, fit_pointing,
+from bench.analysis.calibrate import (TERMS, calibrate_run, effective_terms, fit_pointing,
                              load_calibration, perturbed_mirror)
 from bench.cli import main
-from bench.config import DEFAULT_RIG
+from bench.scene.config import DEFAULT_RIG
 from bench.errors import InputError
 from bench.model import Mirror
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 from fakes.plant import HiddenErrors
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -296,7 +296,7 @@ def test_one_gimbal_in_two_frames(tmp_path, angles):
         cal = calibrate_run(log, rid, angles=angles)
     assert cal.command_offsets == pytest.approx((true[0], true[1]), abs=1e-12)
     assert cal.encoder_offsets == pytest.approx((true[0] - emc[0], true[1] - emc[1]), abs=1e-12)
-    from bench.calibrate import write_calibration
+    from bench.analysis.calibrate import write_calibration
 
     loaded = load_calibration(write_calibration(cal, tmp_path / "cal.toml"))
     assert loaded.encoder_minus_commanded == pytest.approx(emc, abs=1e-15)
@@ -309,8 +309,8 @@ def test_one_gimbal_in_two_frames(tmp_path, angles):
 def test_the_rig_is_read_back_from_each_way_a_run_log_records_it():
     import dataclasses
 
-    from bench.calibrate import _run_rig_identity, rig_identity, rig_sha256
-    from bench.config import load_rig, rig_from_dict
+    from bench.analysis.calibrate import _run_rig_identity, rig_identity, rig_sha256
+    from bench.scene.config import load_rig, rig_from_dict
 
     sim = load_rig(ROOT / "rigs" / "sim.toml")
     want = rig_identity(sim)

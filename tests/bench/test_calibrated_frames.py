@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.config import load_calibration
+from bench.scene.config import load_calibration
 from bench.cli import main
-from bench.engine import run_scene
-from bench.runlog import RunLog
+from bench.run.engine import run_scene
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 GRID = ROOT / "scenes" / "calibration_grid.toml"

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import load_calibration
+from bench.scene.config import load_calibration
 from bench.cli import main
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 

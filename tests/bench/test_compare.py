@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from bench import model
-from bench.compare import (compare_frame, ground_error_km, haversine_km,
+from bench.analysis.compare import (compare_frame, ground_error_km, haversine_km,
                            los_from_angles, stats, summarize, earth_point)
-from bench.config import Criteria
-from bench.verdict import judge, needed_statistics
+from bench.scene.config import Criteria
+from bench.analysis.verdict import judge, needed_statistics
 
 DEG = math.pi / 180
 
@@ -193,7 +193,7 @@ def test_encoder_angles_go_through_the_encoder_frame_gimbal():
 
 
 def test_encoder_curve_note_says_what_the_curve_is_and_why_it_differs():
-    from bench.compare import ENCODER_CURVE_NOTE as note
+    from bench.analysis.compare import ENCODER_CURVE_NOTE as note
 
     assert note.startswith("Encoders vs target: where the encoders say the mirror pointed")
     for why in ("backlash", "mounting", "noise", "truth sensor"):
@@ -205,9 +205,9 @@ def test_the_end_of_run_summary_reads_columns_not_every_frame_row(tmp_path, monk
     every logged row at once, and says exactly what the rows would have said."""
     from pathlib import Path
 
-    from bench import runlog
-    from bench.compare import SUMMARY_COLUMNS, FrameColumns
-    from bench.engine import run_scene
+    from bench.store import runlog
+    from bench.analysis.compare import SUMMARY_COLUMNS, FrameColumns
+    from bench.run.engine import run_scene
 
     calls = []
     real = runlog.RunLog.frames

@@ -14,8 +14,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench import compare
-from bench.compare import compare_frame, compare_frame_array
+from bench.analysis import compare
+from bench.analysis.compare import compare_frame, compare_frame_array
 from bench.model import Mirror
 
 MODES = [Mirror.planar(), Mirror.y45(), Mirror.x45(),
@@ -26,7 +26,7 @@ DEFAULT = ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))
 
 
 def _rotated():
-    from bench.config import mounting_matrix
+    from bench.scene.config import mounting_matrix
     return mounting_matrix(0.01, -0.02, 0.03)
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import DEFAULT_RIG, load_rig, load_scene, rig_from_dict
+from bench.scene.config import DEFAULT_RIG, load_rig, load_scene, rig_from_dict
 from bench.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -358,8 +358,8 @@ def test_a_lost_step_threshold_of_a_stepper_cycle_or_more_is_refused_before_plan
     before a single frame is planned."""
     import dataclasses
 
-    from bench import planner
-    from bench.config import check_lost_step_threshold, step_cycle_counts
+    from bench.scene import planner
+    from bench.scene.config import check_lost_step_threshold, step_cycle_counts
 
     rig = load_rig(None)
     assert step_cycle_counts(rig.axes["ns"], rig.encoders["ns"]) == pytest.approx(2**24 / 5000)

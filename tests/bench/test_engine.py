@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import load_scene, rig_from_dict
-from bench.engine import STOP_SIGNALS, Engine, EngineOptions
+from bench.scene.config import load_scene, rig_from_dict
+from bench.run.engine import STOP_SIGNALS, Engine, EngineOptions
 from bench.errors import InputError
-from bench.planner import make_plan
-from bench.runlog import RunLog
+from bench.scene.planner import make_plan
+from bench.store.runlog import RunLog
 from drivers.base import Axis, AxisStatus, Encoder, EncoderReading, TruthReading, TruthSensor
 from drivers.errors import DeviceTimeout
 from fakes.clock import SimClock
@@ -502,7 +502,7 @@ def test_stop_signals_are_ctrl_c_kill_hangup_and_quit():
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_signal_right_after_the_run_is_created_aborts_it(tmp_path, monkeypatch, sig):
     """The window between creating the run in the log and the first move is covered too."""
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
 
     real = RunLog.start_run
 
@@ -733,15 +733,15 @@ def test_a_log_that_turns_read_only_mid_run_is_a_storage_fault_from_sqlite_itsel
 
 
 def test_a_stop_recorded_during_start_up_is_acted_on_before_the_rig_opens(tmp_path, monkeypatch):
-    """A signal outside a running scan is recorded (bench.stop), never raised into the code it
+    """A signal outside a running scan is recorded (bench.run.stop), never raised into the code it
     interrupts (it once broke the emulators' start-up half-way): run_scene checks the record
     before opening the rig, and nothing is opened or logged."""
-    import bench.rig
-    from bench import stop
-    from bench.engine import run_scene
+    import bench.run.rig
+    from bench.run import stop
+    from bench.run.engine import run_scene
 
     opened = []
-    monkeypatch.setattr(bench.rig, "open_rig", lambda *a, **kw: opened.append(a))
+    monkeypatch.setattr(bench.run.rig, "open_rig", lambda *a, **kw: opened.append(a))
     stop.request("SIGTERM")
     try:
         with pytest.raises(stop.Stopped, match="stopped by SIGTERM"):

@@ -1,7 +1,7 @@
 """The plan's duration estimate against the simulated scan time (summary ``scan_time_s``).
 
 The simulated clock makes a run's scan time a deterministic function of scene, rig and seed;
-the estimate is the planner's model (bench/planner.py docstring): move legs as the engine
+the estimate is the planner's model (bench/scene/planner.py docstring): move legs as the engine
 paces them, the dwell, or the expected encoder settle under the rig's resonance and reading
 noise, with its spread ``settle_sd_s``. Shipped scenes on the shipped simulated rigs must be
 within 5 %; generated scenes go through the same code path and must agree with the model:
@@ -18,10 +18,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.config import DEFAULT_RIG, load_rig, load_scene, rig_from_dict
-from bench.engine import EngineOptions, run_scene
+from bench.scene.config import DEFAULT_RIG, load_rig, load_scene, rig_from_dict
+from bench.run.engine import EngineOptions, run_scene
 from bench.errors import InputError
-from bench.planner import make_plan
+from bench.scene.planner import make_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENES = ("point", "sector", "calibration_grid", "full_disk")
@@ -239,7 +239,7 @@ def test_settle_estimate_s_overrides_the_model(tmp_path):
 
 def test_the_planners_pacing_defaults_are_the_engines():
     """Pacing.of(None) (what bench plan uses) is the pacing of the engine's default options."""
-    from bench.engine import EngineOptions
-    from bench.planner import Pacing
+    from bench.run.engine import EngineOptions
+    from bench.scene.planner import Pacing
 
     assert Pacing.of(None) == Pacing.of(EngineOptions()) == Pacing()

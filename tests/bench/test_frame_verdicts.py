@@ -1,4 +1,4 @@
-"""Per-frame verdicts (bench.verdict.judge_frames): one function for the report, frames.csv and
+"""Per-frame verdicts (bench.analysis.verdict.judge_frames): one function for the report, frames.csv and
 the pytest plugin; judged as the run-level verdict judges (same source, same frame-time rule)."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from bench.compare import summarize
-from bench.verdict import FAIL, NA, PASS, judge, judge_frames
+from bench.analysis.compare import summarize
+from bench.analysis.verdict import FAIL, NA, PASS, judge, judge_frames
 
 
 def frame(idx, *, kind="image", t0, dt, enc=10.0, truth=None, rot=5.0, repeat=0):

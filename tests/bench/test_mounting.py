@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import shapely
 
-from bench import coverage as cov
+from bench.scene import coverage as cov
 from bench import model
 from bench.cli import main
-from bench.compare import compare_frame, ground_error_km
-from bench.config import DEFAULT_MOUNTING, DEFAULT_RIG, load_rig, load_scene, mounting_matrix, \
+from bench.analysis.compare import compare_frame, ground_error_km
+from bench.scene.config import DEFAULT_MOUNTING, DEFAULT_RIG, load_rig, load_scene, mounting_matrix, \
     rig_from_dict
 from bench.errors import InputError
-from bench.planner import make_plan
+from bench.scene.planner import make_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 FULL_DISK = ROOT / "scenes" / "full_disk.toml"

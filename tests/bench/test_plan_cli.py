@@ -140,8 +140,8 @@ SECTOR = str(ROOT / "scenes" / "sector.toml")
 
 
 def test_encoder_settle_estimate_prints_its_spread(capsys):
-    from bench.config import load_rig, load_scene
-    from bench.planner import make_plan
+    from bench.scene.config import load_rig, load_scene
+    from bench.scene.planner import make_plan
 
     plan = make_plan(load_scene(SECTOR), load_rig(None))
     assert plan.settle_sd_s > 0.0

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import shapely
 
-from bench import coverage as cov
-from bench import planner
-from bench.config import GEO_RADIUS_KM, EARTH_A_KM, load_rig, load_scene, rig_from_dict, DEFAULT_RIG
+from bench.scene import coverage as cov
+from bench.scene import planner
+from bench.scene.config import GEO_RADIUS_KM, EARTH_A_KM, load_rig, load_scene, rig_from_dict, DEFAULT_RIG
 from bench.errors import InputError
-from bench.planner import make_plan, move_time, plan_grid, region_geometry
+from bench.scene.planner import make_plan, move_time, plan_grid, region_geometry
 
 ROOT = Path(__file__).resolve().parents[2]
 D = np.radians
@@ -320,7 +320,7 @@ def test_trapezoidal_move_times():
 def _seen_done(t, opt=None):
     """When the engine sees a move of profile time t done: it sleeps predict_margin of it,
     then polls every poll_s (EngineOptions); 0 for no move."""
-    from bench.engine import EngineOptions
+    from bench.run.engine import EngineOptions
 
     o = opt or EngineOptions()
     t = np.asarray(t, dtype=float)

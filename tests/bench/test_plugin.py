@@ -7,9 +7,9 @@ from pathlib import Path
 
 # pytester's in-process runs drop the modules first imported inside them; import the heavy
 # ones (numpy's C extension cannot be loaded twice) here, outside
-import bench.engine  # noqa: F401
-import bench.planner  # noqa: F401
-import bench.rig  # noqa: F401
+import bench.run.engine  # noqa: F401
+import bench.scene.planner  # noqa: F401
+import bench.run.rig  # noqa: F401
 import fakes.sim  # noqa: F401
 import numpy  # noqa: F401
 
@@ -131,7 +131,7 @@ def test_a_storage_fault_is_exit_4_in_the_result_and_the_junit_properties(pytest
     pytester.makepyfile(test_disk="""
         import sqlite3
 
-        from bench.runlog import RunLog
+        from bench.store.runlog import RunLog
 
         def test_disk_full_mid_run(run_scene, monkeypatch):
             real, calls = RunLog.log_frame, []

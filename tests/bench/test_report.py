@@ -15,7 +15,7 @@ from test_engine import run  # noqa: E402  (the engine double, in simulated time
 from bench.cli import main
 from bench.errors import InputError
 from bench.report import CSV_COLUMN_NAMES, PLOTS, parse_plots, read_frames_csv, write_report
-from bench.runlog import FRAME_COLUMNS, RunLog
+from bench.store.runlog import FRAME_COLUMNS, RunLog
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -136,9 +136,9 @@ def _calibrated_run(tmp_path):
     from test_engine import BOX, DRig
     from test_scene_calibration import GIMBAL, cal_text
 
-    from bench.config import load_scene
-    from bench.engine import Engine, EngineOptions
-    from bench.planner import make_plan
+    from bench.scene.config import load_scene
+    from bench.run.engine import Engine, EngineOptions
+    from bench.scene.planner import make_plan
 
     (tmp_path / "cal.toml").write_text(cal_text(GIMBAL))
     text = BOX.format(settle="", action="abort", max_urad=0.5).replace(
@@ -200,9 +200,9 @@ def _box_run(tmp_path, criteria=SPLIT, name="box", description=None, hooks=None,
     (TOML lines after max_urad =) and a scene name/description."""
     from test_engine import BOX, DRig
 
-    from bench.config import load_scene
-    from bench.engine import Engine, EngineOptions
-    from bench.planner import make_plan
+    from bench.scene.config import load_scene
+    from bench.run.engine import Engine, EngineOptions
+    from bench.scene.planner import make_plan
 
     text = BOX.format(settle='[settle]\nkind = "dwell"\ndwell_s = 0.01', action="abort",
                       max_urad=criteria).replace('name = "box"', f"name = {json.dumps(name)}" + (

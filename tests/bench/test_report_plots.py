@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_report import SPLIT, _box_run  # noqa: E402
 
 from bench.report import collect, figure_histogram, figure_time, figure_trace
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 plt = pytest.importorskip("matplotlib.pyplot")
 
@@ -154,7 +154,7 @@ def test_trace_magnifies_errors_at_its_stated_scale_and_draws_the_box(resumed):
 def test_trace_of_a_full_disk_scene_draws_the_earth_limb(resumed):
     import dataclasses
 
-    from bench.config import load_scene
+    from bench.scene.config import load_scene
     data = dataclasses.replace(resumed, scene=load_scene(Path(__file__).parents[2] / "scenes" / "full_disk.toml"))
     fig, cap = figure_trace(plt, data)
     (limb,) = _by_gid(fig.axes[0], "outline:earth")

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from bench.cli import main
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"

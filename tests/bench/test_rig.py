@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import DEFAULT_RIG, load_rig, rig_from_dict
+from bench.scene.config import DEFAULT_RIG, load_rig, rig_from_dict
 from bench.errors import InputError
-from bench.rig import driver_params, open_rig, protocol_of, sim_devices
+from bench.run.rig import driver_params, open_rig, protocol_of, sim_devices
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from bench.runlog import FRAME_COLUMNS, RunLog, RunLogError, content_hash, software_versions
+from bench.store.runlog import FRAME_COLUMNS, RunLog, RunLogError, content_hash, software_versions
 
 
 def _frame(repeat, idx, **kw):
@@ -64,7 +64,7 @@ def test_run_row_holds_scene_rig_versions_and_status(log):
 
 
 def test_software_versions_do_not_import_protocol_libraries():
-    code = ("import sys; from bench.runlog import software_versions as v; d = v(); "
+    code = ("import sys; from bench.store.runlog import software_versions as v; d = v(); "
             "print(sorted(m for m in ('pymodbus', 'can', 'canopen', 'serial') if m in sys.modules), d['python-can'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["[]", "4.6.1"]
@@ -110,7 +110,7 @@ def test_events_in_order(log):
 
 _WRITER = textwrap.dedent("""
     import sys
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
     log = RunLog(sys.argv[1])
     rid = log.start_run(scene_path="s.toml", scene_text="t", rig_text="r")
     i = 0
@@ -148,7 +148,7 @@ def test_sigkill_loses_at_most_the_frame_in_flight(tmp_path):
 
 _HOLDER = textwrap.dedent("""
     import sqlite3, sys
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
     log = RunLog(sys.argv[1])
     rid = log.start_run(scene_path="s.toml", scene_text="t", rig_text="r")
     log._db.execute("BEGIN IMMEDIATE")   # a write transaction left open by the dying run
@@ -260,7 +260,7 @@ def test_writes_to_a_read_only_database_are_storage_faults_naming_the_file(tmp_p
 
 
 def test_only_full_io_error_read_only_and_cannot_open_are_storage_errors():
-    from bench.runlog import is_storage_error
+    from bench.store.runlog import is_storage_error
 
     for text in ("database or disk is full", "disk I/O error", "attempt to write a readonly database",
                  "unable to open database file"):

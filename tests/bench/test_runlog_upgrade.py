@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.runlog import SCHEMA_VERSION, RunLog, RunLogError
+from bench.store.runlog import SCHEMA_VERSION, RunLog, RunLogError
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "runlog-schema1.sqlite"
 
@@ -72,7 +72,7 @@ def test_a_log_from_a_newer_schema_is_refused_not_misread(old_log, capsys):
 def test_an_older_log_is_migrated_step_by_step_when_opened(old_log, monkeypatch):
     """The migration machinery, exercised with a stand-in next schema: each step runs once,
     in order, in its own transaction, and the log says which version it is after."""
-    from bench import runlog
+    from bench.store import runlog
 
     steps = []
 

@@ -13,7 +13,7 @@ import pytest
 
 from bench.cli import main
 from bench.errors import InputError
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 FULL_DISK = ROOT / "scenes" / "full_disk.toml"
@@ -85,7 +85,7 @@ def test_full_disk_on_the_default_simulated_rig(tmp_path):
     # limb frames whose centre is off the disk
     import numpy as np
     from bench.model import earth_point
-    from bench.config import load_scene
+    from bench.scene.config import load_scene
     pred = np.array([[f[f"pred_los_{c}"] for c in "xyz"] for f in frames])
     lat, _ = earth_point(pred, load_scene(FULL_DISK).sub_lon)
     on_disk = int(np.isfinite(lat).sum())
@@ -267,7 +267,7 @@ def test_output_folder_that_cannot_be_made_exits_2_before_any_run(tmp_path, caps
 def test_run_scene_leaves_the_callers_options_alone(tmp_path):
     # one EngineOptions for two runs in two folders: each run watches its own folder's
     # STOP file (was: the first run's folder was written into the caller's object)
-    from bench.engine import EngineOptions, run_scene
+    from bench.run.engine import EngineOptions, run_scene
 
     opt = EngineOptions(handle_signals=False)
     first = run_scene(box(tmp_path, 10000.0), out_dir=tmp_path / "a", options=opt)
@@ -285,8 +285,8 @@ def test_the_log_records_the_rig_that_ran(tmp_path):
     import copy
     import json
 
-    from bench.config import DEFAULT_RIG, load_rig, rig_from_dict
-    from bench.engine import rig_text_of, run_scene
+    from bench.scene.config import DEFAULT_RIG, load_rig, rig_from_dict
+    from bench.run.engine import rig_text_of, run_scene
 
     d = copy.deepcopy(DEFAULT_RIG)
     d["name"], d["seed"] = "seed7", 7

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.calibrate import rig_identity, rig_identity_toml, rig_sha256
+from bench.analysis.calibrate import rig_identity, rig_identity_toml, rig_sha256
 from bench.cli import main
-from bench.config import load_rig, load_scene
+from bench.scene.config import load_rig, load_scene
 from bench.errors import InputError
 from bench.model import Mirror
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = (ROOT / "scenes" / "point.toml").read_text()

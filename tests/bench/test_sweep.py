@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.commands.sweep import parse_settle
+from bench.cli.sweep import parse_settle
 from bench.errors import InputError
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 BOX = """
 name = "sweepbox"
@@ -81,7 +81,7 @@ def test_sweep_stopped_before_its_first_frame_exits_130_without_a_traceback(tmp_
     scene = tmp_path / "sweepbox.toml"
     scene.write_text(BOX)
     out = tmp_path / "runs"
-    from bench.engine import Engine
+    from bench.run.engine import Engine
 
     real = Engine._prepare
 
@@ -105,9 +105,9 @@ def test_a_storage_fault_in_a_sweep_run_stops_the_sweep_with_exit_4(tmp_path, ca
     the last run's status read 'completed')."""
     import dataclasses
 
-    import bench.engine
+    import bench.run.engine
 
-    real = bench.engine.run_scene
+    real = bench.run.engine.run_scene
     calls = []
 
     def storage_faulted(*a, **kw):
@@ -115,7 +115,7 @@ def test_a_storage_fault_in_a_sweep_run_stops_the_sweep_with_exit_4(tmp_path, ca
         calls.append(res.run_id)
         return dataclasses.replace(res, exit_code=4)
 
-    monkeypatch.setattr(bench.engine, "run_scene", storage_faulted)
+    monkeypatch.setattr(bench.run.engine, "run_scene", storage_faulted)
     scene = tmp_path / "sweepbox.toml"
     scene.write_text(BOX)
     assert main(["sweep", str(scene), "--settle", "0,0.05", "--out", str(tmp_path / "runs")]) == 4
@@ -123,7 +123,7 @@ def test_a_storage_fault_in_a_sweep_run_stops_the_sweep_with_exit_4(tmp_path, ca
 
 
 def test_a_sweep_table_that_cannot_be_written_is_a_storage_fault(tmp_path, capsys, monkeypatch):
-    import bench.commands.sweep as sweep_cmd
+    import bench.cli.sweep as sweep_cmd
 
     def full(*a, **kw):
         raise OSError(28, "No space left on device")

@@ -3,7 +3,7 @@ misalignments, ~100 µrad on the simulated rig, hide what settling changes)."""
 from pathlib import Path
 
 from bench.cli import main
-from bench.runlog import RunLog
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -11,7 +11,7 @@ import pytest
 import serial
 from pymodbus.client import ModbusTcpClient
 
-from bench.config import load_rig
+from bench.scene.config import load_rig
 from fakes.plant import Plant
 from fakes.sim import DEFAULT_DEVICES, SimulatedBench
 

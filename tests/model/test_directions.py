@@ -264,7 +264,7 @@ def _misses(d, sat):
 @given(ew=st.floats(-0.2, 0.2), ns=st.floats(-0.2, 0.2), k=scale_exp, sub_lon=st.floats(-3.2, 3.2),
        rpy=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-0.05, 0.05)))
 def test_earth_point_lies_on_the_line_of_sight_or_is_nan(ew, ns, k, sub_lon, rpy):
-    from bench.config import mounting_matrix
+    from bench.scene.config import mounting_matrix
     M = np.asarray(mounting_matrix(*rpy), float)
     v = los_from_scan_angles(ew, ns) * 2.0 ** k
     lat, lon = earth_point(v, sub_lon, M)

@@ -1,5 +1,5 @@
 """The paper's §2 closed forms against an independent matrix product P = C M Cᵀ (eqs. 1-5),
-and against bench.model: each verdict in bench.paper.CLOSED_FORMS is proved here."""
+and against bench.model: each verdict in bench.model.paper.CLOSED_FORMS is proved here."""
 from __future__ import annotations
 
 import math
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import paper
+from bench.model import paper
 from bench.model import Mirror
 
 S2 = math.sqrt(0.5)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import paper
+from bench.model import paper
 from bench.cli import main
 from bench.model import Mirror, fov_range
 
@@ -40,7 +40,7 @@ def test_every_entry_reconstructed_to_printed_precision_but_one(recon):
 
 
 def test_planar_entries_are_the_swapped_corner(recon):
-    # independent of bench.paper: the model's own inverse of (ew, ns) = (-10.5°, +11.5°)
+    # independent of bench.model.paper: the model's own inverse of (ew, ns) = (-10.5°, +11.5°)
     b, a = Mirror.planar().inverse(D(-10.5), D(11.5))
     assert round(math.degrees(b), 3) == 7.376 and round(math.degrees(a), 2) == -5.67
     assert recon[("planar", "beta")].pose_deg == pytest.approx((math.degrees(b), math.degrees(a)), abs=1e-9)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-import bench.rig
+import bench.run.rig
 
 
 @pytest.fixture
@@ -15,5 +15,5 @@ def no_rig_opened(monkeypatch):
         calls.append(a)
         raise AssertionError("a rig was opened for bad input")
 
-    monkeypatch.setattr(bench.rig, "open_rig", refuse)
+    monkeypatch.setattr(bench.run.rig, "open_rig", refuse)
     return calls

@@ -9,10 +9,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import bench.rig as bench_rig
+import bench.run.rig as bench_rig
 from bench.cli import main
-from bench.engine import Engine
-from bench.runlog import RunLog
+from bench.run.engine import Engine
+from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 

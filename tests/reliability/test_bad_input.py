@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench.cli import main
-from bench.config import DEFAULT_RIG, estimate_frames
+from bench.scene.config import DEFAULT_RIG, estimate_frames
 from reliability_harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -456,7 +456,7 @@ def test_bad_driver_params_exit_2_naming_the_rig_key_before_any_run(tmp_path, ca
     err = capsys.readouterr().err
     line, = err.splitlines()
     assert line.startswith(f"bench: {rp}:{role}.params: ") and words in line, line
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
 
     with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
         assert log.runs() == []

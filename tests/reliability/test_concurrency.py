@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from bench import runlog as runlog_mod
+from bench.store import runlog as runlog_mod
 from bench.cli import main
-from bench.runlog import RunBusy, RunLog
+from bench.store.runlog import RunBusy, RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"

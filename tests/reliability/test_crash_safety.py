@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.runlog import FRAME_COLUMNS
+from bench.store.runlog import FRAME_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENE = Path(__file__).resolve().parent / "scenes" / "crash_box.toml"
@@ -32,8 +32,8 @@ RUN_LINE = re.compile(r"^run (\d+): ", re.M)
 
 
 def _planned_keys() -> set[tuple[int, int]]:
-    from bench.config import load_rig, load_scene
-    from bench.planner import make_plan
+    from bench.scene.config import load_rig, load_scene
+    from bench.scene.planner import make_plan
 
     plan = make_plan(load_scene(SCENE), load_rig(None))
     return {(int(f.repeat), int(f.index)) for f in plan.frames}
@@ -194,7 +194,7 @@ def test_sigkill_at_seeded_moments_then_resume_logs_every_frame_once(tmp_path):
 def test_a_log_killed_while_its_schema_was_created_opens_and_completes_it(tmp_path):
     """SIGKILL during the very first open (tables created one statement at a time) leaves
     some tables and not others; the next open must finish the schema, not trust it."""
-    from bench.runlog import RunLog, _SCHEMA
+    from bench.store.runlog import RunLog, _SCHEMA
 
     path = tmp_path / "runlog.sqlite"
     db = sqlite3.connect(str(path), isolation_level=None)

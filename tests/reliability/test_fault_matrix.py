@@ -169,9 +169,9 @@ def test_fault_mid_move_stops_both_axes_short_of_the_target(tmp_path, monkeypatc
     """The matrix faults land between moves; this one lands while both axes run (the engine
     polling from the start of the move): a drive exception on the first status poll of frame
     4, and both plant axes must come to rest by decelerating, far short of the frame's target."""
-    import bench.rig as bench_rig
-    from bench.engine import EngineOptions, run_scene
-    from bench.runlog import RunLog
+    import bench.run.rig as bench_rig
+    from bench.run.engine import EngineOptions, run_scene
+    from bench.store.runlog import RunLog
 
     (tmp_path / "scene.toml").write_text(scene_text())
     (tmp_path / "rig.toml").write_text(rig_text("sim"))

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.config import load_rig
+from bench.scene.config import load_rig
 
 ROOT = Path(__file__).resolve().parents[2]
 RIGS = ROOT / "rigs"
@@ -153,7 +153,7 @@ def test_bench_sim_serve_listens_on_loopback_only(rig_file):
 
 # --------------------------------------------------------------------------- files are data
 
-ALLOWED_DYNAMIC_IMPORT = {"drivers/registry.py", "bench/cli.py"}
+ALLOWED_DYNAMIC_IMPORT = {"drivers/registry.py", "bench/cli/__init__.py"}
 FORBIDDEN_CALLS = {"eval", "exec", "compile", "__import__"}
 FORBIDDEN_MODULES = {"pickle", "cPickle", "marshal", "shelve", "dill", "cloudpickle", "runpy"}
 
@@ -224,14 +224,14 @@ def test_the_registry_and_the_command_table_are_fixed_tables():
 
     assert all(m.startswith("drivers.") for m, _, _ in registry.DRIVERS.values())
     assert {"model", "plan", "scan", "report", "sweep", "sim"} <= set(cli.COMMAND_MODULES)
-    assert all(re.fullmatch(r"[a-z_]+", n) and (ROOT / "bench" / "commands" / f"{n}.py").is_file()
+    assert all(re.fullmatch(r"[a-z_]+", n) and (ROOT / "bench" / "cli" / f"{n}.py").is_file()
                for n in cli.COMMAND_MODULES)
-    # the CLI imports only "bench.commands.<name from its own list>"
-    calls = [n for n in ast.walk(ast.parse((ROOT / "bench" / "cli.py").read_text()))
+    # the CLI imports only "bench.cli.<name from its own list>"
+    calls = [n for n in ast.walk(ast.parse((ROOT / "bench" / "cli" / "__init__.py").read_text()))
              if isinstance(n, ast.Call) and getattr(n.func, "attr", "") == "import_module"]
     assert len(calls) == 1
     arg = calls[0].args[0]
-    assert isinstance(arg, ast.JoinedStr) and arg.values[0].value == "bench.commands."
+    assert isinstance(arg, ast.JoinedStr) and arg.values[0].value == "bench.cli."
     with pytest.raises(ValueError, match=r"unknown driver 'os\.system'; known: cia402, "):
         registry.driver_class("os.system")
     with pytest.raises(ValueError, match=r"unknown driver 'os'"):

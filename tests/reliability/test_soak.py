@@ -22,9 +22,9 @@ from collections import Counter
 
 import pytest
 
-import bench.rig as bench_rig
-from bench.engine import EngineOptions, run_scene
-from bench.runlog import RunLog
+import bench.run.rig as bench_rig
+from bench.run.engine import EngineOptions, run_scene
+from bench.store.runlog import RunLog
 from reliability_harness import rig_text
 
 FRAMES = 10_000

@@ -21,9 +21,9 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from bench.config import load_rig, load_scene
+    from bench.scene.config import load_rig, load_scene
     from bench.errors import InputError
-    from bench.planner import make_plan
+    from bench.scene.planner import make_plan
 
     scene = load_scene(args.scene)
     rig = load_rig(args.rig)
@@ -99,8 +99,8 @@ def draw(plan, png_path: str) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from bench import coverage as cov
-    from bench.config import FIELD_EW_DEG, FIELD_NS_DEG
+    from bench.scene import coverage as cov
+    from bench.scene.config import FIELD_EW_DEG, FIELD_NS_DEG
 
     d = np.degrees
     sc = plan.scene

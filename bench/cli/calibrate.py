@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.commands import run_id
+from bench.cli.args import run_id
 
 import json
 import math
@@ -57,9 +57,9 @@ def _run_id(text: str, log) -> int:
 
 
 def handle(args) -> int:
-    from bench.calibrate import TERM_LABELS, TERMS, calibrate_run, write_calibration
+    from bench.analysis.calibrate import TERM_LABELS, TERMS, calibrate_run, write_calibration
     from bench.errors import InputError
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
 
     if args.run != "last":
         _run_id(args.run, None)  # a malformed RUN is bad input whatever the log holds

@@ -163,7 +163,7 @@ def run_range(args) -> int:
 
 
 def run_table(args) -> int:
-    from bench.paper import table_report  # lazy: only `table` needs the paper module
+    from bench.model.paper import table_report  # lazy: only `table` needs the paper module
 
     sys.stdout.write(table_report())
     return 0

@@ -17,7 +17,7 @@ import shapely
 
 from bench import model
 from bench.errors import InputError
-from bench.config import DEFAULT_MOUNTING, EARTH_A_KM, EARTH_F, GEO_RADIUS_KM
+from bench.scene.config import DEFAULT_MOUNTING, EARTH_A_KM, EARTH_F, GEO_RADIUS_KM
 
 EARTH_B_KM = EARTH_A_KM * (1.0 - EARTH_F)
 _E2 = EARTH_F * (2.0 - EARTH_F)

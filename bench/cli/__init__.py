@@ -1,6 +1,6 @@
 """The ``bench`` command line.
 
-Each command group lives in its own module under :mod:`bench.commands` and exposes
+Each command group lives in its own module under :mod:`bench.cli` and exposes
 ``register(subparsers)``; handlers are imported only when their command runs, so
 ``bench model ...`` never imports a protocol library. Errors become one line on stderr
 and a distinct exit code (see :mod:`bench.errors`), never a traceback.
@@ -30,23 +30,29 @@ def _remember(signum, _frame):
 # that reset it may not, so the command says so itself (and for the whole of main()).
 _XFSZ = getattr(signal, "SIGXFSZ", None)
 
-if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "bench":
-    for _s in _EARLY_SIGNALS:
-        signal.signal(_s, _remember)
+def install_early_handlers() -> None:
+    """Remember stop signals until main() runs, and ignore SIGXFSZ (the program being run)."""
+    for s in _EARLY_SIGNALS:
+        signal.signal(s, _remember)
     if _XFSZ is not None:
         signal.signal(_XFSZ, signal.SIG_IGN)
+
+
+if os.path.basename(sys.argv[0]) == "bench":  # the installed script (python -m: __main__.py)
+    install_early_handlers()
 
 import argparse  # noqa: E402  (after the early signal handlers, on purpose)
 import contextlib  # noqa: E402
 import importlib  # noqa: E402
 import threading  # noqa: E402
 
-from bench import __version__, stop  # noqa: E402
+from bench import __version__  # noqa: E402
+from bench.run import stop  # noqa: E402
 from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchError
 
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
-# command name -> module under bench.commands that registers it
+# command name -> module under bench.cli that registers it
 COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate"]
 
 
@@ -63,9 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMAND_MODULES:
         try:
-            mod = importlib.import_module(f"bench.commands.{name}")
+            mod = importlib.import_module(f"bench.cli.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"bench.commands.{name}":
+            if exc.name == f"bench.cli.{name}":
                 continue  # command group not built yet
             raise
         mod.register(sub)
@@ -74,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 @contextlib.contextmanager
 def _stop_signals_recorded():
-    """While a command runs, SIGTERM, SIGHUP and SIGQUIT are recorded (:mod:`bench.stop`), not
+    """While a command runs, SIGTERM, SIGHUP and SIGQUIT are recorded (:mod:`bench.run.stop`), not
     raised into the code they interrupt: a scan checks the record at safe points before
     anything moves (exit 130, one line, not -15 or a core dump), and traps them itself once it
     runs; any other command exits 130 when it ends."""
@@ -140,6 +146,3 @@ def main(argv: list[str] | None = None) -> int:
         raise
     return 0 if code is None else int(code)
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -29,7 +29,7 @@ and encoder zero offsets, plus the mean backlash of the run's approach) relates 
 a calibration holds one gimbal with its index offsets given in both frames:
 :attr:`Calibration.mirror` / :attr:`CalibrationFile.mirror` in the commanded frame (what the
 planner inverts, the file's ``[mirror]`` table) and ``encoder_mirror`` in the encoder frame
-(what the encoder angles go through when a scan compares them, :mod:`bench.compare`),
+(what the encoder angles go through when a scan compares them, :mod:`bench.analysis.compare`),
 ``beta0_enc = beta0_cmd - (encoder - commanded)``. The backlash of the approach direction
 is what is left in a scan, and no pointing model can remove it.
 
@@ -52,9 +52,9 @@ from pathlib import Path
 
 import numpy as np
 
-# the calibration file's loader lives with the other file loaders (bench.config); kept
+# the calibration file's loader lives with the other file loaders (bench.scene.config); kept
 # importable from here for scripts written against earlier versions
-from bench.config import CalibrationFile, load_calibration  # noqa: F401
+from bench.scene.config import CalibrationFile, load_calibration  # noqa: F401
 from bench.errors import InputError
 from bench.model import Mirror
 
@@ -350,7 +350,7 @@ def _scene_data(run: dict) -> dict:
 
 def _nominal_of(run: dict, data: dict) -> tuple[Mirror, str]:
     """The run's nominal mirror (from its parsed scene ``data``) and its mode name."""
-    from bench.config import mirror_from_table
+    from bench.scene.config import mirror_from_table
 
     table = data.get("mirror", {})
     if isinstance(table, dict) and "calibration" in table:
@@ -381,7 +381,7 @@ def rig_identity(rig) -> dict:
     per axis the driver, steps per revolution, gear ratio and home angle (the commanded
     frame), per encoder the driver, counts per revolution and zero (the encoder frame).
 
-    ``rig`` is a :class:`bench.config.RigConfig` or its ``dataclasses.asdict`` (as a run log
+    ``rig`` is a :class:`bench.scene.config.RigConfig` or its ``dataclasses.asdict`` (as a run log
     records a rig with no file behind it)."""
     import dataclasses
 
@@ -411,7 +411,7 @@ def rig_sha256(identity: dict) -> str:
 def _run_rig_identity(run: dict) -> dict:
     """:func:`rig_identity` of the rig a logged run ran on, parsed from its logged text
     (the rig file's TOML, the built-in rig's JSON, or a rig config's JSON)."""
-    from bench.config import logged_rig
+    from bench.scene.config import logged_rig
 
     where = f"run {run['id']} rig {run.get('rig_path') or ''}".rstrip()
     try:
@@ -430,7 +430,7 @@ def _run_rig_identity(run: dict) -> dict:
 
 def calibrate_run(log, run_id: int, *, angles: str = "encoder",
                   rank_tol: float = RANK_TOL) -> Calibration:
-    """Fit the pointing model to run ``run_id`` of an open :class:`bench.runlog.RunLog`,
+    """Fit the pointing model to run ``run_id`` of an open :class:`bench.store.runlog.RunLog`,
     using ``angles`` = "encoder" or "commanded" mechanical angles."""
     if angles not in ANGLES:
         raise InputError(f"angles must be one of {', '.join(ANGLES)}, got {angles!r}", "--angles")

@@ -9,7 +9,7 @@ protocols the rig uses are loaded.
 """
 from __future__ import annotations
 
-from bench.config import ROLES, RigConfig
+from bench.scene.config import ROLES, RigConfig
 from bench.errors import InputError
 
 # driver name -> protocol the simulated bench serves it with (fakes speak protocols, not drivers)

@@ -60,12 +60,12 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
           calibration=None, force_calibration=False):
     """Run the scene once per settle time (with the gimbal of the ``calibration`` file if
     given); returns (scene, [(settle_s, RunResult)]) in order."""
-    from bench.config import Settle, load_rig, load_scene
-    from bench.engine import run_scene
+    from bench.scene.config import Settle, load_rig, load_scene
+    from bench.run.engine import run_scene
 
     scene = load_scene(scene_path)
     if calibration is not None:  # a bad file is bad input before any motion
-        from bench.config import load_calibration
+        from bench.scene.config import load_calibration
 
         load_calibration(calibration)
     rig_cfg = load_rig(rig_path)

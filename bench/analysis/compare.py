@@ -14,10 +14,10 @@ gimbal in its own frame: two frames of one gimbal differ by their index offsets 
 encoder-minus-commanded angle. :func:`compare_frame` takes the commanded-frame ``mirror``
 (the one the planner inverts) and that angle: the encoder angles less it, through
 ``mirror``, are the encoder angles through the encoder-frame gimbal
-(:attr:`bench.config.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
+(:attr:`bench.scene.config.CalibrationFile.encoder_mirror`, the frame a calibration is fitted
 in), with no second Mirror built per frame. Uncalibrated the angle is zero (the rig's zeros are taken at
 their word); a calibration file records its run's mean
-(:attr:`bench.config.CalibrationFile.encoder_minus_commanded`).
+(:attr:`bench.scene.config.CalibrationFile.encoder_minus_commanded`).
 
 Speed: the engine compares every frame as it is measured, so :func:`compare_frame` runs on
 the model's scalar path (:mod:`bench.model.scalar`, plain floats: a few tens of µs a frame
@@ -41,7 +41,7 @@ URAD = 1e6
 EARTH_MEAN_RADIUS_M = 6_371_008.8
 
 # What the "encoders vs target" curve of a report is, and why it can differ from the truth
-# sensor's (for bench/report.py to print beside that curve).
+# sensor's (for bench/report/__init__.py to print beside that curve).
 ENCODER_CURVE_NOTE = (
     "Encoders vs target: where the encoders say the mirror pointed, i.e. the encoder angles "
     "through the scan's gimbal model (the calibrated one, with its index offsets in the "
@@ -328,7 +328,7 @@ class FrameColumns(_abc.Sequence):
 
     @classmethod
     def from_log(cls, log, run_id: int, columns: Sequence[str] = SUMMARY_COLUMNS):
-        """A run's frames from a :class:`bench.runlog.RunLog`, one column at a time (at most
+        """A run's frames from a :class:`bench.store.runlog.RunLog`, one column at a time (at most
         one column's rows are dicts at once)."""
         return cls({c: [r[c] for r in log.frames(run_id, [c])] for c in columns})
 

@@ -50,8 +50,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from bench import coverage as cov
-from bench.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold, frames_along
+from bench.scene import coverage as cov
+from bench.scene.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold, frames_along
 from bench.errors import InputError, UnreachableError
 
 _DEG = math.pi / 180.0

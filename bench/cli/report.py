@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.commands import run_id
+from bench.cli.args import run_id
 
 
 def register(subparsers) -> None:
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
 def handle(args) -> int:
     from bench.errors import InputError
     from bench.report import parse_plots, write_report
-    from bench.runlog import RunLog
+    from bench.store.runlog import RunLog
 
     plots = parse_plots(args.plots)
     log_path = Path(args.log)

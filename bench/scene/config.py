@@ -466,14 +466,14 @@ def mirror_from_table(data: dict, where: str):
 
 
 # --------------------------------------------------------------------------- calibration files
-# (written by bench.calibrate; read here with the scenes that name them)
+# (written by bench.analysis.calibrate; read here with the scenes that name them)
 
 @dataclass(frozen=True)
 class CalibrationFile:
     """A loaded calibration file: the gimbal (commanded frame), the nominal mode it was fitted
     on (the simulated plant's mode), the file's SHA-256, its provenance table, the mean
     encoder-minus-commanded angle of its run (rad, ns/beta, ew/alpha; None when the file
-    does not say) and the rig it was fitted on (:func:`bench.calibrate.rig_identity` and its SHA-256 as
+    does not say) and the rig it was fitted on (:func:`bench.analysis.calibrate.rig_identity` and its SHA-256 as
     recorded; None in files written before calibrations recorded it, or by hand)."""
 
     path: str
@@ -860,7 +860,7 @@ def _check_encoder_range(path: str, role: str, axis: AxisConfig, enc: EncoderCon
 
 def check_lost_step_threshold(scene: Scene, rig: RigConfig) -> None:
     """The engine calls steps lost when |encoder - commanded| > threshold_counts on an axis
-    (bench.engine ``_measure``); a stepper loses whole cycles (:func:`step_cycle_counts`).
+    (bench.run.engine ``_measure``); a stepper loses whole cycles (:func:`step_cycle_counts`).
     A threshold of at least one cycle would let a lost cycle pass silently: InputError naming
     the scene's ``lost_steps.threshold_counts``, before any frame is planned."""
     thr = scene.lost_steps.threshold_counts

@@ -45,13 +45,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
 
-from bench import stop
-from bench.compare import FrameColumns, compare_frame, summarize
+from bench.run import stop
+from bench.analysis.compare import FrameColumns, compare_frame, summarize
 from bench.errors import (EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_STORAGE,
                           InputError, StorageFault)
-from bench.planner import approach_points, move_time, overshoot_steps
-from bench.runlog import RunBusy, RunLog, RunLogError, content_hash, storage_fault
-from bench.verdict import Verdict, judge, needed_statistics
+from bench.scene.planner import approach_points, move_time, overshoot_steps
+from bench.store.runlog import RunBusy, RunLog, RunLogError, content_hash, storage_fault
+from bench.analysis.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders
 from drivers.clock import REAL_CLOCK
 from drivers.errors import DeviceError, DeviceFault, DeviceTimeout
@@ -225,7 +225,7 @@ class Engine:
         self.scene, self.plan, self.rig, self.log = scene, plan, rig, log
         # (kind, message) events logged as the run starts or resumes (a forced calibration)
         self.start_events = list(start_events)
-        # encoder angles go through the gimbal in their own frame (bench.compare): a
+        # encoder angles go through the gimbal in their own frame (bench.analysis.compare): a
         # calibration's frames differ by its encoder-minus-commanded angle; uncalibrated, 0
         cal = getattr(scene, "calibration", None)
         self._enc_minus_cmd = getattr(cal, "encoder_minus_commanded", None) or (0.0, 0.0)
@@ -502,9 +502,9 @@ class Engine:
 
     def _refuse_another_rig(self, run_id: int, row: dict) -> None:
         """A run's frames are judged together: they must all come from one rig. "Another
-        rig" is another parsed rig (:func:`bench.config.rig_hash`): comments, layout and the
+        rig" is another parsed rig (:func:`bench.scene.config.rig_hash`): comments, layout and the
         file's path do not count; a rig text that cannot be parsed back is compared as text."""
-        from bench.config import logged_rig, rig_hash
+        from bench.scene.config import logged_rig, rig_hash
 
         try:
             same = rig_hash(logged_rig(row["rig_text"], f"run {run_id}")) == rig_hash(self.cfg)
@@ -831,7 +831,7 @@ def _name(dev) -> str:
 def rig_text_of(rig_cfg) -> str:
     """The rig's full text for the log: the built-in default as JSON, the file's text, or
     (a rig built from a dict, with no file behind it) the validated configuration as JSON."""
-    from bench.config import DEFAULT_RIG, DEFAULT_RIG_NAME, input_text
+    from bench.scene.config import DEFAULT_RIG, DEFAULT_RIG_NAME, input_text
 
     if rig_cfg.path == DEFAULT_RIG_NAME:
         return json.dumps(DEFAULT_RIG, sort_keys=True)
@@ -898,9 +898,9 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     ``start_paused`` creates ``<out_dir>/PAUSE`` once the rig is open: the run homes, then
     waits before its first frame until the file is removed.
     """
-    from bench.config import input_text, load_rig, load_scene
-    from bench.planner import make_plan
-    from bench.rig import open_rig
+    from bench.scene.config import input_text, load_rig, load_scene
+    from bench.scene.planner import make_plan
+    from bench.run.rig import open_rig
 
     path = Path(scene_path)
     scene = scene if scene is not None else load_scene(path)
@@ -908,7 +908,7 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     if label is not None:  # a varied scene is another scene: make its hash say so
         scene_text += f"\n# varied by the bench: {label}\n"
     if calibration is not None:
-        from bench.calibrate import apply_calibration
+        from bench.analysis.calibrate import apply_calibration
 
         scene = apply_calibration(scene, calibration)
     cal = getattr(scene, "calibration", None)
@@ -919,7 +919,7 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     plan.check_limits(rig_cfg)
     mismatch = forced = None
     if cal is not None:
-        from bench.calibrate import approach_mismatch, check_calibration_rig
+        from bench.analysis.calibrate import approach_mismatch, check_calibration_rig
 
         forced = check_calibration_rig(scene, rig_cfg, force=force_calibration)
         if forced is not None:

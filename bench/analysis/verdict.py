@@ -67,7 +67,7 @@ def needed_statistics(criteria) -> set[str]:
 
 
 def judge(summary: dict, criteria, *, status: str = "completed", reason: str | None = None) -> Verdict:
-    """Judge a run's summary (:func:`bench.compare.summarize`) against the scene's criteria."""
+    """Judge a run's summary (:func:`bench.analysis.compare.summarize`) against the scene's criteria."""
     checks = []
     reasons = []
     if status != "completed":
@@ -207,13 +207,13 @@ def _abs(v) -> float | None:
 
 def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
     """Judge each logged frame (run-log dicts, in logged order) against the scene's per-frame
-    criteria. The pointing error is the one :func:`bench.compare.summarize` judges (truth
+    criteria. The pointing error is the one :func:`bench.analysis.compare.summarize` judges (truth
     sensor when any frame has one, else encoders). The time per frame is judged as
     summarize's ``frame_time_s``: on frame steps only; an approach slew (first frame, to or
     from a space look, after a resume) is ``n/a`` for max_frame_time_s (its time is in
     ``slew_s``), unless the run has no frame steps at all. A frame with no value for a
     criterion is ``n/a`` for it (the run-level check fails only when no frame has data)."""
-    from bench.compare import frame_steps, frame_time_judged, frame_times, pointing_source
+    from bench.analysis.compare import frame_steps, frame_time_judged, frame_times, pointing_source
 
     src = pointing_source(frames)
     col = "truth_err_urad" if src == "truth" else "enc_err_urad"

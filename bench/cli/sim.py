@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 
-from bench.commands import seed
+from bench.cli.args import seed
 from bench.errors import InputError
 
 
@@ -51,7 +51,7 @@ def _emit(obj: dict) -> None:
 def handle_serve(args) -> int:
     from dataclasses import replace
 
-    from bench.config import load_rig
+    from bench.scene.config import load_rig
 
     if args.seed is not None and args.seed < 0:
         raise InputError(f"must be >= 0, got {args.seed}", where="--seed")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sys
 
-from bench.commands import run_id
+from bench.cli.args import run_id
 
 
 def register(subparsers) -> None:
@@ -50,7 +50,7 @@ def _say(text: str) -> None:
 
 
 def handle(args) -> int:
-    from bench.engine import run_scene
+    from bench.run.engine import run_scene
 
     result = run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
                        progress=sys.stderr, announce=_say, calibration=args.calibration,

@@ -2,7 +2,7 @@
 
 The report answers "which frames failed, and why": every frame is judged against each
 per-frame criterion (``max_urad``, ``max_rotation_urad``, ``max_frame_time_s``) by
-:func:`bench.verdict.judge_frames`, the one function the CSV, the page and the pytest plugin
+:func:`bench.analysis.verdict.judge_frames`, the one function the CSV, the page and the pytest plugin
 use; RMS and the 99.73rd percentile stay run-level.
 
 Files (format :data:`FORMAT`; summary.json has ``"format": 2`` and frames.csv starts with the
@@ -37,10 +37,10 @@ from typing import Sequence
 
 import numpy as np
 
-from bench.compare import ENCODER_CURVE_NOTE, pointing_source, summarize
+from bench.analysis.compare import ENCODER_CURVE_NOTE, pointing_source, summarize
 from bench.errors import InputError
-from bench.runlog import RunLog, RunLogError
-from bench.verdict import (FAIL, FRAME_CRITERIA, NA, PASS, FrameVerdicts, Verdict, judge,
+from bench.store.runlog import RunLog, RunLogError
+from bench.analysis.verdict import (FAIL, FRAME_CRITERIA, NA, PASS, FrameVerdicts, Verdict, judge,
                            judge_frames, needed_statistics)
 
 FORMAT = 2  # of summary.json and frames.csv (1: the run log's column names, no units)
@@ -61,7 +61,7 @@ def scene_of_run(run: dict):
     """The run's scene rebuilt from the text stored in the log, read as if it were still at
     its path (so a relative ``[mirror] calibration`` is found): (scene, None), or (None, why
     it no longer loads)."""
-    from bench.config import scene_from_text
+    from bench.scene.config import scene_from_text
 
     try:
         return scene_from_text(run["scene_text"], run["scene_path"]), None
@@ -72,7 +72,7 @@ def scene_of_run(run: dict):
 def rig_of_run(run: dict):
     """The run's rig configuration rebuilt from the rig text in the log, or None (a text
     that is neither the rig's TOML nor its JSON, e.g. a test double's)."""
-    from bench.config import logged_rig
+    from bench.scene.config import logged_rig
 
     try:
         rig = logged_rig(run.get("rig_text") or "", str(run.get("rig_path") or "rig"))
@@ -562,8 +562,8 @@ def _outline(ax, data: ReportData) -> str | None:
     scene = data.scene
     if scene is None:
         return None
-    from bench import coverage
-    from bench.planner import region_geometry
+    from bench.scene import coverage
+    from bench.scene.planner import region_geometry
 
     drawn = []
     if scene.region.kind == "full_disk":  # a sector's plot is zoomed on the sector

@@ -1,0 +1,1 @@
+"""Judging a run: pointing errors from the readings, verdicts, calibration fits."""

@@ -1,0 +1,1 @@
+"""Running a scan: the rig opened from its file, the engine, stop and pause requests."""

@@ -1,0 +1,1 @@
+"""The run log (SQLite): runs, frames, events, claims and resumes."""
