@@ -15,7 +15,8 @@ Fixtures:
                  exit code, verdict, failing frames and error statistics as JUnit properties
                  (``--junitxml``).
 A :class:`SceneResult` is the engine's ``RunResult`` (``passed``, ``verdict``, ``summary``,
-``exit_code``, ``status``, ...) plus the per-frame verdicts the report gives
+``exit_code``, ``status``, ...) plus the events it published (``events``: warnings, faults,
+pauses as ``(kind, text)``; also JUnit properties ``event_<kind>``) and the per-frame verdicts the report gives
 (:func:`bench.analysis.verdict.judge_frames`): ``frame_verdicts``, ``failing_frames`` (ids
 ``repeat/index``) and ``failing_count``; ``describe()`` is a one-line assertion message.
 A run whose log failed (disk full, I/O error, read-only: a storage fault) has ``exit_code`` 4,
@@ -43,15 +44,26 @@ class SceneResult:
     """A run of a scene: the engine's ``RunResult`` (its attributes are this object's) and
     every frame's verdict against the scene's per-frame criteria."""
 
-    def __init__(self, result, frame_verdicts, log_error: str | None = None):
+    def __init__(self, result, frame_verdicts, log_error: str | None = None, events=(),
+                 retries: int = 0):
         self.result = result
         self.frame_verdicts = frame_verdicts
         self.log_error = log_error  # why the frames could not be read back (storage fault)
+        # the run's notable events (warnings, retries, faults, pauses), as the recorder saw them
+        self.events = list(events)
+        self.retries = retries  # requests the drivers re-sent (faults they absorbed)
 
     def __getattr__(self, name):  # only for names this class does not have
-        if name in ("result", "frame_verdicts", "log_error"):
+        if name in ("result", "frame_verdicts", "log_error", "events", "retries"):
             raise AttributeError(name)
         return getattr(self.result, name)
+
+    @property
+    def exit_code(self) -> int:
+        """The exit code `bench scan` gives this run (:func:`bench.cli.exits.exit_code`)."""
+        from bench.cli.exits import exit_code
+
+        return exit_code(self.result)
 
     @property
     def failing_frames(self) -> tuple[str, ...]:
@@ -71,12 +83,12 @@ class SceneResult:
         """One line for an assertion: exit code, verdict and the failing frames."""
         frames = (self.frame_verdicts.line() if self.log_error is None
                   else f"no frame verdicts: {self.log_error}")
-        return (f"run {self.result.run_id} exit {self.result.exit_code}: {self.result.verdict.line()}; "
+        return (f"run {self.result.run_id} exit {self.exit_code}: {self.result.verdict.line()}; "
                 f"{frames}")
 
     def __repr__(self) -> str:
         return (f"SceneResult(run_id={self.result.run_id}, status={self.result.status!r}, "
-                f"passed={self.passed}, exit_code={self.result.exit_code}, "
+                f"passed={self.passed}, exit_code={self.exit_code}, "
                 f"failing_frames={self.failing_count})")
 
 
@@ -105,6 +117,25 @@ def _frame_verdicts(result, scene_path, scene=None):
     return judge_frames(frames, criteria, resumed), None
 
 
+class EventRecorder:
+    """A display of the run's events (:mod:`bench.run.events`) for the JUnit properties: the
+    warnings, faults, pauses and resumes as ``(kind, text)``, and the retries counted."""
+
+    name = "JUnit recorder"
+
+    def __init__(self):
+        self.seen: list[tuple[str, str]] = []
+        self.retries = 0
+
+    def __call__(self, event) -> None:
+        from bench.run import events as ev
+
+        if isinstance(event, ev.Retry):
+            self.retries += 1
+        elif isinstance(event, (ev.Warning, ev.Fault, ev.Paused, ev.Resumed)):
+            self.seen.append((ev.log_kind(event), event.message))
+
+
 class BenchRig:
     """The rig acceptance scripts run on: its configuration and where its runs are logged."""
 
@@ -126,10 +157,14 @@ class BenchRig:
     def run_scene(self, scene_path, *, resume: int | None = None, **kw) -> SceneResult:
         """Run a scene on this rig; returns a :class:`SceneResult` (the engine's
         ``RunResult``: verdict, statistics, exit code; and the per-frame verdicts)."""
-        from bench.run.engine import run_scene as _run
+        from bench.run.session import run_scene as _run
 
-        result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume, **kw)
-        return SceneResult(result, *_frame_verdicts(result, scene_path, kw.get("scene")))
+        recorder = EventRecorder()
+        displays = [recorder, *kw.pop("displays", ())]
+        result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume,
+                      displays=displays, **kw)
+        return SceneResult(result, *_frame_verdicts(result, scene_path, kw.get("scene")),
+                           events=recorder.seen, retries=recorder.retries)
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""
@@ -175,6 +210,7 @@ def run_scene_fixture(rig, request):
         for name, value in _statistics(s):
             record_property(name, value)
         fv = result.frame_verdicts
+        record_property("retries", result.retries)
         record_property("failing_frames", result.failing_count)
         if result.failing_count:
             record_property("failing_frame_ids", " ".join(result.failing_frames[:FIRST_FAILING])
@@ -183,6 +219,8 @@ def run_scene_fixture(rig, request):
             record_property(f"failing_{name}", fv.counts(name)["fail"])
         if result.verdict.reasons:
             record_property("reasons", "; ".join(result.verdict.reasons))
+        for kind, text in result.events:  # warnings, faults, pauses: as the run published them
+            record_property(f"event_{kind}", text)
         record_property("log", result.log_path)
         return result
 
@@ -190,6 +228,7 @@ def run_scene_fixture(rig, request):
 
 
 FIRST_FAILING = 10  # failing frame ids in the JUnit properties
+
 
 
 def _statistics(s: dict):

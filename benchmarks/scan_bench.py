@@ -43,7 +43,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.run.engine import EngineOptions, run_scene  # noqa: E402
+from bench.run.engine import EngineOptions
+
+from bench.run.session import run_scene  # noqa: E402
 from bench.store.runlog import FRAME_COLUMNS, RunLog  # noqa: E402
 
 OVERHEAD_TARGET_S = 1e-3

@@ -114,7 +114,7 @@ def planning_memory(folder: Path, rig, quick: bool) -> bool:
 def summary_memory(folder: Path, rig, quick: bool) -> None:
     from bench.store import runlog
     from bench.analysis.compare import FrameColumns, summarize
-    from bench.run.engine import run_scene
+    from bench.run.session import run_scene
 
     path = ROOT / "scenes" / "full_disk.toml"
     scene = dataclasses.replace(load_scene(path), repeats=2 if quick else 10)

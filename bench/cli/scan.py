@@ -50,7 +50,8 @@ def _say(text: str) -> None:
 
 
 def handle(args) -> int:
-    from bench.run.engine import run_scene
+    from bench.cli.exits import exit_code
+    from bench.run.session import run_scene
 
     result = run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
                        progress=sys.stderr, announce=_say, calibration=args.calibration,
@@ -61,4 +62,4 @@ def handle(args) -> int:
         raise  # the reader left: exit 141, as documented
     except (OSError, ValueError):  # stdout on a full disk: the log holds the result, and the
         pass                       # exit code says it (was: a traceback, exit 1)
-    return result.exit_code
+    return exit_code(result)

@@ -61,7 +61,8 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
     """Run the scene once per settle time (with the gimbal of the ``calibration`` file if
     given); returns (scene, [(settle_s, RunResult)]) in order."""
     from bench.scene.config import Settle, load_rig, load_scene
-    from bench.run.engine import run_scene
+    from bench.cli.exits import exit_code
+    from bench.run.session import run_scene
 
     scene = load_scene(scene_path)
     if calibration is not None:  # a bad file is bad input before any motion
@@ -77,7 +78,7 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
                         progress=progress, announce=announce, label=f"sweep settle={s:g}s",
                         calibration=calibration, force_calibration=force_calibration)
         results.append((s, res))
-        if res.status != "completed" or res.exit_code == EXIT_STORAGE:
+        if res.status != "completed" or exit_code(res) == EXIT_STORAGE:
             break
     return scene, results
 
@@ -145,6 +146,8 @@ def write_outputs(scene, results, out_dir) -> tuple[Path, Path]:
 
 
 def handle(args) -> int:
+    from bench.cli.exits import exit_code
+
     settles = parse_settle(args.settle)
     scene, results = sweep(args.scene, settles, rig_path=args.rig, out_dir=args.out,
                            progress=sys.stderr, announce=lambda s: print(s, flush=True),
@@ -163,6 +166,6 @@ def handle(args) -> int:
                            "writing the sweep's table and plot") from None
     print(f"table {csv_path}, plot {png}")
     last = results[-1][1]
-    if last.exit_code == EXIT_STORAGE or last.status != "completed":
-        return last.exit_code
+    if exit_code(last) == EXIT_STORAGE or last.status != "completed":
+        return exit_code(last)
     return 0

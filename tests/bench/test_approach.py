@@ -153,7 +153,7 @@ def test_approach_moves_counted_as_planned(spread_runs):
 
 
 def test_run_summary_counts_approach_moves(tmp_path, capsys):
-    from bench.run.engine import run_scene
+    from bench.run.session import run_scene
 
     p = tmp_path / "spread.toml"
     p.write_text(SPREAD.format(scan=approach("positive")))

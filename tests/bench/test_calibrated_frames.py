@@ -20,7 +20,7 @@ import pytest
 
 from bench.scene.config import load_calibration
 from bench.cli import main
-from bench.run.engine import run_scene
+from bench.run.session import run_scene
 from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -207,7 +207,7 @@ def test_the_end_of_run_summary_reads_columns_not_every_frame_row(tmp_path, monk
 
     from bench.store import runlog
     from bench.analysis.compare import SUMMARY_COLUMNS, FrameColumns
-    from bench.run.engine import run_scene
+    from bench.run.session import run_scene
 
     calls = []
     real = runlog.RunLog.frames

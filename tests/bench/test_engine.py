@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.cli.exits import exit_code
 from bench.scene.config import load_scene, rig_from_dict
 from bench.run.engine import STOP_SIGNALS, Engine, EngineOptions
 from bench.errors import InputError
@@ -146,7 +147,7 @@ def run(tmp_path, rig=None, resume=None, log=None, opt=None, **scene_kw):
 def test_full_run_logs_every_frame_with_errors_and_times(tmp_path):
     res, frames, events, row, plan = run(tmp_path)
     assert len(plan.frames) == 15
-    assert (res.status, res.exit_code, row["status"]) == ("completed", 0, "completed")
+    assert (res.status, exit_code(res), row["status"]) == ("completed", 0, "completed")
     assert [(f["repeat"], f["idx"]) for f in frames] == [(fr.repeat, fr.index) for fr in plan.frames]
     for f, fr in zip(frames, plan.frames):
         assert (f["cmd_steps_ns"], f["cmd_steps_ew"]) == (fr.steps_ns, fr.steps_ew)
@@ -175,7 +176,7 @@ def test_full_run_logs_every_frame_with_errors_and_times(tmp_path):
 
 def test_failed_criteria_exit_1_with_reason(tmp_path):
     res, *_ = run(tmp_path, max_urad=0.5)
-    assert (res.status, res.exit_code, res.passed) == ("completed", 1, False)
+    assert (res.status, exit_code(res), res.passed) == ("completed", 1, False)
     assert res.verdict.reasons[0].startswith("max pointing error ")
     assert res.verdict.reasons[0].endswith("> 0.5 µrad")
 
@@ -251,7 +252,7 @@ def test_stop_file_stops_axes_and_aborts(tmp_path):
 
     rig = DRig(hooks={"move": on_move})
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code) == ("aborted", 130)
+    assert (res.status, exit_code(res)) == ("aborted", 130)
     assert row["status"] == "aborted" and "STOP file" in row["reason"]
     assert len(frames) == 4  # the frame in flight finished, nothing after it
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
@@ -268,7 +269,7 @@ def test_signal_mid_move_stops_and_marks_aborted(tmp_path, sig):
     before = signal.getsignal(sig)
     rig = DRig(hooks={"move": on_move})
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code, row["reason"]) == ("aborted", 130, f"stopped by {sig.name}")
+    assert (res.status, exit_code(res), row["reason"]) == ("aborted", 130, f"stopped by {sig.name}")
     assert len(frames) == 6
     assert rig.plant.axes["ns"].moving is False or rig.axes["ns"].stops == 1
     assert rig.axes["ew"].stops == 1
@@ -282,7 +283,7 @@ def test_device_error_stops_every_axis_and_exits_3(tmp_path):
 
     rig = DRig(hooks={"move": on_move, "stop_raises": "axis_ns"})  # a dead ns link too
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code) == ("aborted", 3)
+    assert (res.status, exit_code(res)) == ("aborted", 3)
     assert row["reason"] == "device fault: axis_ew [move abs]: no answer after 3 tries"
     assert len(frames) == 2
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1  # ew stopped despite ns failing
@@ -297,7 +298,7 @@ def test_axis_fault_status_is_a_device_fault(tmp_path):
             axis.ax.inject_stall()
 
     res, frames, events, row, _ = run(tmp_path, rig=DRig(hooks={"move": on_move}))
-    assert (res.status, res.exit_code) == ("aborted", 3)
+    assert (res.status, exit_code(res)) == ("aborted", 3)
     assert "axis reports fault 'stall'" in row["reason"]
 
 
@@ -310,7 +311,7 @@ def _silent_stall(axis, n):
 
 def test_lost_steps_abort(tmp_path):
     res, frames, events, row, _ = run(tmp_path, rig=DRig(hooks={"move": _silent_stall}))
-    assert (res.status, res.exit_code) == ("aborted", 3)
+    assert (res.status, exit_code(res)) == ("aborted", 3)
     assert row["reason"].startswith("lost steps: frame 5 repeat 0: axis ns off: encoders differ from commanded steps by")
     assert len(frames) == 5
     assert [e["kind"] for e in events] == ["lost_steps", "abort"]
@@ -319,7 +320,7 @@ def test_lost_steps_abort(tmp_path):
 def test_lost_steps_rehome_recovers(tmp_path):
     rig = DRig(hooks={"move": _silent_stall})
     res, frames, events, row, _ = run(tmp_path, rig=rig, action="rehome")
-    assert (res.status, res.exit_code) == ("completed", 0)
+    assert (res.status, exit_code(res)) == ("completed", 0)
     assert [e["kind"] for e in events] == ["lost_steps", "rehome"]
     assert len(frames) == 15
     assert all(abs(f["lost_steps_ns"]) < 60 for f in frames)
@@ -438,7 +439,7 @@ def test_axis_standing_off_target_is_a_device_fault(tmp_path):
 
     rig = DRig(hooks={"move": on_move})
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code, len(frames)) == ("aborted", 3, 3)
+    assert (res.status, exit_code(res), len(frames)) == ("aborted", 3, 3)
     assert row["reason"].startswith("device fault: axis_ns [move_to]: stopped at ")
     assert row["reason"].endswith("with no fault reported")
 
@@ -447,7 +448,7 @@ def test_homing_that_never_starts_is_a_device_fault(tmp_path):
     rig = DRig()
     rig.axes["ew"].home = lambda: None  # acknowledges, does nothing
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code, frames) == ("aborted", 3, [])
+    assert (res.status, exit_code(res), frames) == ("aborted", 3, [])
     assert row["reason"] == "device fault: axis_ew [home]: standing but not homed, with no fault reported"
 
 
@@ -488,7 +489,7 @@ def test_device_error_stops_the_axes_before_touching_the_log(tmp_path):
         res, frames, events, row, _ = run(tmp_path, rig=rig, log=log)
         assert log.frame_count(1) == 2
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
-    assert (res.status, res.exit_code, row["status"]) == ("aborted", 3, "aborted")
+    assert (res.status, exit_code(res), row["status"]) == ("aborted", 3, "aborted")
     assert row["reason"].startswith("device fault: axis_ew [move abs]: no answer after 3 tries; "
                                     "then storage fault: ") and "disk is full" in row["reason"]
     assert res.reason == row["reason"] and len(frames) == 2
@@ -514,7 +515,7 @@ def test_signal_right_after_the_run_is_created_aborts_it(tmp_path, monkeypatch, 
     monkeypatch.setattr(RunLog, "start_run", start_then_signal)
     rig = DRig()
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code, row["reason"]) == ("aborted", 130, f"stopped by {sig.name}")
+    assert (res.status, exit_code(res), row["reason"]) == ("aborted", 130, f"stopped by {sig.name}")
     assert frames == [] and rig.axes["ew"].moves == 0
 
 
@@ -539,8 +540,11 @@ def test_a_progress_stream_that_fails_never_ends_the_run(tmp_path, ok):
                                       opt=EngineOptions(progress=stream, progress_every=1,
                                                         announce=stream.write))
     assert row["status"] == "completed" and len(frames) == 15
-    lost = [e for e in events if e["kind"] == "warning"]
-    assert len(lost) == 1 and "No space left on device" in lost[0]["message"]
+    lost = [e["message"] for e in events if e["kind"] == "warning"]
+    # each display that could not take its writes is named in a warning of the log
+    assert all("No space left on device" in m and m.endswith("; the run went on") for m in lost)
+    assert sorted(m.split(" lost (")[0] for m in lost) == (
+        ["progress display", "run announcement"] if ok == 0 else ["progress display"])
 
 
 # -- storage faults: the log's disk full, an I/O error, read-only, gone ---------------------------
@@ -572,7 +576,7 @@ def test_a_storage_fault_logging_a_frame_stops_the_axes_and_aborts_with_exit_4(t
     rig = DRig()
     res, frames, events, row, _ = run(tmp_path, rig=rig)
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
-    assert (res.status, res.exit_code, row["status"]) == ("aborted", 4, "aborted")
+    assert (res.status, exit_code(res), row["status"]) == ("aborted", 4, "aborted")
     log = tmp_path / "runlog.sqlite"
     assert row["reason"] == f"storage fault: {log}: {message} (logging frame 3 repeat 0 of run 1)"
     assert res.reason == row["reason"] and "\n" not in row["reason"]
@@ -623,7 +627,7 @@ def test_a_log_that_cannot_even_be_marked_aborted_says_so_and_resume_finishes_th
                          options=EngineOptions(control_dir=tmp_path))
             res = eng.run()
     assert rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
-    assert (res.status, res.exit_code, res.frames_logged) == ("aborted", 4, 4)
+    assert (res.status, exit_code(res), res.frames_logged) == ("aborted", 4, 4)
     err = capsys.readouterr().err
     line, = err.splitlines()  # no display: one line on stderr, no traceback
     assert line.startswith(f"run 1 aborted: storage fault: {tmp_path / 'runlog.sqlite'}: database "
@@ -637,7 +641,7 @@ def test_a_log_that_cannot_even_be_marked_aborted_says_so_and_resume_finishes_th
     monkeypatch.undo()  # space is back
     assert len(calls) == 5
     res2, frames2, events2, row2, plan = run(tmp_path, resume=1)
-    assert (res2.status, res2.exit_code, row2["status"]) == ("completed", 0, "completed")
+    assert (res2.status, exit_code(res2), row2["status"]) == ("completed", 0, "completed")
     assert [(f["repeat"], f["idx"]) for f in frames2] == [(fr.repeat, fr.index) for fr in plan.frames]
     assert events2[0]["message"].startswith("4 of 15 frames already logged; previous status running")
 
@@ -657,14 +661,14 @@ def test_a_storage_fault_closing_a_finished_run_aborts_it_with_exit_4(tmp_path, 
     monkeypatch.setattr(RunLog, "finish", finish)
     rig = DRig()
     res, frames, events, row, _ = run(tmp_path, rig=rig)
-    assert (res.status, res.exit_code, row["status"], len(frames)) == ("aborted", 4, "aborted", 15)
+    assert (res.status, exit_code(res), row["status"], len(frames)) == ("aborted", 4, "aborted", 15)
     assert row["reason"] == (f"storage fault: {tmp_path / 'runlog.sqlite'}: disk I/O error "
                              f"(marking run 1 completed)")
     assert res.passed is False
     monkeypatch.undo()
     rig2 = DRig()
     res2, frames2, _, row2, _ = run(tmp_path, rig=rig2, resume=1)
-    assert (res2.exit_code, row2["status"], len(frames2), rig2.axes["ns"].moves) == (0, "completed", 15, 0)
+    assert (exit_code(res2), row2["status"], len(frames2), rig2.axes["ns"].moves) == (0, "completed", 15, 0)
 
 
 def test_a_log_that_cannot_be_read_back_gives_exit_4_and_no_summary(tmp_path, monkeypatch):
@@ -684,7 +688,7 @@ def test_a_log_that_cannot_be_read_back_gives_exit_4_and_no_summary(tmp_path, mo
         res = eng.run()
         monkeypatch.undo()
         assert (log.run(1)["status"], log.frame_count(1)) == ("completed", 15)
-    assert (res.status, res.exit_code, res.summary, res.frames_logged) == ("completed", 4, {}, 15)
+    assert (res.status, exit_code(res), res.summary, res.frames_logged) == ("completed", 4, {}, 15)
     assert res.passed is False
     assert res.verdict.reasons == (f"no summary: the log cannot be read back (storage fault: "
                                    f"{tmp_path / 'runlog.sqlite'}: disk I/O error)",)
@@ -721,14 +725,14 @@ def test_a_log_that_turns_read_only_mid_run_is_a_storage_fault_from_sqlite_itsel
             log._db = swapped[0]
         log.close()
     assert swapped and rig.axes["ns"].stops == 1 and rig.axes["ew"].stops == 1
-    assert (res.status, res.exit_code, res.frames_logged) == ("aborted", 4, 4)
+    assert (res.status, exit_code(res), res.frames_logged) == ("aborted", 4, 4)
     assert res.reason.startswith(f"storage fault: {db}: attempt to write a readonly database "
                                  f"(logging frame 4 repeat 0 of run 1); the log could not be marked "
                                  f"aborted either (")
     line, = capsys.readouterr().err.splitlines()
     assert line == f"run 1 aborted: {res.reason}"
     res2, frames2, _, row2, plan = run(tmp_path, resume=1)  # writable again: finished
-    assert (res2.exit_code, row2["status"], len(frames2)) == (0, "completed", 15)
+    assert (exit_code(res2), row2["status"], len(frames2)) == (0, "completed", 15)
     assert len({(f["repeat"], f["idx"]) for f in frames2}) == 15
 
 
@@ -738,7 +742,7 @@ def test_a_stop_recorded_during_start_up_is_acted_on_before_the_rig_opens(tmp_pa
     before opening the rig, and nothing is opened or logged."""
     import bench.run.rig
     from bench.run import stop
-    from bench.run.engine import run_scene
+    from bench.run.session import run_scene
 
     opened = []
     monkeypatch.setattr(bench.run.rig, "open_rig", lambda *a, **kw: opened.append(a))

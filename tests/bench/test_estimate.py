@@ -19,7 +19,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench.scene.config import DEFAULT_RIG, load_rig, load_scene, rig_from_dict
-from bench.run.engine import EngineOptions, run_scene
+from bench.run.engine import EngineOptions
+from bench.run.session import run_scene
 from bench.errors import InputError
 from bench.scene.planner import make_plan
 

@@ -267,7 +267,8 @@ def test_output_folder_that_cannot_be_made_exits_2_before_any_run(tmp_path, caps
 def test_run_scene_leaves_the_callers_options_alone(tmp_path):
     # one EngineOptions for two runs in two folders: each run watches its own folder's
     # STOP file (was: the first run's folder was written into the caller's object)
-    from bench.run.engine import EngineOptions, run_scene
+    from bench.run.engine import EngineOptions
+    from bench.run.session import run_scene
 
     opt = EngineOptions(handle_signals=False)
     first = run_scene(box(tmp_path, 10000.0), out_dir=tmp_path / "a", options=opt)
@@ -286,7 +287,7 @@ def test_the_log_records_the_rig_that_ran(tmp_path):
     import json
 
     from bench.scene.config import DEFAULT_RIG, load_rig, rig_from_dict
-    from bench.run.engine import rig_text_of, run_scene
+    from bench.run.session import rig_text_of, run_scene
 
     d = copy.deepcopy(DEFAULT_RIG)
     d["name"], d["seed"] = "seed7", 7

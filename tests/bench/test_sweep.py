@@ -105,17 +105,18 @@ def test_a_storage_fault_in_a_sweep_run_stops_the_sweep_with_exit_4(tmp_path, ca
     the last run's status read 'completed')."""
     import dataclasses
 
-    import bench.run.engine
+    import bench.run.session
+    from bench.run.result import Cause
 
-    real = bench.run.engine.run_scene
+    real = bench.run.session.run_scene
     calls = []
 
     def storage_faulted(*a, **kw):
         res = real(*a, **kw)
         calls.append(res.run_id)
-        return dataclasses.replace(res, exit_code=4)
+        return dataclasses.replace(res, cause=Cause.STORAGE)
 
-    monkeypatch.setattr(bench.run.engine, "run_scene", storage_faulted)
+    monkeypatch.setattr(bench.run.session, "run_scene", storage_faulted)
     scene = tmp_path / "sweepbox.toml"
     scene.write_text(BOX)
     assert main(["sweep", str(scene), "--settle", "0,0.05", "--out", str(tmp_path / "runs")]) == 4

@@ -170,7 +170,8 @@ def test_fault_mid_move_stops_both_axes_short_of_the_target(tmp_path, monkeypatc
     polling from the start of the move): a drive exception on the first status poll of frame
     4, and both plant axes must come to rest by decelerating, far short of the frame's target."""
     import bench.run.rig as bench_rig
-    from bench.run.engine import EngineOptions, run_scene
+    from bench.run.engine import EngineOptions
+    from bench.run.session import run_scene
     from bench.store.runlog import RunLog
 
     (tmp_path / "scene.toml").write_text(scene_text())
@@ -207,7 +208,9 @@ def test_fault_mid_move_stops_both_axes_short_of_the_target(tmp_path, monkeypatc
     res = run_scene(tmp_path / "scene.toml", rig_path=tmp_path / "rig.toml", out_dir=tmp_path / "out",
                     options=EngineOptions(predict_moves=False, handle_signals=False))
     monkeypatch.undo()
-    assert (res.exit_code, res.status, res.frames_logged) == (3, "aborted", 4)
+    from bench.cli.exits import exit_code
+
+    assert (exit_code(res), res.status, res.frames_logged) == (3, "aborted", 4)
     assert "exception response 4" in res.reason and res.reason.startswith("device fault: axis.ns")
     plant = cap["rig"].sim.plant
     assert not plant.axes["ns"].moving and not plant.axes["ew"].moving

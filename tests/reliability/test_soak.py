@@ -23,7 +23,9 @@ from collections import Counter
 import pytest
 
 import bench.run.rig as bench_rig
-from bench.run.engine import EngineOptions, run_scene
+from bench.cli.exits import exit_code
+from bench.run.engine import EngineOptions
+from bench.run.session import run_scene
 from bench.store.runlog import RunLog
 from reliability_harness import rig_text
 
@@ -130,7 +132,7 @@ def test_soak_10000_frames_with_one_percent_faults(tmp_path, monkeypatch, record
                     options=EngineOptions(predict_margin=1.0, handle_signals=False))
     monkeypatch.undo()
 
-    assert (res.status, res.exit_code, res.frames_logged) == ("completed", 0, FRAMES), res.line()
+    assert (res.status, exit_code(res), res.frames_logged) == ("completed", 0, FRAMES), res.line()
     with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
         assert log.frame_count(res.run_id) == FRAMES
         assert len(log.done_keys(res.run_id)) == FRAMES          # each frame exactly once

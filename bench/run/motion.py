@@ -1,0 +1,246 @@
+"""One frame of a run: homing, moves, the approach, the settle rule, reading and comparing
+(the engine's :class:`~bench.run.engine.Engine` is a :class:`FrameCycle`). Every wait is
+:func:`~bench.run.wait.wait_for` on the rig's clock; every device call is timed."""
+from __future__ import annotations
+
+import time
+
+from bench.analysis.compare import compare_frame
+from bench.run import events as ev
+from bench.run.state import RunState
+from bench.run.wait import Standing, wait_for
+from bench.scene.planner import approach_points, move_time
+from drivers.base import axis_statuses, read_encoders
+from drivers.errors import DeviceFault, DeviceTimeout
+
+ROLES = ("ns", "ew")
+S = RunState
+
+
+class StopRequested(Exception):
+    """The operator asked to stop (any door); carries the reason."""
+
+
+class LostStepsAbort(Exception):
+    """Encoders disagree with the commanded steps beyond the scene's threshold."""
+
+
+class FrameCycle:
+    """The motion and measurement half of the engine: the engine's state (axes, encoders,
+    options, clock, control, the event bus) is set up by :class:`~bench.run.engine.Engine`."""
+
+    # -- motion: every wait is wait_for on the rig's clock -------------------------------------
+    def _prepare(self, homing: bool) -> None:
+        for ax in self.axes:
+            self._dev(ax.enable)
+        sts = self._dev(axis_statuses, self.axes)
+        need = [ax for ax, st in zip(self.axes, sts) if homing or not st.homed]
+        if need and (self.opt.home_at_start or homing):
+            self._home(need)
+        else:
+            self._take_baseline()
+            self._to(S.RUNNING)
+
+    def _take_baseline(self) -> None:
+        """Encoder-minus-commanded angle (counts) of both axes standing after homing: the
+        constant zero offsets, which lost-step detection must not mistake for lost steps."""
+        sts = self._dev(axis_statuses, self.axes)
+        rd = self._dev(read_encoders, self.encoders)
+        self._baseline = (0.0, 0.0)
+        self._pos = tuple(s.position for s in sts)
+        self._arrived = (0, 0)  # homed: which side the gears rest on is not ours to know
+        self._baseline = self._lost_steps(self._pos, rd)
+        self._event("baseline", "encoder minus commanded at %s: %.0f (ns) / %.0f (ew) counts"
+                    % (tuple(s.position for s in sts), *self._baseline))
+
+    def _home(self, axes) -> None:
+        """Home ``axes`` (homing state), wait until every one stands homed, take the baseline."""
+        self._to(S.HOMING)
+        for ax in axes:
+            self._dev(ax.home)
+        standing = Standing()
+
+        def homed():
+            sts = self._dev(axis_statuses, axes)
+            self._raise_faults(axes, sts)
+            if all(not s.moving and s.homed for s in sts):
+                return True
+            if standing.for_s(any(s.moving for s in sts), self._now()) > 4 * self.opt.arrive_timeout_s:
+                ax = next(a for a, s in zip(axes, sts) if not s.homed)
+                raise DeviceFault(_name(ax), "standing but not homed, with no fault reported", "home")
+            return None
+
+        def timeout():
+            raise DeviceTimeout(_name(axes[0]), f"homing not done after {self.opt.move_timeout_s:g} s",
+                                "home")
+
+        wait_for(homed, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s, start=self._now(),
+                 timeout_s=self.opt.move_timeout_s, on_timeout=timeout, between=self._check_stop)
+        self._take_baseline()
+        self._to(S.RUNNING)
+
+    def _raise_faults(self, axes, sts) -> None:
+        for ax, st in zip(axes, sts):
+            if st.fault:
+                raise DeviceFault(_name(ax), f"axis reports fault {st.fault!r}", "status")
+
+    def _predicted_move_s(self, targets) -> float:
+        """Duration (s) of the slower axis's trapezoidal profile from where the axes stand."""
+        if self._pos is None:
+            return 0.0
+        return max(float(move_time(x1 - x0, self.cfg.axes[role].max_speed, self.cfg.axes[role].accel))
+                   for role, x0, x1 in zip(ROLES, self._pos, targets))
+
+    def _move(self, targets: tuple[int, int]) -> float:
+        """Command both axes, then wait until both stand at their targets; returns the time."""
+        for ax, tgt in zip(self.axes, targets):
+            self._dev(ax.move_to, int(tgt))
+        t0 = self._now()
+        if self.opt.predict_moves:
+            # Sleep through most of the predicted profile (in slices, so Ctrl-C is prompt):
+            # status polls are bus transactions, and polling a move we know is running only
+            # loads the bus. Completion is still decided by the polled status.
+            left = self.opt.predict_margin * self._predicted_move_s(targets)
+            while left > 0 and self.control.stop_reason is None:
+                dt = min(left, 0.05)
+                self._sleep(dt)
+                left -= dt
+        standing = Standing()
+
+        def arrived():
+            sts = self._dev(axis_statuses, self.axes)
+            self._raise_faults(self.axes, sts)
+            if all(not s.moving and s.position == t for s, t in zip(sts, targets)):
+                return self._now()
+            if standing.for_s(any(s.moving for s in sts), self._now()) > self.opt.arrive_timeout_s:
+                # standing, no fault, not at the target: the drive refused or cut the move
+                ax, st, tgt = next((a, s, t) for a, s, t in zip(self.axes, sts, targets)
+                                   if s.position != t)
+                raise DeviceFault(_name(ax), f"stopped at {st.position} steps, not at the "
+                                  f"commanded {tgt}, with no fault reported", "move_to")
+            return None
+
+        def timeout():
+            raise DeviceTimeout(_name(self.axes[0]), f"move to {targets} not done after "
+                                f"{self.opt.move_timeout_s:g} s", "move_to")
+
+        t = wait_for(arrived, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s, start=t0,
+                     timeout_s=self.opt.move_timeout_s, on_timeout=timeout, between=self._stop_now)
+        self._pos = targets
+        return t
+
+    def _approach(self, targets: tuple[int, int]) -> float:
+        """Move to the targets; with a unidirectional approach, first to the overshoot point
+        of each axis that would arrive from the wrong side. Returns the time of arrival."""
+        if self._sign:
+            known = self._pos is not None
+            via, need = approach_points(
+                self._pos if known else targets, targets, self._sign, self._overshoot,
+                [not known or a != self._sign for a in self._arrived])
+            if need.any():
+                self.approach_moves += 1
+                self._move((int(via[0]), int(via[1])))
+        t = self._move(targets)
+        if self._sign:
+            self._arrived = (self._sign, self._sign)  # every axis's last move ran that way
+        return t
+
+    def _settle(self, fr, t_moved: float):
+        """Apply the settle rule; returns (readings, samples, ok)."""
+        st = self.scene.settle
+        if not getattr(fr, "settle", True):
+            # inside an E/W sweep row the planner asks for no settle: read on arrival
+            return self._dev(read_encoders, self.encoders), [], True
+        if st.kind == "dwell":
+            if st.dwell_s > 0:
+                self._sleep(st.dwell_s)
+            return self._dev(read_encoders, self.encoders), [], True
+        if st.dwell_s > 0:
+            self._sleep(st.dwell_s)
+        samples: list = []
+        k = max(2, self.opt.stable_samples)
+        last_rd: list = []
+
+        def stable():
+            rd = self._dev(read_encoders, self.encoders)
+            last_rd[:] = [rd]
+            samples.append((rd[0].t, rd[0].counts, rd[1].counts))
+            if len(samples) >= k:
+                last = samples[-k:]
+                if all(max(s[i] for s in last) - min(s[i] for s in last) <= st.counts for i in (1, 2)):
+                    return rd, samples, True
+            return None
+
+        def timeout():
+            self._event("settle_timeout", f"frame {fr.index} repeat {fr.repeat}: encoders not "
+                        f"stable within {st.counts} counts after {st.timeout_s:g} s; frame flagged")
+            return last_rd[0], samples, False
+
+        return wait_for(stable, now=self._now, sleep=self._sleep, poll_s=self.opt.sample_s,
+                        start=t_moved, timeout_s=st.timeout_s, on_timeout=timeout)
+
+    def _measure(self, fr):
+        """Move to one frame, settle, read, compare: returns (frame record, settle samples,
+        the judged error in µrad)."""
+        targets = (int(fr.steps_ns), int(fr.steps_ew))
+        for attempt in (1, 2):
+            t_start = self._now()
+            t_moved = self._approach(targets)
+            self._publish(ev.FrameMoved(t_moved, fr.repeat, fr.index, targets, t_moved))
+            readings, samples, ok = self._settle(fr, t_moved)
+            truth = self._dev(self.truth.read) if self.truth is not None else None
+            t_read = self._now()
+            self._publish(ev.FrameRead(t_read, fr.repeat, fr.index,
+                                       (readings[0].counts, readings[1].counts),
+                                       (truth.x, truth.y) if truth is not None else None, ok))
+            lost = self._lost_steps(targets, readings)
+            worst = max(abs(x) for x in lost)
+            thr = self.scene.lost_steps.threshold_counts
+            if worst <= thr:
+                break
+            off = " and ".join(r for r, x in zip(ROLES, lost) if abs(x) > thr)
+            msg = (f"frame {fr.index} repeat {fr.repeat}: axis {off} off: encoders differ from "
+                   f"commanded steps by {lost[0]:.0f} (ns) / {lost[1]:.0f} (ew) counts, threshold {thr}")
+            self._event("lost_steps", msg)
+            if self.scene.lost_steps.action == "abort" or attempt == 2:
+                raise LostStepsAbort(msg + ("" if attempt == 1 else " (again after re-homing)"))
+            self._event("rehome", f"re-homing both axes after lost steps at frame {fr.index}")
+            self._home(self.axes)
+        a_ns, a_ew = self.cfg.axes["ns"], self.cfg.axes["ew"]
+        e_ns, e_ew = self.cfg.encoders["ns"], self.cfg.encoders["ew"]
+        cmd_beta = float(a_ns.to_angle(targets[0]))
+        cmd_alpha = float(a_ew.to_angle(targets[1]))
+        enc_beta = float(e_ns.to_angle(readings[0].counts))
+        enc_alpha = float(e_ew.to_angle(readings[1].counts))
+        rec = {
+            "repeat": int(fr.repeat), "idx": int(fr.index), "kind": getattr(fr, "kind", "image"),
+            "target_ew": float(fr.ew), "target_ns": float(fr.ns),
+            "cmd_beta": cmd_beta, "cmd_alpha": cmd_alpha,
+            "cmd_steps_ns": targets[0], "cmd_steps_ew": targets[1],
+            "enc_counts_ns": int(readings[0].counts), "enc_counts_ew": int(readings[1].counts),
+            "enc_beta": enc_beta, "enc_alpha": enc_alpha,
+            "lost_steps_ns": float(lost[0]), "lost_steps_ew": float(lost[1]),
+            "settle_s": float(t_read - t_moved), "settle_ok": int(ok),
+            "t_start": float(t_start), "t_moved": float(t_moved), "t_read": float(t_read),
+            "wall_time": time.time(),
+        }
+        rec.update(compare_frame(
+            self.scene.mirror, target_ew=fr.ew, target_ns=fr.ns, cmd_beta=cmd_beta,
+            cmd_alpha=cmd_alpha, enc_beta=enc_beta, enc_alpha=enc_alpha,
+            truth=(truth.x, truth.y) if truth is not None else None, sub_lon=self.scene.sub_lon,
+            mounting=getattr(self.cfg, "mounting", None), encoder_minus_commanded=self._enc_minus_cmd))
+        err = rec.get("truth_err_urad", rec.get("enc_err_urad"))
+        return rec, samples, err
+
+    def _lost_steps(self, targets, readings) -> tuple[float, float]:
+        """Encoder angle minus commanded angle, in encoder counts, per axis (ns, ew), less the
+        baseline taken after homing."""
+        out = []
+        for role, tgt, rd, b in zip(ROLES, targets, readings, self._baseline):
+            a, e = self.cfg.axes[role], self.cfg.encoders[role]
+            out.append((float(e.to_angle(rd.counts)) - float(a.to_angle(tgt))) * e.counts_per_rad - b)
+        return (out[0], out[1])
+
+
+def _name(dev) -> str:
+    return str(getattr(dev, "name", type(dev).__name__))
