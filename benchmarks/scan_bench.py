@@ -199,7 +199,7 @@ def measure_instant(scene_path: str, rig: str | None, out: Path, runs: int, arra
     """Engine runs of the scene on instant devices: (Timing of each run, the first run's
     frames without their wall times, its events as (kind, message)).
     ``array_path``: the comparison on compare_frame_array (the model's numpy path) instead."""
-    import bench.run.engine as engine
+    import bench.run.motion as engine  # where the engine calls compare_frame
     from bench.analysis.compare import compare_frame, compare_frame_array
     from bench.scene.config import load_rig, load_scene
     from bench.run.engine import Engine

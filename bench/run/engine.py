@@ -48,7 +48,7 @@ from bench.run import stop
 from bench.run.control import FILE_DOOR, Control
 from bench.run.result import Cause, RunResult, Timing
 from bench.run.state import RunState, check_transition
-from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, StopRequested
+from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, Scales, StopRequested
 from bench.scene.planner import overshoot_steps
 from bench.run.resume import busy_folder, open_resumed
 from bench.store.runlog import RunBusy, RunLog, storage_fault
@@ -116,6 +116,7 @@ class Engine(FrameCycle):
         self.bus = ev.EventBus(writers=[RunLogWriter(log)], displays=shown + list(displays))
         self.state = S.PREPARING
         self.cfg = rig.config
+        self.scales = Scales(self.cfg)
         self.clock = rig.clock
         self.axes = [rig.axes[r] for r in ROLES]
         self.encoders = [rig.encoders[r] for r in ROLES]

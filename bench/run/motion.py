@@ -3,13 +3,14 @@
 :func:`~bench.run.wait.wait_for` on the rig's clock; every device call is timed."""
 from __future__ import annotations
 
+import math
 import time
 
 from bench.analysis.compare import compare_frame
 from bench.run import events as ev
 from bench.run.state import RunState
 from bench.run.wait import Standing, wait_for
-from bench.scene.planner import approach_points, move_time
+from bench.scene.planner import approach_points
 from drivers.base import axis_statuses, read_encoders
 from drivers.errors import DeviceFault, DeviceTimeout
 
@@ -25,9 +26,39 @@ class LostStepsAbort(Exception):
     """Encoders disagree with the commanded steps beyond the scene's threshold."""
 
 
+class Scales:
+    """The rig's conversions on Python floats, bit-identical to the configuration's numpy
+    ones (``AxisConfig.to_angle``, ``EncoderConfig.to_angle``, ``planner.move_time``): per
+    frame they run on scalars, where numpy's call overhead is most of the cost."""
+
+    __slots__ = ("steps", "counts", "profile")
+
+    def __init__(self, cfg):
+        self.steps = [(cfg.axes[r].steps_per_rad, cfg.axes[r].home) for r in ROLES]
+        self.counts = [(cfg.encoders[r].zero_counts, cfg.encoders[r].counts_per_rad) for r in ROLES]
+        self.profile = [(cfg.axes[r].max_speed, cfg.axes[r].accel) for r in ROLES]
+
+    def step_angle(self, i: int, steps) -> float:
+        spr, home = self.steps[i]
+        return float(steps) / spr + home
+
+    def count_angle(self, i: int, counts) -> float:
+        zero, cpr = self.counts[i]
+        return (float(counts) - zero) / cpr
+
+    def move_s(self, i: int, dsteps) -> float:
+        """Trapezoidal (or triangular) move time (s) of |dsteps| steps of axis i."""
+        v, a = self.profile[i]
+        d = abs(float(dsteps))
+        return 2.0 * math.sqrt(d / a) if d < v * v / a else d / v + v / a
+
+
 class FrameCycle:
     """The motion and measurement half of the engine: the engine's state (axes, encoders,
-    options, clock, control, the event bus) is set up by :class:`~bench.run.engine.Engine`."""
+    options, clock, control, the event bus, :class:`Scales`) is set up by
+    :class:`~bench.run.engine.Engine`."""
+
+    scales: Scales
 
     # -- motion: every wait is wait_for on the rig's clock -------------------------------------
     def _prepare(self, homing: bool) -> None:
@@ -88,8 +119,8 @@ class FrameCycle:
         """Duration (s) of the slower axis's trapezoidal profile from where the axes stand."""
         if self._pos is None:
             return 0.0
-        return max(float(move_time(x1 - x0, self.cfg.axes[role].max_speed, self.cfg.axes[role].accel))
-                   for role, x0, x1 in zip(ROLES, self._pos, targets))
+        sc = self.scales
+        return max(sc.move_s(0, targets[0] - self._pos[0]), sc.move_s(1, targets[1] - self._pos[1]))
 
     def _move(self, targets: tuple[int, int]) -> float:
         """Command both axes, then wait until both stand at their targets; returns the time."""
@@ -206,12 +237,11 @@ class FrameCycle:
                 raise LostStepsAbort(msg + ("" if attempt == 1 else " (again after re-homing)"))
             self._event("rehome", f"re-homing both axes after lost steps at frame {fr.index}")
             self._home(self.axes)
-        a_ns, a_ew = self.cfg.axes["ns"], self.cfg.axes["ew"]
-        e_ns, e_ew = self.cfg.encoders["ns"], self.cfg.encoders["ew"]
-        cmd_beta = float(a_ns.to_angle(targets[0]))
-        cmd_alpha = float(a_ew.to_angle(targets[1]))
-        enc_beta = float(e_ns.to_angle(readings[0].counts))
-        enc_alpha = float(e_ew.to_angle(readings[1].counts))
+        sc = self.scales
+        cmd_beta = sc.step_angle(0, targets[0])
+        cmd_alpha = sc.step_angle(1, targets[1])
+        enc_beta = sc.count_angle(0, readings[0].counts)
+        enc_alpha = sc.count_angle(1, readings[1].counts)
         rec = {
             "repeat": int(fr.repeat), "idx": int(fr.index), "kind": getattr(fr, "kind", "image"),
             "target_ew": float(fr.ew), "target_ns": float(fr.ns),
@@ -235,10 +265,9 @@ class FrameCycle:
     def _lost_steps(self, targets, readings) -> tuple[float, float]:
         """Encoder angle minus commanded angle, in encoder counts, per axis (ns, ew), less the
         baseline taken after homing."""
-        out = []
-        for role, tgt, rd, b in zip(ROLES, targets, readings, self._baseline):
-            a, e = self.cfg.axes[role], self.cfg.encoders[role]
-            out.append((float(e.to_angle(rd.counts)) - float(a.to_angle(tgt))) * e.counts_per_rad - b)
+        sc = self.scales
+        out = [(sc.count_angle(i, readings[i].counts) - sc.step_angle(i, targets[i]))
+               * sc.counts[i][1] - self._baseline[i] for i in (0, 1)]
         return (out[0], out[1])
 
 
