@@ -174,3 +174,37 @@ def test_a_storage_fault_is_exit_4_in_the_result_and_the_junit_properties(pytest
     assert full["reasons"].startswith("run aborted: storage fault: ") and "log_error" not in full
     assert (unread["exit_code"], unread["run_status"]) == ("4", "completed")
     assert unread["log_error"].endswith("disk I/O error") and "run_reason" not in unread
+
+
+def test_the_plugin_is_a_door_of_the_control_and_records_the_run_events(pytester, tmp_path):
+    """A script pauses and stops the run through the same control as the files and signals
+    (from an event display, as a watchdog thread would); the events reach the JUnit XML."""
+    (pytester.path / "box.toml").write_text(BOX.format(max_urad=10000.0))
+    pytester.makepyfile(test_door="""
+        import threading
+
+        from bench.run import events as ev
+        from bench.run.control import Control
+
+        def test_stop_from_the_script(run_scene, rig):
+            control = Control(rig.out_dir)
+
+            def watch(event):
+                if isinstance(event, ev.FrameCompared) and event.done == 1:
+                    control.pause("plugin")
+                if isinstance(event, ev.Paused):
+                    threading.Timer(0.05, control.stop, ["stopped by the acceptance script"]).start()
+
+            r = run_scene("box.toml", control=control, displays=[watch])
+            assert (r.status, r.exit_code, r.frames_logged) == ("aborted", 130, 1), r.describe()
+            assert r.reason == "stopped by the acceptance script"
+            assert ("pause", "paused by plugin; axes standing") in r.events
+    """)
+    xml = tmp_path / "junit.xml"
+    res = pytester.runpytest("-p", "no:cacheprovider", f"--junitxml={xml}",
+                             "--bench-out", str(tmp_path / "runs"))
+    res.assert_outcomes(passed=1)
+    props = _cases(xml)["test_stop_from_the_script"][1]
+    assert props["event_pause"] == "paused by plugin; axes standing"
+    assert (props["exit_code"], props["run_reason"]) == ("130", "stopped by the acceptance script")
+    assert props["retries"] == "0"
