@@ -133,7 +133,7 @@ class EventRecorder:
         if isinstance(event, ev.Retry):
             self.retries += 1
         elif isinstance(event, (ev.Warning, ev.Fault, ev.Paused, ev.Resumed)):
-            self.seen.append((ev.log_kind(event), event.message))
+            self.seen.append((ev.log_kind(event) or type(event).__name__, event.message or ""))
 
 
 class BenchRig:
@@ -163,8 +163,9 @@ class BenchRig:
         displays = [recorder, *kw.pop("displays", ())]
         result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume,
                       displays=displays, **kw)
-        return SceneResult(result, *_frame_verdicts(result, scene_path, kw.get("scene")),
-                           events=recorder.seen, retries=recorder.retries)
+        verdicts, log_error = _frame_verdicts(result, scene_path, kw.get("scene"))
+        return SceneResult(result, verdicts, log_error, events=recorder.seen,
+                           retries=recorder.retries)
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import collections.abc as _abc
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -102,7 +102,7 @@ def compare_frame(mirror, *, target_ew: float, target_ns: float, cmd_beta: float
     which gives the same dict (same keys; values equal to the last bit on the default
     mounting, within a few ulps otherwise: tests/bench/test_compare_scalar.py)."""
     d_b, d_a = encoder_minus_commanded
-    vals = (target_ew, target_ns, cmd_beta, cmd_alpha, enc_beta, enc_alpha, d_b, d_a)
+    vals: tuple = (target_ew, target_ns, cmd_beta, cmd_alpha, enc_beta, enc_alpha, d_b, d_a)
     if truth is not None:
         vals += (truth[0], truth[1])
     if sub_lon is not None:
@@ -136,7 +136,7 @@ def _compare_frame_scalar(mirror, target_ew, target_ns, cmd_beta, cmd_alpha, enc
     rot_cmd = _scalar.rotation_of_los(_scalar._forward_los(mirror, cmd_beta, cmd_alpha))
     pred = _scalar._los_from_scan_angles(target_ew, target_ns)
     tot, ew, ns = _scalar._pointing_error(enc_los, pred)
-    out = {
+    out: dict[str, Any] = {
         "pred_los_x": pred[0], "pred_los_y": pred[1], "pred_los_z": pred[2],
         "enc_los_x": enc_los[0], "enc_los_y": enc_los[1], "enc_los_z": enc_los[2],
         "enc_err_urad": tot * URAD, "enc_err_ew_urad": ew * URAD, "enc_err_ns_urad": ns * URAD,
@@ -200,7 +200,7 @@ def compare_frame_array(mirror, *, target_ew: float, target_ns: float, cmd_beta:
     enc_los = los[0]
     e = model.pointing_error(seen, pred[None, :])
     tot, ew, ns = (np.asarray(x, dtype=float) * URAD for x in (e.total, e.ew, e.ns))
-    out = {
+    out: dict[str, Any] = {
         "pred_los_x": float(pred[0]), "pred_los_y": float(pred[1]), "pred_los_z": float(pred[2]),
         "enc_los_x": float(enc_los[0]), "enc_los_y": float(enc_los[1]), "enc_los_z": float(enc_los[2]),
         "enc_err_urad": float(tot[0]), "enc_err_ew_urad": float(ew[0]), "enc_err_ns_urad": float(ns[0]),

@@ -110,10 +110,10 @@ class Engine(FrameCycle):
         self.opt = options or EngineOptions()
         self.control = control if control is not None else Control(self.opt.control_dir)
         self.progress = Progress(self.opt.progress, self.opt.progress_every)
-        shown = [self.progress] if self.opt.progress is not None else []
+        shown: list[ev.Display] = [self.progress] if self.opt.progress is not None else []
         if self.opt.announce is not None:
             shown.append(Announcer(self.opt.announce))
-        self.bus = ev.EventBus(writers=[RunLogWriter(log)], displays=shown + list(displays))
+        self.bus = ev.EventBus(writers=[RunLogWriter(log)], displays=[*shown, *displays])
         self.state = S.PREPARING
         self.cfg = rig.config
         self.scales = Scales(self.cfg)
@@ -135,7 +135,7 @@ class Engine(FrameCycle):
         self.approach_moves = 0
         if self._sign:
             self._overshoot = overshoot_steps(scene, self.cfg)
-        self.run_id: int | None = None
+        self.run_id: int = 0  # 0 until the run is created or claimed (run ids start at 1)
         self._resumed_note: str | None = None  # the "resumed" event's text, on a resume
         self._frames_before = 0                # frames the run had logged before this process
 
@@ -171,7 +171,7 @@ class Engine(FrameCycle):
             return fn(*args)
         finally:
             self.timing.device_s += time.perf_counter() - t
-            if self._cpu:
+            if self.timing.device_cpu_s is not None:
                 self.timing.device_cpu_s += time.thread_time() - c
 
     def _sleep(self, dt: float) -> None:
@@ -225,7 +225,9 @@ class Engine(FrameCycle):
         self._frames_before = n_done = len(frames) - len(todo)
         self._publish(ev.RunStarted(self._safe_now(), rid, self.scene.name, len(frames), n_done,
                                     str(self.log.path), resume is not None))
-        status, reason, cause = "completed", None, None
+        status: str = "completed"
+        reason: str | None = None
+        cause: Cause | None = None
         fault = None          # a StorageFault: the log could not be written (or read)
         fault_event = None    # a device fault's text, for its "fault" event
         requests0 = link_requests(self._devices)
@@ -273,7 +275,7 @@ class Engine(FrameCycle):
                 self._to(S.STOPPING)
         finally:
             self.timing.wall_s += time.perf_counter() - wall0
-            if self._cpu:
+            if self.timing.cpu_s is not None:
                 self.timing.cpu_s += time.thread_time() - cpu0
             for name, n in link_requests(self._devices).items():
                 n0 = requests0.get(name)
@@ -285,7 +287,7 @@ class Engine(FrameCycle):
                     self._event("fault", fault_event)
                 for lost in self._lost_displays():  # the log keeps what the screen could not
                     self._event("warning", f"{lost}; the run went on")
-                if status != "completed":
+                if reason is not None:  # the run did not complete: why
                     self._event("abort", reason)
                 self.log.finish(rid, status, reason)
             except Exception as exc:  # noqa: BLE001 - only a storage fault is handled here
@@ -298,7 +300,7 @@ class Engine(FrameCycle):
                     self._stopping()  # standing already; a stop costs nothing
                 else:  # the first cause is kept; the reason tells both
                     reason = f"{reason}; then {fault}"
-        note = self._mark_aborted(reason) if fault is not None else None
+        note = self._mark_aborted(reason or str(fault)) if fault is not None else None
         if note is not None:
             reason = f"{reason}; {note}"
         self._to(S.COMPLETED if status == "completed" else S.ABORTED)

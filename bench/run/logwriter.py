@@ -16,7 +16,7 @@ class RunLogWriter:
 
     def __init__(self, log: RunLog):
         self.log = log
-        self.run_id: int | None = None
+        self.run_id = 0  # set by RunStarted
 
     def __call__(self, event: ev.Event) -> None:
         if type(event) is ev.FrameCompared:

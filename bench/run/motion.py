@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any, Callable
 
 from bench.analysis.compare import compare_frame
 from bench.run import events as ev
@@ -58,7 +59,48 @@ class FrameCycle:
     options, clock, control, the event bus, :class:`Scales`) is set up by
     :class:`~bench.run.engine.Engine`."""
 
+    # set up by the engine
     scales: Scales
+    scene: Any
+    cfg: Any
+    axes: list
+    encoders: list
+    truth: Any
+    opt: Any
+    control: Any
+    _pos: tuple[int, int] | None
+    _arrived: tuple[int, int]
+    _baseline: tuple[float, float]
+    _sign: int
+    _overshoot: Any
+    _enc_minus_cmd: tuple[float, float]
+    approach_moves: int
+
+    # provided by the engine (bench.run.engine.Engine)
+    def _dev(self, fn: Callable[..., Any], *args: Any) -> Any:
+        raise NotImplementedError
+
+    def _sleep(self, dt: float) -> None:
+        raise NotImplementedError
+
+    def _now(self) -> float:
+        raise NotImplementedError
+
+    def _to(self, new: RunState) -> None:
+        raise NotImplementedError
+
+    def _event(self, kind: str, message: str) -> None:
+        raise NotImplementedError
+
+    def _publish(self, event: ev.Event) -> None:
+        raise NotImplementedError
+
+    def _check_stop(self) -> None:
+        raise NotImplementedError
+
+    def _stop_now(self) -> None:
+        raise NotImplementedError
+
 
     # -- motion: every wait is wait_for on the rig's clock -------------------------------------
     def _prepare(self, homing: bool) -> None:

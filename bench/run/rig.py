@@ -9,7 +9,10 @@ protocols the rig uses are loaded.
 """
 from __future__ import annotations
 
+from typing import Any
+
 from bench.scene.config import ROLES, RigConfig
+from drivers.clock import Clock
 from bench.errors import InputError
 
 # driver name -> protocol the simulated bench serves it with (fakes speak protocols, not drivers)
@@ -23,7 +26,7 @@ PROTOCOLS = {
 }
 
 
-def device_table(rig_cfg: RigConfig) -> list[tuple[str, str, str, object]]:
+def device_table(rig_cfg: RigConfig) -> list[tuple[str, str, str, Any]]:
     """(sim role, kind, rig key, device config) for every device of the rig, axes first."""
     out = []
     for r in ROLES:
@@ -145,7 +148,7 @@ def open_rig(rig_cfg: RigConfig, *, mirror=None) -> Rig:
                 raise
         except ValueError as exc:  # a rig the simulated bench cannot play
             raise InputError(str(exc), rig_cfg.path) from None
-        clock = sim.clock
+        clock: Clock = sim.clock
     else:
         from drivers.clock import REAL_CLOCK
 

@@ -123,7 +123,7 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # before any motion
         if exc.errno in _STORAGE_ERRNOS:  # the storage's fault, not the command's
-            raise StorageFault(out, exc.strerror, "creating the output folder") from None
+            raise StorageFault(out, exc.strerror or str(exc), "creating the output folder") from None
         # a file in the way, no permission: bad input
         raise InputError(f"cannot create the output folder: {exc.strerror}", str(out)) from None
     # a copy: the caller's options may serve other runs (another out folder, no progress)
