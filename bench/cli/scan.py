@@ -1,5 +1,6 @@
 """``bench scan SCENE [--rig FILE] [--out DIR] [--resume RUN] [--calibration FILE]
-[--force-calibration] [--paused]``: run a scene and judge it.
+[--force-calibration] [--paused] [--serve [--linger] [--bind HOST:PORT] [--allow-remote]
+[--token TOKEN]]``: run a scene and judge it.
 
 Prints the run id when the run starts and a one-line summary at the end; the progress bar
 goes to stderr. Exit codes: 0 the scene's criteria hold, 1 they fail, 2 bad input,
@@ -12,6 +13,9 @@ file already in ``<out>`` when the scan starts is refused with exit 2 (it is not
 remove it). A calibration (``--calibration`` or the scene's ``[mirror] calibration``)
 fitted on another rig, or recording none, is refused with exit 2 naming the difference;
 ``--force-calibration`` scans with it anyway and logs a ``calibration_forced`` event.
+``--serve`` serves the running scan in a browser (:mod:`bench.cli.serve`, the ``[web]``
+extra): one ``live view: URL`` line on stderr; the command exits with the run's code once the
+final state is pushed, or, with ``--linger``, after Ctrl-C.
 """
 from __future__ import annotations
 
@@ -42,6 +46,14 @@ def register(subparsers) -> None:
     p.add_argument("--paused", action="store_true",
                    help="start paused: open the rig, home, then wait before the first frame "
                         "until <out>/PAUSE (which this creates) is removed")
+    p.add_argument("--serve", action="store_true",
+                   help="serve the running scan in a browser (the live view; prints its URL "
+                        "on stderr); the command still exits with the run's code when it ends")
+    p.add_argument("--linger", action="store_true",
+                   help="with --serve: keep serving after the run ends, until Ctrl-C")
+    from bench.cli.serve import add_serving_arguments
+
+    add_serving_arguments(p, scan=True)
     p.set_defaults(func=handle)
 
 
@@ -51,15 +63,32 @@ def _say(text: str) -> None:
 
 def handle(args) -> int:
     from bench.cli.exits import exit_code
+    from bench.errors import InputError
     from bench.run.session import run_scene
 
-    result = run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
-                       progress=sys.stderr, announce=_say, calibration=args.calibration,
-                       force_calibration=args.force_calibration, start_paused=args.paused)
+    def run(**extra):
+        return run_scene(args.scene, rig_path=args.rig, out_dir=args.out, resume=args.resume,
+                         progress=sys.stderr, announce=_say, calibration=args.calibration,
+                         force_calibration=args.force_calibration, start_paused=args.paused,
+                         **extra)
+
+    if args.serve:
+        from bench.cli.serve import scan_served
+
+        result = scan_served(args, run, _ended)
+    else:
+        for flag in ("linger", "bind", "allow_remote", "token"):
+            if getattr(args, flag):
+                raise InputError(f"--{flag.replace('_', '-')} needs --serve", f"--{flag.replace('_', '-')}")
+        result = run()
+        _ended(result)
+    return exit_code(result)
+
+
+def _ended(result) -> None:
     try:
         _say(result.line())
     except BrokenPipeError:
         raise  # the reader left: exit 141, as documented
     except (OSError, ValueError):  # stdout on a full disk: the log holds the result, and the
         pass                       # exit code says it (was: a traceback, exit 1)
-    return exit_code(result)
