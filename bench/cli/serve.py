@@ -54,7 +54,8 @@ def _web():
 
 
 def _wait_for_stop() -> None:
-    """Until Ctrl-C (KeyboardInterrupt) or SIGTERM / SIGHUP / SIGQUIT (recorded by the CLI)."""
+    """Until Ctrl-C (KeyboardInterrupt) or SIGTERM / SIGHUP / SIGQUIT (recorded by the CLI).
+    Serving ends that way normally: the signal is taken here, not turned into exit 130."""
     from bench.run import stop
 
     try:
@@ -62,6 +63,7 @@ def _wait_for_stop() -> None:
             time.sleep(0.1)
     except KeyboardInterrupt:
         pass
+    stop.clear()
 
 
 def handle(args) -> int:
