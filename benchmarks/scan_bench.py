@@ -26,6 +26,12 @@ engine runs) and, beside it, on the array path (``compare_frame_array``), agains
 issue's target of 0.2 ms/frame. A microbenchmark of ``compare_frame`` per call, scalar and
 array path side by side on the scene's own frames, is printed in every run.
 
+``--viewers N`` runs the scene ``--runs`` times with no live view and as many times with the
+live view (``bench scan --serve``'s server, in this process) and N viewers in separate processes
+reading its event stream (one reads as fast as it can, one slowly, one not at all: a stalled
+browser), alternately, and prints the engine thread's CPU per frame of both (medians) against
+the issue's target: within 10 % with three viewers attached.
+
 Targets: overhead < 1 ms per frame; per-frame-commit logging >= 20 000 frames/s. Prints
 PASS/FAIL beside each, and the machine. Exit status 0 when both targets are met, 1 otherwise.
 """
@@ -279,6 +285,73 @@ def measure_compare(scene_path: str, rig: str | None, calls: int) -> dict:
     return out
 
 
+VIEWER = r"""
+import http.client, sys, time, urllib.parse
+u = urllib.parse.urlsplit(sys.argv[1])
+mode = sys.argv[2]
+c = http.client.HTTPConnection(u.hostname, u.port, timeout=120)
+c.request("GET", u.path)
+r = c.getresponse()
+if mode == "stalled":
+    time.sleep(120)
+while True:
+    b = r.read1(65536 if mode == "reading" else 256)
+    if not b:
+        break
+    if mode == "slow":
+        time.sleep(0.05)
+"""
+VIEWER_MODES = ("reading", "slow", "stalled")
+VIEWERS_TARGET = 0.10  # engine-thread CPU per frame within 10 % of none
+
+
+def measure_viewers(scene: str, rig: str | None, out: Path, runs: int, n: int) -> dict:
+    """Engine-thread CPU per frame without the live view and with it and ``n`` viewers in
+    separate processes (alternating runs); per-frame figures, both CPU and outside driver calls."""
+    import subprocess
+
+    from bench.live.server import LiveServer
+    from bench.live.sources import ScanSource
+    from bench.run.control import Control
+
+    got: dict = {"none": [], "viewers": [], "dropped_display": 0, "dropped_viewers": 0}
+    for k in range(runs):
+        for label in ("none", "viewers"):
+            d = out / f"{label}-{k}"
+            opts = EngineOptions(handle_signals=False, cpu_timing=True)
+            if label == "none":
+                res = run_scene(scene, rig_path=rig, out_dir=d, options=opts)
+            else:
+                control = Control(d)
+                source = ScanSource(control, d)
+                server = LiveServer(source).start()
+                procs = [subprocess.Popen([sys.executable, "-c", VIEWER,
+                                           server.url + "api/run/0/stream",
+                                           VIEWER_MODES[i % len(VIEWER_MODES)]])
+                         for i in range(n)]
+                try:
+                    end = time.monotonic() + 20
+                    while len(source.the_channel.viewers) < n and time.monotonic() < end:
+                        time.sleep(0.02)
+                    if len(source.the_channel.viewers) < n:
+                        raise RuntimeError(f"only {len(source.the_channel.viewers)} of {n} viewers connected")
+                    res = run_scene(scene, rig_path=rig, out_dir=d, options=opts,
+                                    displays=[source.display], control=control)
+                    source.display.close()
+                    got["dropped_display"] += source.display.dropped
+                    got["dropped_viewers"] += sum(v.dropped for v in list(source.the_channel.viewers))
+                finally:
+                    source.close()
+                    server.stop()
+                    for p in procs:
+                        p.kill()
+                        p.wait(10)
+            t = res.timing
+            f = max(t.frames, 1)
+            got[label].append((t.cpu_s / f, t.overhead_cpu_s / f))
+    return got
+
+
 def _median(xs):
     return sorted(xs)[len(xs) // 2]
 
@@ -294,6 +367,9 @@ def main(argv=None) -> int:
     ap.add_argument("--instant", action="store_true",
                     help="also run the engine on instant in-process devices (its own cost per frame)")
     ap.add_argument("--compare-calls", type=int, default=5_000, help="calls per compare_frame timing")
+    ap.add_argument("--viewers", type=int, default=0, metavar="N",
+                    help="also compare the engine thread's CPU per frame with the live view and N "
+                         "viewers in separate processes attached against none (the issue: N = 3)")
     args = ap.parse_args(argv)
     n = 5_000 if args.quick else args.log_frames
 
@@ -383,7 +459,26 @@ def main(argv=None) -> int:
         print(f"  frames and events logged on the scalar path and on the array path: "
               f"{'identical' if same else 'DIFFERENT'} (every column but wall_time)")
         ok_instant = ok_instant and same
-    return 0 if ok_over and ok_log and ok_instant else 1
+    ok_viewers = True
+    if args.viewers > 0:
+        with tempfile.TemporaryDirectory() as d:
+            got = measure_viewers(args.scene, args.rig, Path(d), runs, args.viewers)
+        none_cpu, with_cpu = (_median([c for c, _ in got[k]]) for k in ("none", "viewers"))
+        none_out, with_out = (_median([o for _, o in got[k]]) for k in ("none", "viewers"))
+        rel = with_cpu / none_cpu - 1.0
+        ok_viewers = rel <= VIEWERS_TARGET
+        modes = ", ".join(VIEWER_MODES[i % len(VIEWER_MODES)] for i in range(args.viewers))
+        print(f"live view: engine thread CPU {none_cpu * 1e3:.3f} ms/frame with none attached, "
+              f"{with_cpu * 1e3:.3f} ms/frame with {args.viewers} viewers in separate processes "
+              f"({modes}): {rel * 100:+.1f} % (target within {VIEWERS_TARGET * 100:g} %)  "
+              f"{'PASS' if ok_viewers else 'FAIL'}")
+        print(f"  medians of {runs} runs each, alternating; outside driver calls "
+              f"{none_out * 1e3:.3f} vs {with_out * 1e3:.3f} ms/frame; each run with none: "
+              + ", ".join(f"{c * 1e3:.3f}" for c, _ in sorted(got["none"]))
+              + "; with viewers: " + ", ".join(f"{c * 1e3:.3f}" for c, _ in sorted(got["viewers"]))
+              + f"; updates dropped: {got['dropped_display']} by the run's display, "
+              f"{got['dropped_viewers']} on the viewers' connections")
+    return 0 if ok_over and ok_log and ok_instant and ok_viewers else 1
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ shows it: each must be found in what the command printed, with every number with
 README's stated tolerance (integers exactly; decimals within 1 %: simulated-clock figures are deterministic for a seed,
 and the tolerance absorbs platform floating-point differences). A command must exit 0 unless its output shows
 ``(exit N)``. Left out, by rule: install lines and the test
-command (``pip``, ``.ci/run``), long-running servers (``bench sim serve``), benchmarks
+command (``pip``, ``.ci/run``), long-running servers (``bench sim serve``, ``bench serve``,
+``bench scan ... --serve``: they wait for a browser or Ctrl-C; tests/live runs them), benchmarks
 (``benchmarks/``) and commands on a real bench (``example-lab``); see ``SKIP``.
 """
 from __future__ import annotations
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 # README.md says so beside its figures: "figures ... reproduce within 1 %"
 REL_TOL = 0.01
-SKIP = ("pip install", ".ci/run", "sim serve", "benchmarks/", "example-lab")
+SKIP = ("pip install", ".ci/run", "sim serve", "bench serve", "--serve", "benchmarks/", "example-lab")
 _NUMBER = re.compile(r"[-+]?\d+(?:[.,]\d+)*(?:\.\d+)?(?:e[-+]?\d+)?")
 
 

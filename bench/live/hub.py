@@ -20,6 +20,7 @@ import asyncio
 import json
 import queue
 import threading
+import time
 from typing import Any, Callable
 
 from bench.live.state import LiveState, updates_of_event
@@ -27,6 +28,8 @@ from bench.run import events as ev
 
 EVENT_QUEUE = 10000   # events the display holds for its sender thread
 VIEWER_QUEUE = 512    # serialised updates a viewer's connection holds
+BATCH_S = 0.1         # the sender's pace: what the engine queued goes out every 0.1 s at most
+MERGED = {"frames": "frames", "events": "events"}  # update types whose lists are merged in a batch
 RESYNC = object()     # a viewer's marker: send a fresh snapshot (it lost updates)
 CLOSE = object()      # a viewer's marker: the channel is closed, end the stream
 
@@ -122,8 +125,10 @@ class LiveDisplay(ev.Display):
     name = "live view"
 
     def __init__(self, channel: Channel, *, run_row: Callable[[int, str], dict],
-                 maxsize: int = EVENT_QUEUE, reread: Callable[[int, str], dict] | None = None):
+                 maxsize: int = EVENT_QUEUE, reread: Callable[[int, str], dict] | None = None,
+                 batch_s: float = BATCH_S):
         super().__init__()
+        self.batch_s = batch_s
         self.channel = channel
         self._run_row = run_row  # (run_id, log_path) -> the run's row of its log
         self.queue: queue.Queue = queue.Queue(maxsize)
@@ -142,14 +147,24 @@ class LiveDisplay(ev.Display):
 
     # -- the sender thread --------------------------------------------------------------------
     def _send(self) -> None:
-        while True:
-            event = self.queue.get()
-            if event is None:
-                return
+        """Take what the engine queued, at most every ``batch_s``: consecutive frames (and
+        events) go out as one update, so a fast scan costs the viewers ~10 updates a second,
+        well within the 1 s a frame may take to reach the page."""
+        done = False
+        while not done:
+            batch = [self.queue.get()]
+            if batch[0] is not None:
+                time.sleep(self.batch_s)
+            while True:
+                try:
+                    batch.append(self.queue.get_nowait())
+                except queue.Empty:
+                    break
+            if None in batch:
+                done = True
+                batch = batch[:batch.index(None)]
             try:
-                if isinstance(event, ev.RunStarted):
-                    self._run = (event.run_id, event.log_path)
-                for u in updates_of_event(event, self._run_row):
+                for u in self._updates(batch):
                     self.channel.publish(u)
                 if self.dropped != self._seen_dropped:
                     self._seen_dropped = self.dropped
@@ -159,6 +174,19 @@ class LiveDisplay(ev.Display):
             except Exception as exc:  # noqa: BLE001 - the view shows less; the run goes on
                 self.lost = f"{type(exc).__name__}: {exc}"
                 self.dropped += 1
+
+    def _updates(self, events: list) -> list[dict]:
+        out: list[dict] = []
+        for event in events:
+            if isinstance(event, ev.RunStarted):
+                self._run = (event.run_id, event.log_path)
+            for u in updates_of_event(event, self._run_row):
+                last = out[-1] if out else None
+                if last is not None and last["type"] == u["type"] and u["type"] in MERGED:
+                    last[MERGED[u["type"]]].extend(u[MERGED[u["type"]]])
+                else:
+                    out.append(u)
+        return out
 
     def close(self, timeout: float = 5.0) -> None:
         """Send what is queued, then stop the sender thread."""

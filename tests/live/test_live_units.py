@@ -62,7 +62,9 @@ def test_the_sender_serialises_each_event_once_off_the_engine_thread(monkeypatch
         d(_frame_event(i))
     d(ev.StateChanged(3.0, RunState.RUNNING, RunState.PAUSED))
     d.close()
-    assert seen == ["live-view sender"] * 6
+    # the five frames went out as one update (the sender's batch), then the state: each
+    # serialised once, on the sender thread
+    assert seen == ["live-view sender"] * 2 and ch.published == 2
     assert ch.state.state == "paused" and len(ch.state.frames) == 5
 
 
