@@ -70,6 +70,9 @@ def test_a_served_scan_is_watched_paused_resumed_and_stopped_from_the_page(serve
     assert page.text_content("#state") in ("running", "homing")
     page.wait_for_timeout(400)  # one redraw (4 a second)
     _drawn(p.page)
+    # pushed within 1 s of the frame's commit (the page's clock against the frame's wall time)
+    lag = float(page.get_attribute("#conn", "data-max-lag"))
+    assert 0 < lag < 1.0, lag
     p.shot("1-running")
 
     # a page without the token: read-only, and its control requests are refused

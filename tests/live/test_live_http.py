@@ -69,6 +69,22 @@ def test_scan_serve_linger_serves_the_final_state_until_ctrl_c(serve, tmp_path):
     assert s.interrupt() == 0  # the run's code, after Ctrl-C
 
 
+def test_the_page_cannot_release_a_pause_file_but_can_stop_the_run(serve, tmp_path):
+    """The doors combine as the engine's control says: the PAUSE file (``--paused`` makes it)
+    holds the run whatever the page asks; a stop from the page wins."""
+    out = tmp_path / "runs"
+    s = serve("scan", str(POINT), "--out", str(out), "--serve", "--paused")
+    wait_for(lambda: json.loads(_get(s.url, "/api/run/0/snapshot")[2])["state"] == "paused", 30,
+             what="the run paused by its PAUSE file")
+    status, body = _post(s.url, 0, {"action": "resume"}, s.token)
+    assert status == 409 and "PAUSE" in body["message"] and "removed" in body["message"]
+    assert (out / "PAUSE").exists()
+    assert _post(s.url, 1, {"action": "stop"}, s.token)[0] == 200
+    assert s.wait() == 130
+    snap_reason = [ln for ln in s.stderr if "aborted" in ln]
+    assert snap_reason and "stopped from the live view" in snap_reason[-1]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--serve", "--bind", "0.0.0.0:0"], "--allow-remote"),
     (["--serve", "--bind", "10.1.2.3:8000"], "--allow-remote"),

@@ -130,3 +130,28 @@ def test_the_file_door_makes_and_removes_the_control_files_and_cleans_up_what_it
     (tmp_path / "PAUSE").touch()  # someone else's: not this door's to remove
     door.release()
     assert not (tmp_path / "STOP").exists() and (tmp_path / "PAUSE").exists()
+
+
+def test_a_real_run_with_a_stuck_sender_is_not_slowed_and_the_view_recovers_from_the_log(tmp_path):
+    """The sender is held (its channel locked) for a whole simulated scan: the run completes,
+    the display dropped and counted, and once released the sender re-reads the log, so the
+    view has every frame."""
+    from bench.live.follow import reread_update, run_row
+    from bench.run.engine import EngineOptions
+    from bench.run.session import run_scene
+    from tests.live.conftest import ROOT
+
+    ch = Channel()
+    d = LiveDisplay(ch, run_row=run_row, reread=reread_update, maxsize=4)
+    try:
+        with ch.lock:
+            res = run_scene(ROOT / "scenes" / "full_disk.toml", out_dir=tmp_path,
+                            options=EngineOptions(handle_signals=False), displays=[d])
+            assert res.status == "completed" and d.dropped > 0
+            assert res.dropped_updates >= d.dropped  # the result counts what the displays dropped
+        d.close()
+    finally:
+        d.close()
+    assert ch.state.dropped == d.dropped
+    assert len(ch.state.frames) == res.frames_planned == 98
+    assert ch.state.run is not None and ch.state.run["id"] == res.run_id

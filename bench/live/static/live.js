@@ -9,6 +9,7 @@ let S = null;          // the run's view (the server's LiveState snapshot, updat
 let es = null;
 let drawTimer = null;
 let viewerDropped = 0;
+let maxLag = 0;        // the longest a pushed frame took from its commit to this page (s)
 
 const $ = (id) => document.getElementById(id);
 const txt = (id, v) => { $(id).textContent = v; };
@@ -25,7 +26,10 @@ function apply(u) {
     case "run": S.run = u.run; S.plan = u.plan; break;
     case "state": S.state = u.state; break;
     case "frames":
-      for (const f of u.frames) S.frames.push(f);
+      for (const f of u.frames) {
+        S.frames.push(f);
+        if (f.w !== null) maxLag = Math.max(maxLag, Date.now() / 1000 - f.w);
+      }
       if (u.frames.length) S.latest = u.frames[u.frames.length - 1];
       break;
     case "events":
@@ -82,6 +86,8 @@ function draw() {
   drawEvents();
   drawVerdict();
   if (S.finished && es) { es.close(); txt("conn", "run ended"); }
+  else if (maxLag > 0) txt("conn", `live: frames arrive within ${maxLag.toFixed(2)} s`);
+  $("conn").dataset.maxLag = maxLag.toFixed(3);
 }
 
 function drawHeader() {
