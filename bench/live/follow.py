@@ -82,6 +82,8 @@ class _Followed:
         self.done = False
         self.paused = False
         self.homed = False
+        self.checked = 0.0  # when it was last checked that a live process runs it (monotonic)
+        self.orphan = False
 
 
 class LogFollower:
@@ -111,9 +113,12 @@ class LogFollower:
                 "FROM runs r ORDER BY r.id DESC LIMIT 500")]
         finally:
             db.close()
+        live = self.live_runs() if any(r["status"] == "running" for r in rows) else set()
         out = []
         for r in rows:
             head = run_header(r) | {"done": int(r["done"])}
+            if r["status"] == "running" and r["id"] not in live:
+                head["status"] = "running (no live process)"
             v = self._verdicts.get(r["id"])
             if v is None and r["status"] in FINAL_STATES:
                 with contextlib.suppress(Exception):
@@ -121,6 +126,11 @@ class LogFollower:
             head["verdict"] = None if v is None or v["verdict"] is None else v["verdict"]["passed"]
             out.append(head)
         return out
+
+    def live_runs(self) -> set[int]:
+        """Runs a live process on this machine runs (the log's claims)."""
+        with RunLog(self.log_path, readonly=True) as log:
+            return {rid for rid, _pid in log.live_runs()}
 
     # -- a run's channel ---------------------------------------------------------------------
     def channel(self, run_id: int) -> Channel | None:
@@ -203,7 +213,12 @@ class LogFollower:
             if ch.state.finished is not None:
                 self._verdicts[rid] = ch.state.finished
             return
-        if (self.folder / "STOP").exists():
+        if time.monotonic() - f.checked > 2.0:  # the log says running: is anyone running it?
+            f.checked = time.monotonic()
+            f.orphan = rid not in self.live_runs()
+        if f.orphan:
+            state = "stale: the log says running, but no live process runs it (resume it with bench scan --resume)"
+        elif (self.folder / "STOP").exists():
             state = "stopping"
         elif f.paused or (self.folder / "PAUSE").exists():
             state = "paused"

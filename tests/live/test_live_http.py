@@ -202,3 +202,25 @@ def test_the_stream_starts_with_the_whole_view(log_served):
     assert text.startswith("event: snapshot")
     data = json.loads(text.split("data: ", 1)[1].split("\r\n", 1)[0].split("\n", 1)[0])
     assert data["run"]["id"] == 1 and data["state"] == "finished"
+
+
+def test_a_run_whose_process_died_is_shown_stale_and_not_controlled(serve, tmp_path):
+    from tests.live.conftest import FULL_DISK, REAL_RIG, frames_logged
+
+    out = tmp_path / "runs"
+    db = out / "runlog.sqlite"
+    scan = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(FULL_DISK), "--rig",
+                             str(REAL_RIG), "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: db.exists() and frames_logged(db) >= 1, 30, what="a frame logged")
+    finally:
+        scan.kill()  # SIGKILL: the log still says running
+        scan.wait(10)
+    s = serve("serve", "--log", str(db))
+    runs = json.loads(_get(s.url, "/api/runs")[2])["runs"]
+    assert runs[0]["status"] == "running (no live process)"
+    snap = json.loads(_get(s.url, "/api/run/1/snapshot")[2])
+    assert snap["state"].startswith("stale") and "--resume" in snap["state"]
+    status, body = _post(s.url, 1, {"action": "stop"}, s.token)
+    assert status == 409 and not (out / "STOP").exists()

@@ -95,7 +95,7 @@ function drawHeader() {
   txt("title", run.id ? `run ${run.id}` : "waiting for the run to start");
   const st = $("state");
   st.textContent = S.state;
-  st.className = `state ${S.state}`;
+  st.className = `state ${S.state.split(":")[0]}`;
   const plan = S.plan || {};
   txt("scene", run.id ? `${plan.scene_name || ""} — scene ${run.scene_path || ""}, rig ${run.rig || ""}${run.label ? ", " + run.label : ""}` : "");
   txt("done", String(S.frames.length));
