@@ -29,6 +29,16 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--disable-component-update", "--disable-sync"]
 
 
+def long_full_disk(folder: Path) -> Path:
+    """The full-disk scene, three passes (about a minute on the wall-clock rig): a browser test
+    stops it long before it could end on its own, however busy the machine."""
+    text = FULL_DISK.read_text()
+    assert "repeats = 1" in text
+    p = folder / "full_disk_x3.toml"
+    p.write_text(text.replace("repeats = 1", "repeats = 3", 1))
+    return p
+
+
 class Served:
     """A ``bench`` command in its own process that serves: its URL and token, its stderr."""
 
