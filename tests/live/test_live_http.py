@@ -224,3 +224,18 @@ def test_a_run_whose_process_died_is_shown_stale_and_not_controlled(serve, tmp_p
     assert snap["state"].startswith("stale") and "--resume" in snap["state"]
     status, body = _post(s.url, 1, {"action": "stop"}, s.token)
     assert status == 409 and not (out / "STOP").exists()
+
+
+def test_sigterm_stops_a_served_scan_pushes_the_end_and_closes_the_server(serve, tmp_path):
+    from tests.live.conftest import REAL_RIG, long_full_disk
+
+    out = tmp_path / "runs"
+    s = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(REAL_RIG), "--out", str(out),
+              "--serve")
+    wait_for(lambda: len(json.loads(_get(s.url, "/api/run/0/snapshot")[2])["frames"]) >= 1, 30,
+             what="a frame")
+    s.proc.send_signal(signal.SIGTERM)
+    assert s.wait(30) == 130
+    assert "run 1 aborted" in s.stdout
+    with pytest.raises(OSError):  # nothing listens any more
+        _get(s.url, "/api/runs")

@@ -232,7 +232,9 @@ function drawVerdict() {
   txt("verdict-line", `run ${f.status}: ${v.passed ? "PASS" : "FAIL"} — ${f.frames_logged}/${f.frames_planned} frames` + (f.reason ? ` (${f.reason})` : ""));
   const ul = $("reasons");
   ul.replaceChildren();
-  for (const r of v.reasons || []) {
+  // why it failed; or, for a pass, the criteria it met
+  const lines = (v.reasons && v.reasons.length) ? v.reasons : (v.checks || []).map((c) => c.text);
+  for (const r of lines) {
     const li = document.createElement("li");
     li.textContent = r;
     ul.appendChild(li);
