@@ -135,6 +135,7 @@ class LiveDisplay(ev.Display):
         self._reread = reread  # (run_id, log_path) -> a "reset" update from the log
         self._seen_dropped = 0
         self._run: tuple[int, str] | None = None
+        self._planner: threading.Thread | None = None
         self._thread = threading.Thread(target=self._send, name="live-view sender", daemon=True)
         self._thread.start()
 
@@ -180,7 +181,7 @@ class LiveDisplay(ev.Display):
         for event in events:
             if isinstance(event, ev.RunStarted):
                 self._run = (event.run_id, event.log_path)
-            for u in updates_of_event(event, self._run_row):
+            for u in updates_of_event(event, self._run_row, self._plan_later):
                 last = out[-1] if out else None
                 if last is not None and last["type"] == u["type"] and u["type"] in MERGED:
                     last[MERGED[u["type"]]].extend(u[MERGED[u["type"]]])
@@ -188,7 +189,24 @@ class LiveDisplay(ev.Display):
                     out.append(u)
         return out
 
+    def _plan_later(self, row: dict) -> None:
+        """The plan for the map is worked out on a thread of its own (the planner takes tenths
+        of a second): frames flow to the viewers meanwhile; the plan follows as an update."""
+        from bench.live.state import plan_view
+
+        def work() -> None:
+            try:
+                self.channel.publish({"type": "plan", "plan": plan_view(row)})
+            except Exception as exc:  # noqa: BLE001 - the map is drawn without the plan
+                self.lost = f"{type(exc).__name__}: {exc}"
+
+        self._planner = threading.Thread(target=work, name="live-view plan", daemon=True)
+        self._planner.start()
+        return None
+
     def close(self, timeout: float = 5.0) -> None:
-        """Send what is queued, then stop the sender thread."""
+        """Send what is queued, then stop the sender thread (and the plan's)."""
         self.queue.put(None)
         self._thread.join(timeout)
+        if self._planner is not None:
+            self._planner.join(timeout)

@@ -147,7 +147,9 @@ class LiveState:
     def apply(self, u: dict) -> None:
         t = u["type"]
         if t == "run":
-            self.run, self.plan = u["run"], u.get("plan")
+            self.run, self.plan = u["run"], u.get("plan") or self.plan  # a plan may come first
+        elif t == "plan":
+            self.plan = u["plan"]
         elif t == "state":
             self.state = u["state"]
         elif t == "frames":
@@ -193,9 +195,10 @@ def finished_view(*, status: str, reason: str | None, verdict: Mapping | None,
             "reports": ["index.html", "summary.json", "frames.csv"]}
 
 
-def updates_of_event(event, run_row_of) -> Iterable[dict]:
+def updates_of_event(event, run_row_of, plan_of=plan_view) -> Iterable[dict]:
     """The updates one engine event makes (``run_row_of(run_id, log_path)`` reads the run's
-    row from its log, for the plan). Runs on the sender thread, never on the engine's."""
+    row from its log; ``plan_of(row)`` is the plan for the map, or None when it comes later
+    as a ``plan`` update). Runs on the sender thread, never on the engine's."""
     from bench.run import events as ev
 
     if isinstance(event, ev.FrameCompared):
@@ -208,7 +211,7 @@ def updates_of_event(event, run_row_of) -> Iterable[dict]:
         yield {"type": "run", "run": run_header(row) | {"log_path": event.log_path,
                                                          "resumed": event.resumed,
                                                          "logged_before": event.logged_before},
-               "plan": plan_view(row)}
+               "plan": plan_of(row)}
     elif isinstance(event, ev.Finished):
         r = event.result
         yield {"type": "finished", "finished": finished_view(

@@ -74,6 +74,7 @@ def test_a_served_scan_is_watched_paused_resumed_and_stopped_from_the_page(serve
     _drawn(p.page)
     # pushed within 1 s of the frame's commit (the page's clock against the frame's wall time)
     lag = float(page.get_attribute("#conn", "data-max-lag"))
+    print(f"max lag of a pushed frame: {lag:.3f} s")
     assert 0 < lag < 1.0, lag
     p.shot("1-running")
 

@@ -23,7 +23,8 @@ function hms(s) {
 
 function apply(u) {
   switch (u.type) {
-    case "run": S.run = u.run; S.plan = u.plan; break;
+    case "run": S.run = u.run; S.plan = u.plan || S.plan; break;
+    case "plan": S.plan = u.plan; break;
     case "state": S.state = u.state; break;
     case "frames":
       for (const f of u.frames) {
@@ -62,7 +63,7 @@ function connect() {
     const u = JSON.parse(e.data);
     if (!S || u.seq <= S.seq) return;  // already in the snapshot
     apply(u);
-    schedule(u.type === "run" || u.type === "finished" || u.type === "reset");
+    schedule(u.type === "run" || u.type === "plan" || u.type === "finished" || u.type === "reset");
   };
   es.addEventListener("end", () => { es.close(); txt("conn", "the server has no more updates"); });
   es.onerror = () => {
