@@ -239,3 +239,14 @@ def test_sigterm_stops_a_served_scan_pushes_the_end_and_closes_the_server(serve,
     assert "run 1 aborted" in s.stdout
     with pytest.raises(OSError):  # nothing listens any more
         _get(s.url, "/api/runs")
+
+
+def test_bench_serve_listens_on_loopback_only(log_served):
+    """Inspected from outside through /proc, as the simulated rig's servers are."""
+    from tests.reliability.test_security import _assert_loopback_only, _listening, inet_sockets
+
+    s, _ = log_served
+    socks = inet_sockets(s.proc.pid)
+    _assert_loopback_only(socks)
+    listening = _listening(socks, {x["inode"] for x in socks})
+    assert [x["lport"] for x in listening] == [int(urllib.parse.urlsplit(s.url).port)]
