@@ -265,11 +265,3 @@ class FileDoor:
                 os.unlink(p)
             self.made.discard(p)
 
-
-def wait_until(pred, timeout: float, step: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import queue
-import shutil
 import signal
 import sqlite3
 import subprocess
@@ -50,7 +49,8 @@ class Served:
         self.lines: queue.Queue = queue.Queue()
         self.stderr: list[str] = []
         self.stdout = ""
-        threading.Thread(target=self._read, daemon=True).start()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
         self.url = self.token = None
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -79,6 +79,7 @@ class Served:
     def wait(self, timeout: float = 90.0) -> int:
         out, _ = self.proc.communicate(timeout=timeout)
         self.stdout = out or ""
+        self._reader.join(10)  # every stderr line read
         return self.proc.returncode
 
     def interrupt(self, timeout: float = 30.0) -> int:
@@ -185,6 +186,3 @@ def browser_page(chromium, tmp_path):
     for p in pages:
         p.page.close()
 
-
-def have_chromium() -> bool:
-    return shutil.which(CHROMIUM) is not None

@@ -10,6 +10,7 @@ let es = null;
 let drawTimer = null;
 let viewerDropped = 0;
 let maxLag = 0;        // the longest a pushed frame took from its commit to this page (s)
+const lags = [];       // how long each pushed frame took (s)
 
 const $ = (id) => document.getElementById(id);
 const txt = (id, v) => { $(id).textContent = v; };
@@ -29,7 +30,11 @@ function apply(u) {
     case "frames":
       for (const f of u.frames) {
         S.frames.push(f);
-        if (f.w !== null) maxLag = Math.max(maxLag, Date.now() / 1000 - f.w);
+        if (f.w !== null) {
+          const lag = Date.now() / 1000 - f.w;
+          maxLag = Math.max(maxLag, lag);
+          lags.push(lag);
+        }
       }
       if (u.frames.length) S.latest = u.frames[u.frames.length - 1];
       break;
@@ -89,6 +94,10 @@ function draw() {
   if (S.finished && es) { es.close(); txt("conn", "run ended"); }
   else if (maxLag > 0) txt("conn", `live: frames arrive within ${maxLag.toFixed(2)} s`);
   $("conn").dataset.maxLag = maxLag.toFixed(3);
+  if (lags.length) {
+    const sorted = lags.slice().sort((a, b) => a - b);
+    $("conn").dataset.p90Lag = sorted[Math.floor(0.9 * (sorted.length - 1))].toFixed(3);
+  }
 }
 
 function drawHeader() {
