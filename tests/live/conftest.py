@@ -49,8 +49,11 @@ class Served:
         self.lines: queue.Queue = queue.Queue()
         self.stderr: list[str] = []
         self.stdout = ""
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self._out: list[str] = []
+        self._readers = [threading.Thread(target=self._read, daemon=True),
+                         threading.Thread(target=self._read_out, daemon=True)]
+        for t in self._readers:
+            t.start()
         self.url = self.token = None
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -73,13 +76,18 @@ class Served:
             self.stderr.append(line)
             self.lines.put(line)
 
+    def _read_out(self) -> None:
+        for line in self.proc.stdout:
+            self._out.append(line)
+
     def page_url(self, path: str = "", token: bool = True) -> str:
         return self.url + path.lstrip("/") + (f"?token={self.token}" if token else "")
 
     def wait(self, timeout: float = 90.0) -> int:
-        out, _ = self.proc.communicate(timeout=timeout)
-        self.stdout = out or ""
-        self._reader.join(10)  # every stderr line read
+        self.proc.wait(timeout=timeout)
+        for t in self._readers:  # every line of both streams read (by these threads only)
+            t.join(10)
+        self.stdout = "".join(self._out)
         return self.proc.returncode
 
     def interrupt(self, timeout: float = 30.0) -> int:
@@ -90,6 +98,10 @@ class Served:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
+        for t in self._readers:
+            t.join(10)
+        for f in (self.proc.stdout, self.proc.stderr):
+            f.close()
 
 
 @pytest.fixture
@@ -107,9 +119,14 @@ def serve(tmp_path):
 
 
 def frames_logged(db: Path, run_id: int = 1) -> int:
+    """Frames of the run in the log (0 while the log is still being made)."""
+    if not Path(db).is_file():
+        return 0
     con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
         return con.execute("SELECT COUNT(*) FROM frames WHERE run_id = ?", (run_id,)).fetchone()[0]
+    except sqlite3.OperationalError:  # no table yet (the scan is creating the log)
+        return 0
     finally:
         con.close()
 
