@@ -68,6 +68,7 @@ class FrameCycle:
     truth: Any
     opt: Any
     control: Any
+    bus: ev.EventBus
     _pos: tuple[int, int] | None
     _arrived: tuple[int, int]
     _baseline: tuple[float, float]
@@ -259,13 +260,16 @@ class FrameCycle:
         for attempt in (1, 2):
             t_start = self._now()
             t_moved = self._approach(targets)
-            self._publish(ev.FrameMoved(t_moved, fr.repeat, fr.index, targets, t_moved))
+            shown = self.bus.displays  # the writers take only the compared frame
+            if shown:
+                self._publish(ev.FrameMoved(t_moved, fr.repeat, fr.index, targets, t_moved))
             readings, samples, ok = self._settle(fr, t_moved)
             truth = self._dev(self.truth.read) if self.truth is not None else None
             t_read = self._now()
-            self._publish(ev.FrameRead(t_read, fr.repeat, fr.index,
-                                       (readings[0].counts, readings[1].counts),
-                                       (truth.x, truth.y) if truth is not None else None, ok))
+            if shown:
+                self._publish(ev.FrameRead(t_read, fr.repeat, fr.index,
+                                           (readings[0].counts, readings[1].counts),
+                                           (truth.x, truth.y) if truth is not None else None, ok))
             lost = self._lost_steps(targets, readings)
             worst = max(abs(x) for x in lost)
             thr = self.scene.lost_steps.threshold_counts
