@@ -41,7 +41,7 @@ URAD = 1e6
 EARTH_MEAN_RADIUS_M = 6_371_008.8
 
 # What the "encoders vs target" curve of a report is, and why it can differ from the truth
-# sensor's (for bench/report/__init__.py to print beside that curve).
+# sensor's (for bench/report/page.py to print beside that curve).
 ENCODER_CURVE_NOTE = (
     "Encoders vs target: where the encoders say the mirror pointed, i.e. the encoder angles "
     "through the scan's gimbal model (the calibrated one, with its index offsets in the "

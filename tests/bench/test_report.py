@@ -298,8 +298,8 @@ def test_page_header_names_rig_mirror_times_versions_and_escapes_the_scene(tmp_p
 
 
 def test_a_long_run_lists_only_its_failing_frames_on_the_page(tmp_path, monkeypatch):
-    import bench.report
-    monkeypatch.setattr(bench.report, "MAX_HTML_FRAMES", 10)
+    import bench.report.page
+    monkeypatch.setattr(bench.report.page, "MAX_HTML_FRAMES", 10)
     res = _box_run(tmp_path)
     with RunLog(tmp_path / "runlog.sqlite") as log:
         doc = write_report(log, res.run_id, tmp_path / "rep", plots=())

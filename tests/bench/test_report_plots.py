@@ -13,7 +13,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_report import SPLIT, _box_run  # noqa: E402
 
-from bench.report import collect, figure_histogram, figure_time, figure_trace
+from bench.report import collect
+from bench.report.plots import figure_histogram, figure_time, figure_trace
 from bench.store.runlog import RunLog
 
 plt = pytest.importorskip("matplotlib.pyplot")
@@ -67,8 +68,8 @@ def test_time_plot_limits_resume_marks_and_failing_frames(resumed):
     (mark,) = _by_gid(ax, "resume")
     assert list(mark.get_xdata()) == pytest.approx([t9, t9], rel=1e-12)
     assert "resumed" in cap
-    from bench.report import _html
-    assert "15 of 15 logged; resumed before frame 0/9<" in _html(
+    from bench.report.page import page_html
+    assert "15 of 15 logged; resumed before frame 0/9<" in page_html(
         {"run": data.run | {"start_utc": "s", "stop_utc": "t"}, "summary": data.summary,
          "verdict": data.verdict.to_dict()}, data, {}, {})
     # the frames over max_urad are ringed, at their judged error
