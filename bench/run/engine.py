@@ -49,7 +49,7 @@ from bench.run import stop
 from bench.analysis.compare import FrameColumns, compare_frame, summarize
 from bench.errors import (EXIT_DEVICE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_STORAGE,
                           InputError, StorageFault)
-from bench.scene.planner import approach_points, move_time, overshoot_steps
+from bench.scene.motion import approach_points, move_time, overshoot_steps
 from bench.store.runlog import RunBusy, RunLog, RunLogError, content_hash, storage_fault
 from bench.analysis.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders

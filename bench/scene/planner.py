@@ -10,35 +10,8 @@ With a unidirectional approach (``[scan] approach``) an axis whose move would ar
 wrong side stops ``approach_overshoot`` beyond its target first: the duration estimate counts
 those legs and the soft-limit check covers every frame's overshoot point.
 
-Duration estimate (step-stare), frame by frame as the engine runs it on the rig's clock
-(``Pacing``: the ``EngineOptions`` fields that set the pace):
-
-* move: each leg (the overshoot leg, then the target) is a rest-to-rest trapezoid per axis
-  (``max_speed_steps_s``, ``accel_steps_s2``), both axes commanded together; the engine
-  sleeps ``predict_margin`` of the slower profile T, then polls every ``poll_s``, so it sees
-  the leg done at ``m T + poll_s * ceil((1 - m) T / poll_s)`` (m = 0 without prediction);
-* settle, ``kind = "dwell"``: ``dwell_s``;
-* settle, ``kind = "encoder"``: the expected first-passage time of the engine's rule
-  (after ``dwell_s``, a sample every ``sample_s``; settled at ``stable_samples`` consecutive
-  samples of both axes within ``counts``; given up at the first sample at or after
-  ``timeout_s``) on the modelled encoder signal: the mirror resonance of each axis
-  (``resonance_hz``, ``damping_ratio``) driven by the shaft's acceleration through every
-  planned leg and carried over from frame to frame, starting from the ring the homing leaves
-  (its final approach: ``home_approach_steps`` at ``home_speed_steps_s``, seen done at a poll
-  up to ``poll_s`` later), in encoder counts (``counts_per_rev``), plus Gaussian reading
-  noise (``noise_counts`` RMS) rounded to whole counts. The noise decides on which sample a
-  window first fits, which shifts the ringing's phase at the next frame: the model runs
-  ``SETTLE_PATHS`` noise realisations through the whole plan (a fixed draw: the estimate is
-  reproducible) and takes their mean; their spread is ``settle_sd_s``, what one run may
-  differ by (and a ``timeout_s`` on the sample grid is a float tie in the engine, which may
-  take one sample more per timed-out frame). A rig's ``settle_estimate_s``, when given,
-  overrides the model with that time per encoder settle (clamped to [dwell_s, timeout_s]);
-* overhead: ``frame_overhead_s`` per frame, the rig clock spent in driver transactions
-  (default 0 on a simulated clock, which does not move while a driver talks to an emulator;
-  5 ms on a real one, a guess until the rig says).
-
-Sweep plans (``pattern = "sweep"``) count cruise time between the frames of a row, but the
-engine steps a sweep frame to frame: that estimate is not yet reliable (``SWEEP_NOTE``).
+The duration estimate is :mod:`bench.scene.estimate`'s, the move profiles and approach legs
+:mod:`bench.scene.motion`'s.
 """
 from __future__ import annotations
 
@@ -51,7 +24,10 @@ import numpy as np
 import shapely
 
 from bench.scene import coverage as cov
-from bench.scene.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold, frames_along
+from bench.scene import grid
+from bench.scene.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold
+from bench.scene.estimate import SWEEP_NOTE, Estimate, Pacing, estimate
+from bench.scene.motion import APPROACH_SIGN, move_time, overshoot_steps
 from bench.errors import InputError, UnreachableError
 
 _DEG = math.pi / 180.0
@@ -113,10 +89,10 @@ class Plan:
     pacing: object = None                       # Pacing of the estimate (None: the engine's)
 
     @functools.cached_property
-    def estimate(self) -> "Estimate":
-        """The duration estimate (module docstring), worked out when first asked for: a run
+    def estimate(self) -> Estimate:
+        """The duration estimate (:mod:`bench.scene.estimate`), worked out when first asked for: a run
         needs the frames, not the estimate, and the encoder-settle model costs ms a frame."""
-        return _timing(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
+        return estimate(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
 
     slew_s = property(lambda self: self.estimate.slew_s, doc="moves, as the engine sees them (s)")
     settle_s = property(lambda self: self.estimate.settle_s, doc="expected settles (s)")
@@ -137,7 +113,7 @@ class Plan:
 
     @property
     def estimate_note(self) -> str | None:
-        """Why the estimate may not hold (None: it is the module docstring's model)."""
+        """Why the estimate may not hold (None: it is :mod:`bench.scene.estimate`'s model)."""
         return SWEEP_NOTE if self.scene.pattern == "sweep" else None
 
     def check_limits(self, rig_cfg: RigConfig) -> None:
@@ -212,264 +188,6 @@ class Plan:
         }
 
 
-# --------------------------------------------------------------------------- timing
-
-def move_time(dsteps, max_speed: float, accel: float):
-    """Trapezoidal (or triangular) move time (s) for |dsteps| steps; array in, array out."""
-    d = np.abs(np.asarray(dsteps, dtype=float))
-    d_ramp = max_speed * max_speed / accel  # distance spent accelerating + decelerating
-    tri = 2.0 * np.sqrt(d / accel)
-    trap = d / max_speed + max_speed / accel
-    return np.where(d < d_ramp, tri, trap)
-
-
-def move_phases(dsteps: float, max_speed: float, accel: float) -> list[tuple[float, float]]:
-    """The rest-to-rest profile of a move of ``dsteps`` steps as (duration s, acceleration
-    steps/s^2) phases: accelerate, cruise (if the ramps leave room), decelerate."""
-    d = abs(float(dsteps))
-    if d == 0.0:
-        return []
-    s = 1.0 if dsteps > 0 else -1.0
-    if d >= max_speed * max_speed / accel:
-        ramp = max_speed / accel
-        return [(ramp, s * accel), ((d - max_speed * max_speed / accel) / max_speed, 0.0),
-                (ramp, -s * accel)]
-    half = math.sqrt(d / accel)
-    return [(half, s * accel), (half, -s * accel)]
-
-
-@dataclass(frozen=True)
-class Pacing:
-    """How the engine paces a frame on the rig's clock (the fields of ``EngineOptions`` the
-    estimate needs): status polls every ``poll_s`` after sleeping ``predict_margin`` of the
-    predicted profile (if ``predict_moves``); encoder samples every ``sample_s``, settled at
-    ``stable_samples`` consecutive samples within the rule's counts."""
-
-    poll_s: float = 0.002
-    predict_moves: bool = True
-    predict_margin: float = 0.9
-    sample_s: float = 0.002
-    stable_samples: int = 3
-
-    @classmethod
-    def of(cls, options=None) -> "Pacing":
-        """The pacing of ``options`` (an ``EngineOptions``; None: the engine's defaults, which
-        are this class's: tests/bench/test_estimate.py keeps the two equal)."""
-        if options is None:
-            return cls()
-        return cls(options.poll_s, options.predict_moves, options.predict_margin,
-                   options.sample_s, options.stable_samples)
-
-    def arrival(self, t_move: float) -> float:
-        """When the engine sees a move of ``t_move`` s done: the first status poll at or
-        after the profile's end (polls start after the predicted sleep)."""
-        if t_move <= 0.0:
-            return 0.0
-        t0 = self.predict_margin * t_move if self.predict_moves else 0.0
-        return t0 + self.poll_s * max(0.0, math.ceil((t_move - t0) / self.poll_s - 1e-9))
-
-
-class _Resonance:
-    """The mirror resonance of one axis (rig keys ``resonance_hz``, ``damping_ratio``) in
-    ``paths`` realisations at once: deflection theta'' + 2 zeta w theta' + w^2 theta = -a(t),
-    ``a`` the shaft's angular acceleration (motor steps/s^2 over steps per rad), solved in
-    closed form for piecewise constant ``a`` (the phases of a trapezoidal profile)."""
-
-    def __init__(self, axis, encoder, paths: int):
-        self.w = 2.0 * math.pi * axis.resonance_hz
-        self.sigma = axis.damping_ratio * self.w
-        self.wd = self.w * math.sqrt(1.0 - axis.damping_ratio ** 2)
-        self.steps_per_rad = axis.steps_per_rad
-        self.counts_per_rad = encoder.counts_per_rad
-        self.noise = encoder.noise_counts
-        self.th = np.zeros(paths)   # deflection, rad (at rest after homing)
-        self.om = np.zeros(paths)   # its rate, rad/s
-
-    def run(self, accel_steps: float, h) -> None:
-        """Advance by ``h`` s (scalar, or one per path) at a constant motor acceleration."""
-        h = np.asarray(h, dtype=float)
-        if not np.any(h > 0.0):
-            return
-        eq = -accel_steps / self.steps_per_rad / (self.w * self.w)
-        x0, v0 = self.th - eq, self.om
-        e, c, s = np.exp(-self.sigma * h), np.cos(self.wd * h), np.sin(self.wd * h)
-        self.th = eq + e * (x0 * c + (v0 + self.sigma * x0) / self.wd * s)
-        self.om = e * (v0 * c - (self.w * self.w * x0 + self.sigma * v0) / self.wd * s)
-
-    def counts(self, t, rng):
-        """Encoder readings (counts, relative to the standing shaft) at times ``t`` (s, a row)
-        of free decay from now, one row per path: deflection + Gaussian noise of the rig's
-        ``noise_counts`` RMS, rounded to whole counts from a random sub-count offset."""
-        t = np.asarray(t, dtype=float)[None, :]
-        x0, v0 = self.th[:, None], self.om[:, None]
-        c = self.counts_per_rad * np.exp(-self.sigma * t) * (
-            x0 * np.cos(self.wd * t) + (v0 + self.sigma * x0) / self.wd * np.sin(self.wd * t))
-        c = c + rng.uniform(0.0, 1.0, (c.shape[0], 1))
-        if self.noise:
-            c = c + rng.normal(0.0, self.noise, c.shape)
-        return np.floor(c + 0.5)
-
-
-def _legs_time(legs, rig: RigConfig, res, pace: Pacing) -> float:
-    """Run the move legs (each a (d_ns, d_ew) in steps) through the resonators; returns the
-    time until the engine sees the last leg done."""
-    seen = 0.0
-    for leg in legs:
-        phases = [move_phases(d, rig.axes[r].max_speed, rig.axes[r].accel)
-                  for r, d in zip(("ns", "ew"), leg)]
-        t_seen = pace.arrival(max(sum(p[0] for p in ph) for ph in phases))
-        if res is not None:
-            for ph, r in zip(phases, res):
-                for dur, a in ph:
-                    r.run(a, dur)
-                r.run(0.0, t_seen - sum(p[0] for p in ph))
-        seen += t_seen
-    return seen
-
-
-def _encoder_settle(res, settle, pace: Pacing, rng):
-    """Per path: time (s) from arrival until the encoder rule is met or times out, and
-    whether it was met. Samples as the engine takes them: after ``dwell_s``, every
-    ``sample_s``; settled at ``stable_samples`` (at least 2) consecutive samples of both
-    axes within ``counts``; given up at the first sample at or after ``timeout_s``."""
-    k = max(2, pace.stable_samples)
-    paths = len(res[0].th)
-    t_out = np.full(paths, np.nan)
-    ok_out = np.zeros(paths, dtype=bool)
-    n_max = max(k, int(math.ceil((settle.timeout_s - settle.dwell_s) / pace.sample_s - 1e-9)) + 1)
-    tail = [np.zeros((paths, 0)) for _ in res]   # the last k-1 samples of the previous chunk
-    j0, chunk = 0, 16                             # most settles end within a few samples
-    while j0 < n_max:
-        j = np.arange(j0, min(n_max, j0 + chunk))
-        j0, chunk = j0 + len(j), 2 * chunk
-        t = settle.dwell_s + pace.sample_s * j
-        ok = np.ones((paths, len(j)), dtype=bool)
-        for i, r in enumerate(res):
-            c = np.concatenate([tail[i], r.counts(t, rng)], axis=1)
-            tail[i] = c[:, -(k - 1):]
-            m = c.shape[1] - (k - 1)                     # windows ending at each new sample
-            hi, lo = c[:, k - 1:].copy(), c[:, k - 1:].copy()
-            for back in range(1, k):
-                np.maximum(hi, c[:, k - 1 - back:k - 1 - back + m], out=hi)
-                np.minimum(lo, c[:, k - 1 - back:k - 1 - back + m], out=lo)
-            spread = hi - lo
-            full = np.zeros((paths, len(j)), dtype=bool)
-            full[:, len(j) - spread.shape[1]:] = spread <= settle.counts
-            ok &= full
-        ok &= j >= k - 1
-        stop = ok | (t >= settle.timeout_s - 1e-12)[None, :]
-        todo = np.isnan(t_out)
-        hit = todo & stop.any(axis=1)
-        first = np.argmax(stop, axis=1)
-        t_out[hit] = t[first[hit]]
-        ok_out[hit] = ok[hit, first[hit]]
-        if not np.isnan(t_out).any():
-            break
-    t_out[np.isnan(t_out)] = settle.dwell_s + pace.sample_s * (n_max - 1)
-    return t_out, ok_out
-
-
-APPROACH_SIGN = {"direct": 0, "positive": 1, "negative": -1}
-SWEEP_NOTE = ("a sweep estimate is not yet reliable: it counts cruising through each row, "
-              "the engine steps a sweep frame to frame")
-SETTLE_PATHS = 256  # noise realisations the encoder-settle model averages (its mean to ~sd/16)
-
-
-def overshoot_steps(scene: Scene, rig: RigConfig) -> tuple[int, int]:
-    """The scene's approach overshoot in whole motor steps per axis (ns, ew), at least one."""
-    ov = getattr(scene, "approach_overshoot", 0.0)
-    return tuple(max(1, math.ceil(ov * rig.axes[r].steps_per_rad - 1e-9)) for r in ("ns", "ew"))
-
-
-def approach_points(prev, target, sign: int, overshoot, unknown=None):
-    """Where each axis stops before its target so that the last move into it runs in direction
-    ``sign`` (+1 / -1; 0: direct): ``target - sign * overshoot`` where the move runs against
-    ``sign`` (or is no move while ``unknown`` says the axis's arrival side is not known),
-    else the target. Steps, arrays (..., 2) ns/ew; returns (via, need) with need bool."""
-    prev, target = np.asarray(prev), np.asarray(target)
-    if not sign:
-        return target, np.zeros(target.shape, dtype=bool)
-    d = target - prev
-    need = d * sign < 0
-    if unknown is not None:
-        need |= (d == 0) & np.asarray(unknown, dtype=bool)
-    return np.where(need, target - sign * np.asarray(overshoot), target), need
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A plan's duration estimate, totals over its frames (s unless said)."""
-
-    slew_s: float                 # moves (overshoot legs included), as the engine sees them
-    settle_s: float               # expected settles
-    settle_sd_s: float            # spread (1 sd) of the settle total over encoder noise
-    settle_range_s: tuple         # least and greatest settle total over the realisations
-    overhead_s: float             # frame_overhead_s per frame
-    approach_moves: int           # frames with an overshoot leg
-    settle_timeouts: float        # frames expected to time out the settle rule
-
-
-def _timing(frames, scene: Scene, rig: RigConfig, pace: Pacing) -> Estimate:
-    """The estimate over the frames as the engine would run them (module docstring)."""
-    ax_ns, ax_ew = rig.axes["ns"], rig.axes["ew"]
-    sn = np.array([0] + [f.steps_ns for f in frames], dtype=float)  # start at home (step 0)
-    se = np.array([0] + [f.steps_ew for f in frames], dtype=float)
-    dn, de = np.diff(sn), np.diff(se)
-    prev, tgt = np.column_stack([sn[:-1], se[:-1]]), np.column_stack([sn[1:], se[1:]])
-    sign = APPROACH_SIGN[getattr(scene, "approach", "direct")]
-    unknown = np.zeros(tgt.shape, dtype=bool)
-    unknown[:1] = True  # after homing the engine does not know which side each axis came from
-    via, need = approach_points(prev, tgt, sign, overshoot_steps(scene, rig) if sign else 0,
-                                unknown)
-    extra = need.any(axis=1)  # frames with an overshoot leg: there and back, two moves
-    leg1, leg2 = via - prev, tgt - via
-    st = scene.settle
-    override = getattr(rig, "settle_estimate_s", None)
-    model = st.kind == "encoder" and override is None
-    res = rng = None
-    if model:
-        res = [_Resonance(rig.axes[r], rig.encoders[r], SETTLE_PATHS) for r in ("ns", "ew")]
-        rng = np.random.default_rng(0)  # a fixed draw: the same plan gives the same estimate
-        # the run starts after homing: the ring of its final approach (earlier legs have
-        # decayed over it), seen done at some poll after the profile's end
-        for role, r in zip(("ns", "ew"), res):
-            ax = rig.axes[role]
-            for dur, a in move_phases(ax.home_approach_steps, ax.home_speed, ax.accel):
-                r.run(a, dur)
-        seen = rng.uniform(0.0, pace.poll_s, SETTLE_PATHS)
-        for r in res:
-            r.run(0.0, seen)
-    sweep = scene.pattern == "sweep"
-    move_s = 0.0
-    settle_paths = np.zeros(SETTLE_PATHS if model else 1)
-    timeouts = np.zeros_like(settle_paths)
-    for i, fr in enumerate(frames):
-        legs = [leg1[i], leg2[i]] if extra[i] else [leg1[i]]
-        if sweep and not fr.settle and not extra[i]:
-            # inside a sweep row: cruise, no ramps (not what the engine does yet: see
-            # SWEEP_NOTE)
-            move_s += max(abs(dn[i]) / ax_ns.max_speed, abs(de[i]) / ax_ew.max_speed)
-            _legs_time(legs, rig, res, pace)
-            continue
-        move_s += _legs_time(legs, rig, res, pace)
-        if not fr.settle:
-            continue
-        if st.kind == "dwell":
-            t = st.dwell_s
-        elif override is not None:
-            t = min(st.timeout_s, max(st.dwell_s, override))
-        else:
-            t, ok = _encoder_settle(res, st, pace, rng)
-            timeouts += ~ok
-        settle_paths += t
-        if res is not None:
-            for r in res:
-                r.run(0.0, t)
-    return Estimate(float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
-                    (float(settle_paths.min()), float(settle_paths.max())),
-                    len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()))
-
-
 # --------------------------------------------------------------------------- regions
 
 def region_geometry(scene: Scene, mounting=None):
@@ -496,154 +214,7 @@ def region_geometry(scene: Scene, mounting=None):
     return shapely.MultiPoint(np.column_stack([g_ew.ravel(), g_ns.ravel()]))
 
 
-def _leave_out_reason(scene: Scene) -> str:
-    return {"full_disk": "sees only space", "sector": "outside the sector",
-            "box": "outside the box"}.get(scene.region.kind, "outside the region")
-
-
 # --------------------------------------------------------------------------- planning
-
-def _grid(bounds, frame_ew, frame_ns, step_ew, step_ns, where: str):
-    """Rows (north to south) of frame centres covering the bounding box, centred on it."""
-    ew0, ns0, ew1, ns1 = bounds
-    n_ew = frames_along(ew1 - ew0, frame_ew, step_ew)
-    n_ns = frames_along(ns1 - ns0, frame_ns, step_ns)
-    if n_ew * n_ns > MAX_FRAMES:
-        raise InputError(f"plan would need {n_ew} x {n_ns} = {n_ew * n_ns} candidate frames, "
-                         f"more than the limit of {MAX_FRAMES}; use larger frames", where)
-    ew = 0.5 * (ew0 + ew1) + (np.arange(n_ew) - (n_ew - 1) / 2) * step_ew
-    ns = 0.5 * (ns0 + ns1) - (np.arange(n_ns) - (n_ns - 1) / 2) * step_ns  # north first
-    g_ew, g_ns = np.meshgrid(ew, ns)
-    rows = np.repeat(np.arange(n_ns), n_ew)
-    return g_ew.ravel(), g_ns.ravel(), rows
-
-
-def _serpentine(ew, rows):
-    """Visit order: row by row, alternating E/W direction (even rows west to east)."""
-    key_ew = np.where(rows % 2 == 0, ew, -ew)
-    return np.lexsort((key_ew, rows))
-
-
-def _inverse(mirror, ew, ns, near):
-    b, a = mirror.inverse(np.asarray(ew, float), np.asarray(ns, float), near=near)
-    return np.asarray(np.ma.filled(b, np.nan), float), np.asarray(np.ma.filled(a, np.nan), float)
-
-
-def _inverse_chain(mirror, ew, ns, start):
-    """Mechanical angles for targets in visit order, each on the branch nearest the previous
-    frame's solution (the first nearest ``start``).
-
-    The sequential definition x_i = inverse(t_i, near=x_{i-1}) is solved as a fixed point of
-    the vectorised map x = inverse(t, near=shift(x)): each pass settles at least one more
-    leading frame, and without branch switches the second pass already changes nothing.
-    """
-    n = len(ew)
-    if n == 0:
-        return np.empty(0), np.empty(0)
-    beta, alpha = _inverse(mirror, ew, ns, start)
-    for _ in range(8):
-        ok = np.isfinite(beta) & np.isfinite(alpha)
-        # "previous" = the last reachable frame before each one (or the start pose)
-        last = np.maximum.accumulate(np.where(ok, np.arange(n), -1))
-        prev = np.concatenate([[-1], last[:-1]])
-        nb = np.where(prev >= 0, beta[np.maximum(prev, 0)], start[0])
-        na = np.where(prev >= 0, alpha[np.maximum(prev, 0)], start[1])
-        b2, a2 = _inverse(mirror, ew, ns, (nb, na))
-        same = np.array_equal(b2, beta, equal_nan=True) and np.array_equal(a2, alpha, equal_nan=True)
-        beta, alpha = b2, a2
-        if same:
-            return beta, alpha
-    # many branch switches: settle the rest one frame at a time
-    near = start
-    for i in range(n):
-        b, a = _inverse(mirror, ew[i:i + 1], ns[i:i + 1], near)  # arrays: NaN, not a raise
-        beta[i], alpha[i] = float(b[0]), float(a[0])
-        if np.isfinite(beta[i]) and np.isfinite(alpha[i]):
-            near = (beta[i], alpha[i])
-    return beta, alpha
-
-
-FOOTPRINT_CHUNK = 2048  # poses forward-modelled at once: bounds the (N, K, 3) temporaries
-
-
-def _poses_footprints(scene: Scene, beta, alpha, directions):
-    """Footprint polygons, image rotations and soundness (no grazing edge ray, a valid
-    polygon) of frames at poses (beta, alpha), ``FOOTPRINT_CHUNK`` poses at a time: the
-    edge rays of a frame are K x 3 floats several times over (~4.5 KB a frame at K = 64),
-    kept for one chunk only, so planning memory per frame is what the plan keeps."""
-    beta, alpha = np.asarray(beta, float).reshape(-1), np.asarray(alpha, float).reshape(-1)
-    n = len(beta)
-    polys = np.empty(n, dtype=object)
-    rot, sound = np.empty(n), np.empty(n, dtype=bool)
-    for i in range(0, n, FOOTPRINT_CHUNK):
-        j = min(n, i + FOOTPRINT_CHUNK)
-        f = scene.mirror.forward(beta[i:j], alpha[i:j])
-        los = np.asarray(f.los, float).reshape(-1, 3)
-        polys[i:j] = cov.polygons(cov.footprints(los, directions))
-        sound[i:j] = ~cov.grazing(los, directions) & shapely.is_valid(polys[i:j])
-        rot[i:j] = np.asarray(f.rotation, float).reshape(-1)
-    return polys, rot, sound
-
-
-def _unsound(scene: Scene, ew, ns, sound, key: str = "region"):
-    if not np.all(sound):
-        i = int(np.argmin(sound))
-        raise UnreachableError(f"the frame at ew {math.degrees(ew[i]):.4f} deg, ns "
-                               f"{math.degrees(ns[i]):.4f} deg grazes the target plane (its "
-                               f"footprint is not a proper polygon)", f"{scene.path}:{key}")
-
-
-def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns: float,
-              directions=None) -> dict:
-    """One planning pass at a fixed grid step (rad): the frames kept, in visit order, their
-    poses and footprints, what was left out and the region's uncovered area (rad^2)."""
-    if directions is None:
-        directions = cov.detector_directions(scene.frame_ew, scene.frame_ns)
-    home = (rig_cfg.axes["ns"].home, rig_cfg.axes["ew"].home)
-    # a shrunk step says the footprints cover less than a nominal frame: count frames with
-    # the frame shrunk alike, or a region at most one frame wide keeps its single frame
-    # however small the step gets (frames_along gives 1 whenever width <= frame)
-    k_ew = min(1.0, step_ew / (scene.frame_ew * (1 - scene.overlap)))
-    k_ns = min(1.0, step_ns / (scene.frame_ns * (1 - scene.overlap)))
-    g_ew, g_ns, g_rows = _grid(region.bounds, scene.frame_ew * k_ew, scene.frame_ns * k_ns,
-                               step_ew, step_ns, f"{scene.path}:frame")
-    why = Counter()
-    # candidate poses on the branch nearest home (vectorised), to find what is needed
-    b0, a0 = _inverse(scene.mirror, g_ew, g_ns, home)
-    ok = np.isfinite(b0) & np.isfinite(a0)
-    polys0 = np.full(len(g_ew), None, dtype=object)
-    if ok.any():
-        polys0[ok], _, sound = _poses_footprints(scene, b0[ok], a0[ok], directions)
-        ok[ok] = sound  # a frame whose edge rays graze the target plane cannot be used
-    why["unreachable"] = int(np.sum(~ok))
-    touch = np.zeros(len(g_ew), dtype=bool)
-    shapely.prepare(region)
-    hit = np.zeros(len(g_ew), dtype=bool)
-    hit[ok] = shapely.intersects(region, polys0[ok])
-    inner = np.zeros(len(g_ew), dtype=bool)
-    inner[hit] = shapely.contains_properly(region, polys0[hit])
-    edge = hit & ~inner  # only frames across the boundary need the area of the overlap
-    touch[inner] = True
-    touch[edge] = shapely.area(shapely.intersection(polys0[edge], region)) > 0.0
-    why[_leave_out_reason(scene)] = int(np.sum(ok & ~touch))
-    polys0 = hit = inner = edge = None  # the candidates' footprints: not needed any more
-    keep = np.flatnonzero(touch)
-    order = keep[_serpentine(g_ew[keep], g_rows[keep])]
-    ew, ns, rows = g_ew[order], g_ns[order], g_rows[order]
-    # final poses: each on the branch nearest the previous frame, footprints at those poses
-    beta, alpha = _inverse_chain(scene.mirror, ew, ns, home)
-    if len(ew):
-        polys, rot, sound = _poses_footprints(scene, beta, alpha, directions)
-        _unsound(scene, ew, ns, sound)
-        union = shapely.union_all(polys)
-    else:
-        polys, rot, union = np.array([], dtype=object), np.array([]), shapely.Polygon()
-    return {"ew": ew, "ns": ns, "rows": rows, "beta": beta, "alpha": alpha, "polys": polys,
-            "rotation": rot, "candidates": len(g_ew),
-            "unreachable": np.column_stack([g_ew[~ok], g_ns[~ok]]),
-            "why": Counter({k: v for k, v in why.items() if v}),
-            "uncovered": float(region.difference(union).area)}
-
 
 BOUNDS_SAMPLES = 33  # points per side of the ring _refuse_from_bounds checks
 BOUNDS_MARGIN = 0.1  # ... and how much wider than a frame the centres that may cover one
@@ -681,7 +252,7 @@ def _refuse_from_bounds(scene: Scene, rig_cfg: RigConfig, region, home) -> None:
     g = np.linspace(-0.5, 0.5, 5) * (1.0 + BOUNDS_MARGIN)
     de, dn = (a.ravel() for a in np.meshgrid(g * scene.frame_ew, g * scene.frame_ns))
     ce, cn = ew[:, None] + de[None, :], ns[:, None] + dn[None, :]   # (P, 25) centres
-    beta, alpha = _inverse(scene.mirror, ce.ravel(), cn.ravel(), home)
+    beta, alpha = grid.inverse(scene.mirror, ce.ravel(), cn.ravel(), home)
     beta, alpha = beta.reshape(ce.shape), alpha.reshape(ce.shape)
     reach = np.isfinite(beta) & np.isfinite(alpha)
     bad = ~reach.any(axis=1)
@@ -727,17 +298,17 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
             rows = np.searchsorted(-ns_levels, -np.round(ns, 12))
         else:
             rows = np.zeros(1, dtype=int)
-        order = _serpentine(ew, rows)
+        order = grid.serpentine(ew, rows)
         ew, ns, rows = ew[order], ns[order], rows[order]
-        beta, alpha = _inverse_chain(scene.mirror, ew, ns, home)
+        beta, alpha = grid.inverse_chain(scene.mirror, ew, ns, home)
         bad = ~(np.isfinite(beta) & np.isfinite(alpha))
         if bad.any():
             i = int(np.argmax(bad))
             raise UnreachableError(f"target ew {math.degrees(ew[i]):.4f} deg, ns "
                                    f"{math.degrees(ns[i]):.4f} deg is not reachable by the mirror",
                                    f"{scene.path}:region")
-        polys, rot, sound = _poses_footprints(scene, beta, alpha, directions)
-        _unsound(scene, ew, ns, sound)
+        polys, rot, sound = grid.poses_footprints(scene, beta, alpha, directions)
+        grid.refuse_unsound(scene, ew, ns, sound)
         covered = shapely.contains_xy(polys, ew, ns)
         coverage = Coverage(0.0, float(np.sum(~covered)), 0.0, 1, 0.0, 0.0)
         candidates, left_out, why = len(ew), 0, Counter()
@@ -749,7 +320,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         step_ew = scene.frame_ew * (1 - scene.overlap)
         step_ns = scene.frame_ns * (1 - scene.overlap)
         for iteration in range(1, MAX_ITERATIONS + 1):
-            g = plan_grid(scene, rig_cfg, region, step_ew, step_ns, directions)
+            g = grid.plan_grid(scene, rig_cfg, region, step_ew, step_ns, directions)
             ew, ns, rows, beta, alpha, polys, rot = (g[k] for k in (
                 "ew", "ns", "rows", "beta", "alpha", "polys", "rotation"))
             why, uncovered = g["why"], g["uncovered"]
@@ -829,14 +400,14 @@ def _space_looks(scene: Scene, directions, home, mounting=None):
     if not scene.space_looks:
         return []
     pts = np.array(scene.space_looks)
-    b, a = _inverse(scene.mirror, pts[:, 0], pts[:, 1], home)
+    b, a = grid.inverse(scene.mirror, pts[:, 0], pts[:, 1], home)
     out = []
     disk = cov.earth_disk(mounting=mounting) if scene.geostationary else None
     ok = np.isfinite(b) & np.isfinite(a)
     polys = np.full(len(pts), None, dtype=object)
     rot = np.zeros(len(pts))
     if ok.any():
-        polys[ok], rot[ok], sound = _poses_footprints(scene, b[ok], a[ok], directions)
+        polys[ok], rot[ok], sound = grid.poses_footprints(scene, b[ok], a[ok], directions)
         ok[ok] = sound
     for i, (ew, ns) in enumerate(scene.space_looks):
         key = f"{scene.path}:scan.space_looks_deg[{i}]"

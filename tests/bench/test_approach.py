@@ -13,7 +13,8 @@ import pytest
 from bench.cli import main
 from bench.scene.config import DEFAULT_RIG, load_rig, load_scene
 from bench.errors import InputError
-from bench.scene.planner import make_plan, move_time, overshoot_steps
+from bench.scene.motion import move_time, overshoot_steps
+from bench.scene.planner import make_plan
 from bench.store.runlog import RunLog
 from fakes.plant import AxisConfig, HiddenErrors
 

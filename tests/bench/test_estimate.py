@@ -1,7 +1,7 @@
 """The plan's duration estimate against the simulated scan time (summary ``scan_time_s``).
 
 The simulated clock makes a run's scan time a deterministic function of scene, rig and seed;
-the estimate is the planner's model (bench/scene/planner.py docstring): move legs as the engine
+the estimate is the planner's model (bench/scene/estimate.py docstring): move legs as the engine
 paces them, the dwell, or the expected encoder settle under the rig's resonance and reading
 noise, with its spread ``settle_sd_s``. Shipped scenes on the shipped simulated rigs must be
 within 5 %; generated scenes go through the same code path and must agree with the model:
@@ -240,6 +240,6 @@ def test_settle_estimate_s_overrides_the_model(tmp_path):
 def test_the_planners_pacing_defaults_are_the_engines():
     """Pacing.of(None) (what bench plan uses) is the pacing of the engine's default options."""
     from bench.run.engine import EngineOptions
-    from bench.scene.planner import Pacing
+    from bench.scene.estimate import Pacing
 
     assert Pacing.of(None) == Pacing.of(EngineOptions()) == Pacing()

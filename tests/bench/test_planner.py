@@ -12,10 +12,13 @@ import pytest
 import shapely
 
 from bench.scene import coverage as cov
+from bench.scene import grid
 from bench.scene import planner
 from bench.scene.config import GEO_RADIUS_KM, EARTH_A_KM, load_rig, load_scene, rig_from_dict, DEFAULT_RIG
 from bench.errors import InputError
-from bench.scene.planner import make_plan, move_time, plan_grid, region_geometry
+from bench.scene.grid import plan_grid
+from bench.scene.motion import move_time
+from bench.scene.planner import make_plan, region_geometry
 
 ROOT = Path(__file__).resolve().parents[2]
 D = np.radians
@@ -210,7 +213,7 @@ def test_full_disk_frames_all_touch_the_disk_and_the_left_out_see_only_space(dis
     assert (earth_pixels([f.beta for f in space], [f.alpha for f in space]) == 0).all()
     # candidates on the final grid that were not visited see no Earth at all
     c = disk_plan.coverage
-    g_ew, g_ns, _ = planner._grid(disk_plan.region.bounds, sc.frame_ew, sc.frame_ns,
+    g_ew, g_ns, _ = grid.grid_centres(disk_plan.region.bounds, sc.frame_ew, sc.frame_ns,
                                   c.step_ew, c.step_ns, "x")
     kept = {(round(f.ew, 12), round(f.ns, 12)) for f in img}
     out = [(e, n) for e, n in zip(g_ew, g_ns) if (round(e, 12), round(n, 12)) not in kept]
@@ -401,7 +404,7 @@ def test_grid_guard_bounds_sectors_by_the_disk_before_planning(tmp_path):
 def test_planner_grid_guard_backs_up_the_estimate(tmp_path, rig, monkeypatch):
     sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -10\new_max_deg = 10\nns_min_deg = -8\n'
                     'ns_max_deg = 8', frame=1.0)
-    monkeypatch.setattr(planner, "MAX_FRAMES", 300)
+    monkeypatch.setattr(grid, "MAX_FRAMES", 300)
     with pytest.raises(InputError) as exc:
         make_plan(sc, rig)
     # (20 - 1)/0.9 -> 23 columns, (16 - 1)/0.9 -> 18 rows
@@ -437,10 +440,10 @@ def test_vectorised_branch_chain_equals_the_sequential_definition(disk_plan):
     img = [f for f in disk_plan.frames if f.kind == "image"]
     ew, ns = np.array([f.ew for f in img]), np.array([f.ns for f in img])
     want = _sequential(sc.mirror, ew, ns, (0.0, 0.0))
-    got = np.column_stack(planner._inverse_chain(sc.mirror, ew, ns, (0.0, 0.0)))
+    got = np.column_stack(grid.inverse_chain(sc.mirror, ew, ns, (0.0, 0.0)))
     np.testing.assert_array_equal(got, want)
     # started on the far branch (beta ~ -176 deg, alpha ~ 179 deg), the chain stays there
-    far = planner._inverse_chain(sc.mirror, ew, ns, (math.pi, math.pi))
+    far = grid.inverse_chain(sc.mirror, ew, ns, (math.pi, math.pi))
     np.testing.assert_array_equal(np.column_stack(far), _sequential(sc.mirror, ew, ns, (math.pi, math.pi)))
     assert (np.abs(np.degrees(far[1])) > 170).all()
     fw = sc.mirror.forward(*far)
@@ -448,7 +451,7 @@ def test_vectorised_branch_chain_equals_the_sequential_definition(disk_plan):
     # an unreachable target in the middle is NaN and does not break the chain after it
     ew2, ns2 = ew[:6].copy(), ns[:6].copy()
     ew2[3] = D(120.0)  # behind the target plane: no solution
-    got = np.column_stack(planner._inverse_chain(sc.mirror, ew2, ns2, (0.0, 0.0)))
+    got = np.column_stack(grid.inverse_chain(sc.mirror, ew2, ns2, (0.0, 0.0)))
     assert np.isnan(got[3]).all()
     np.testing.assert_array_equal(got, _sequential(sc.mirror, ew2, ns2, (0.0, 0.0)))
 
@@ -524,8 +527,8 @@ def test_a_box_beyond_the_soft_limits_is_refused_before_any_frame_is_built(
     """Refused from the region's bounds: no grid, no footprint, no frame (a +-89 deg box of
     0.7 deg frames once planned ~94 000 candidates, 34 s and 0.9 GB, before being refused)."""
     built = []
-    monkeypatch.setattr(planner, "_grid", lambda *a, **k: built.append(a) or pytest.fail("grid"))
-    monkeypatch.setattr(planner, "_poses_footprints", lambda *a: pytest.fail("footprints"))
+    monkeypatch.setattr(grid, "grid_centres", lambda *a, **k: built.append(a) or pytest.fail("grid"))
+    monkeypatch.setattr(grid, "poses_footprints", lambda *a: pytest.fail("footprints"))
     monkeypatch.setattr(planner, "Frame", lambda *a: pytest.fail("frame built"))
     sc = scene_file(tmp_path, f'kind = "box"\new_min_deg = {-edge}\new_max_deg = {edge}\n'
                     f'ns_min_deg = {-edge}\nns_max_deg = {edge}', frame=frame, overlap=0.1)
@@ -572,7 +575,7 @@ def test_the_bounds_check_refuses_only_boxes_the_full_plan_refuses(tmp_path_fact
         # every centre within half a frame of that point (the frames that could cover it)
         g = np.linspace(-0.5, 0.5, 11)
         ce, cn = (a.ravel() for a in np.meshgrid(e + g * sc.frame_ew, n + g * sc.frame_ns))
-        b, a = planner._inverse(sc.mirror, ce, cn, (0.0, 0.0))
+        b, a = grid.inverse(sc.mirror, ce, cn, (0.0, 0.0))
         lim_ns, lim_ew = rig.axes["ns"].soft_limits, rig.axes["ew"].soft_limits
         beyond = ~((b >= lim_ns[0]) & (b <= lim_ns[1]) & (a >= lim_ew[0]) & (a <= lim_ew[1]))
         assert beyond.all(), (m.group(0), np.degrees(b), np.degrees(a))

@@ -1,0 +1,251 @@
+"""The duration estimate of a plan from the rig's dynamics.
+
+Duration estimate (step-stare), frame by frame as the engine runs it on the rig's clock
+(``Pacing``: the ``EngineOptions`` fields that set the pace):
+
+* move: each leg (the overshoot leg, then the target) is a rest-to-rest trapezoid per axis
+  (``max_speed_steps_s``, ``accel_steps_s2``), both axes commanded together; the engine
+  sleeps ``predict_margin`` of the slower profile T, then polls every ``poll_s``, so it sees
+  the leg done at ``m T + poll_s * ceil((1 - m) T / poll_s)`` (m = 0 without prediction);
+* settle, ``kind = "dwell"``: ``dwell_s``;
+* settle, ``kind = "encoder"``: the expected first-passage time of the engine's rule
+  (after ``dwell_s``, a sample every ``sample_s``; settled at ``stable_samples`` consecutive
+  samples of both axes within ``counts``; given up at the first sample at or after
+  ``timeout_s``) on the modelled encoder signal: the mirror resonance of each axis
+  (``resonance_hz``, ``damping_ratio``) driven by the shaft's acceleration through every
+  planned leg and carried over from frame to frame, starting from the ring the homing leaves
+  (its final approach: ``home_approach_steps`` at ``home_speed_steps_s``, seen done at a poll
+  up to ``poll_s`` later), in encoder counts (``counts_per_rev``), plus Gaussian reading
+  noise (``noise_counts`` RMS) rounded to whole counts. The noise decides on which sample a
+  window first fits, which shifts the ringing's phase at the next frame: the model runs
+  ``SETTLE_PATHS`` noise realisations through the whole plan (a fixed draw: the estimate is
+  reproducible) and takes their mean; their spread is ``settle_sd_s``, what one run may
+  differ by (and a ``timeout_s`` on the sample grid is a float tie in the engine, which may
+  take one sample more per timed-out frame). A rig's ``settle_estimate_s``, when given,
+  overrides the model with that time per encoder settle (clamped to [dwell_s, timeout_s]);
+* overhead: ``frame_overhead_s`` per frame, the rig clock spent in driver transactions
+  (default 0 on a simulated clock, which does not move while a driver talks to an emulator;
+  5 ms on a real one, a guess until the rig says).
+
+Sweep plans (``pattern = "sweep"``) count cruise time between the frames of a row, but the
+engine steps a sweep frame to frame: that estimate is not yet reliable (``SWEEP_NOTE``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.scene.config import RigConfig, Scene
+from bench.scene.motion import APPROACH_SIGN, approach_points, move_phases, overshoot_steps
+
+SWEEP_NOTE = ("a sweep estimate is not yet reliable: it counts cruising through each row, "
+              "the engine steps a sweep frame to frame")
+SETTLE_PATHS = 256  # noise realisations the encoder-settle model averages (its mean to ~sd/16)
+
+
+
+@dataclass(frozen=True)
+class Pacing:
+    """How the engine paces a frame on the rig's clock (the fields of ``EngineOptions`` the
+    estimate needs): status polls every ``poll_s`` after sleeping ``predict_margin`` of the
+    predicted profile (if ``predict_moves``); encoder samples every ``sample_s``, settled at
+    ``stable_samples`` consecutive samples within the rule's counts."""
+
+    poll_s: float = 0.002
+    predict_moves: bool = True
+    predict_margin: float = 0.9
+    sample_s: float = 0.002
+    stable_samples: int = 3
+
+    @classmethod
+    def of(cls, options=None) -> "Pacing":
+        """The pacing of ``options`` (an ``EngineOptions``; None: the engine's defaults, which
+        are this class's: tests/bench/test_estimate.py keeps the two equal)."""
+        if options is None:
+            return cls()
+        return cls(options.poll_s, options.predict_moves, options.predict_margin,
+                   options.sample_s, options.stable_samples)
+
+    def arrival(self, t_move: float) -> float:
+        """When the engine sees a move of ``t_move`` s done: the first status poll at or
+        after the profile's end (polls start after the predicted sleep)."""
+        if t_move <= 0.0:
+            return 0.0
+        t0 = self.predict_margin * t_move if self.predict_moves else 0.0
+        return t0 + self.poll_s * max(0.0, math.ceil((t_move - t0) / self.poll_s - 1e-9))
+
+
+class _Resonance:
+    """The mirror resonance of one axis (rig keys ``resonance_hz``, ``damping_ratio``) in
+    ``paths`` realisations at once: deflection theta'' + 2 zeta w theta' + w^2 theta = -a(t),
+    ``a`` the shaft's angular acceleration (motor steps/s^2 over steps per rad), solved in
+    closed form for piecewise constant ``a`` (the phases of a trapezoidal profile)."""
+
+    def __init__(self, axis, encoder, paths: int):
+        self.w = 2.0 * math.pi * axis.resonance_hz
+        self.sigma = axis.damping_ratio * self.w
+        self.wd = self.w * math.sqrt(1.0 - axis.damping_ratio ** 2)
+        self.steps_per_rad = axis.steps_per_rad
+        self.counts_per_rad = encoder.counts_per_rad
+        self.noise = encoder.noise_counts
+        self.th = np.zeros(paths)   # deflection, rad (at rest after homing)
+        self.om = np.zeros(paths)   # its rate, rad/s
+
+    def run(self, accel_steps: float, h) -> None:
+        """Advance by ``h`` s (scalar, or one per path) at a constant motor acceleration."""
+        h = np.asarray(h, dtype=float)
+        if not np.any(h > 0.0):
+            return
+        eq = -accel_steps / self.steps_per_rad / (self.w * self.w)
+        x0, v0 = self.th - eq, self.om
+        e, c, s = np.exp(-self.sigma * h), np.cos(self.wd * h), np.sin(self.wd * h)
+        self.th = eq + e * (x0 * c + (v0 + self.sigma * x0) / self.wd * s)
+        self.om = e * (v0 * c - (self.w * self.w * x0 + self.sigma * v0) / self.wd * s)
+
+    def counts(self, t, rng):
+        """Encoder readings (counts, relative to the standing shaft) at times ``t`` (s, a row)
+        of free decay from now, one row per path: deflection + Gaussian noise of the rig's
+        ``noise_counts`` RMS, rounded to whole counts from a random sub-count offset."""
+        t = np.asarray(t, dtype=float)[None, :]
+        x0, v0 = self.th[:, None], self.om[:, None]
+        c = self.counts_per_rad * np.exp(-self.sigma * t) * (
+            x0 * np.cos(self.wd * t) + (v0 + self.sigma * x0) / self.wd * np.sin(self.wd * t))
+        c = c + rng.uniform(0.0, 1.0, (c.shape[0], 1))
+        if self.noise:
+            c = c + rng.normal(0.0, self.noise, c.shape)
+        return np.floor(c + 0.5)
+
+
+def _legs_time(legs, rig: RigConfig, res, pace: Pacing) -> float:
+    """Run the move legs (each a (d_ns, d_ew) in steps) through the resonators; returns the
+    time until the engine sees the last leg done."""
+    seen = 0.0
+    for leg in legs:
+        phases = [move_phases(d, rig.axes[r].max_speed, rig.axes[r].accel)
+                  for r, d in zip(("ns", "ew"), leg)]
+        t_seen = pace.arrival(max(sum(p[0] for p in ph) for ph in phases))
+        if res is not None:
+            for ph, r in zip(phases, res):
+                for dur, a in ph:
+                    r.run(a, dur)
+                r.run(0.0, t_seen - sum(p[0] for p in ph))
+        seen += t_seen
+    return seen
+
+
+def _encoder_settle(res, settle, pace: Pacing, rng):
+    """Per path: time (s) from arrival until the encoder rule is met or times out, and
+    whether it was met. Samples as the engine takes them: after ``dwell_s``, every
+    ``sample_s``; settled at ``stable_samples`` (at least 2) consecutive samples of both
+    axes within ``counts``; given up at the first sample at or after ``timeout_s``."""
+    k = max(2, pace.stable_samples)
+    paths = len(res[0].th)
+    t_out = np.full(paths, np.nan)
+    ok_out = np.zeros(paths, dtype=bool)
+    n_max = max(k, int(math.ceil((settle.timeout_s - settle.dwell_s) / pace.sample_s - 1e-9)) + 1)
+    tail = [np.zeros((paths, 0)) for _ in res]   # the last k-1 samples of the previous chunk
+    j0, chunk = 0, 16                             # most settles end within a few samples
+    while j0 < n_max:
+        j = np.arange(j0, min(n_max, j0 + chunk))
+        j0, chunk = j0 + len(j), 2 * chunk
+        t = settle.dwell_s + pace.sample_s * j
+        ok = np.ones((paths, len(j)), dtype=bool)
+        for i, r in enumerate(res):
+            c = np.concatenate([tail[i], r.counts(t, rng)], axis=1)
+            tail[i] = c[:, -(k - 1):]
+            m = c.shape[1] - (k - 1)                     # windows ending at each new sample
+            hi, lo = c[:, k - 1:].copy(), c[:, k - 1:].copy()
+            for back in range(1, k):
+                np.maximum(hi, c[:, k - 1 - back:k - 1 - back + m], out=hi)
+                np.minimum(lo, c[:, k - 1 - back:k - 1 - back + m], out=lo)
+            spread = hi - lo
+            full = np.zeros((paths, len(j)), dtype=bool)
+            full[:, len(j) - spread.shape[1]:] = spread <= settle.counts
+            ok &= full
+        ok &= j >= k - 1
+        stop = ok | (t >= settle.timeout_s - 1e-12)[None, :]
+        todo = np.isnan(t_out)
+        hit = todo & stop.any(axis=1)
+        first = np.argmax(stop, axis=1)
+        t_out[hit] = t[first[hit]]
+        ok_out[hit] = ok[hit, first[hit]]
+        if not np.isnan(t_out).any():
+            break
+    t_out[np.isnan(t_out)] = settle.dwell_s + pace.sample_s * (n_max - 1)
+    return t_out, ok_out
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A plan's duration estimate, totals over its frames (s unless said)."""
+
+    slew_s: float                 # moves (overshoot legs included), as the engine sees them
+    settle_s: float               # expected settles
+    settle_sd_s: float            # spread (1 sd) of the settle total over encoder noise
+    settle_range_s: tuple         # least and greatest settle total over the realisations
+    overhead_s: float             # frame_overhead_s per frame
+    approach_moves: int           # frames with an overshoot leg
+    settle_timeouts: float        # frames expected to time out the settle rule
+
+
+def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing) -> Estimate:
+    """The estimate over the frames as the engine would run them (module docstring)."""
+    ax_ns, ax_ew = rig.axes["ns"], rig.axes["ew"]
+    sn = np.array([0] + [f.steps_ns for f in frames], dtype=float)  # start at home (step 0)
+    se = np.array([0] + [f.steps_ew for f in frames], dtype=float)
+    dn, de = np.diff(sn), np.diff(se)
+    prev, tgt = np.column_stack([sn[:-1], se[:-1]]), np.column_stack([sn[1:], se[1:]])
+    sign = APPROACH_SIGN[getattr(scene, "approach", "direct")]
+    unknown = np.zeros(tgt.shape, dtype=bool)
+    unknown[:1] = True  # after homing the engine does not know which side each axis came from
+    via, need = approach_points(prev, tgt, sign, overshoot_steps(scene, rig) if sign else 0,
+                                unknown)
+    extra = need.any(axis=1)  # frames with an overshoot leg: there and back, two moves
+    leg1, leg2 = via - prev, tgt - via
+    st = scene.settle
+    override = getattr(rig, "settle_estimate_s", None)
+    model = st.kind == "encoder" and override is None
+    res = rng = None
+    if model:
+        res = [_Resonance(rig.axes[r], rig.encoders[r], SETTLE_PATHS) for r in ("ns", "ew")]
+        rng = np.random.default_rng(0)  # a fixed draw: the same plan gives the same estimate
+        # the run starts after homing: the ring of its final approach (earlier legs have
+        # decayed over it), seen done at some poll after the profile's end
+        for role, r in zip(("ns", "ew"), res):
+            ax = rig.axes[role]
+            for dur, a in move_phases(ax.home_approach_steps, ax.home_speed, ax.accel):
+                r.run(a, dur)
+        seen = rng.uniform(0.0, pace.poll_s, SETTLE_PATHS)
+        for r in res:
+            r.run(0.0, seen)
+    sweep = scene.pattern == "sweep"
+    move_s = 0.0
+    settle_paths = np.zeros(SETTLE_PATHS if model else 1)
+    timeouts = np.zeros_like(settle_paths)
+    for i, fr in enumerate(frames):
+        legs = [leg1[i], leg2[i]] if extra[i] else [leg1[i]]
+        if sweep and not fr.settle and not extra[i]:
+            # inside a sweep row: cruise, no ramps (not what the engine does yet: see
+            # SWEEP_NOTE)
+            move_s += max(abs(dn[i]) / ax_ns.max_speed, abs(de[i]) / ax_ew.max_speed)
+            _legs_time(legs, rig, res, pace)
+            continue
+        move_s += _legs_time(legs, rig, res, pace)
+        if not fr.settle:
+            continue
+        if st.kind == "dwell":
+            t = st.dwell_s
+        elif override is not None:
+            t = min(st.timeout_s, max(st.dwell_s, override))
+        else:
+            t, ok = _encoder_settle(res, st, pace, rng)
+            timeouts += ~ok
+        settle_paths += t
+        if res is not None:
+            for r in res:
+                r.run(0.0, t)
+    return Estimate(float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
+                    (float(settle_paths.min()), float(settle_paths.max())),
+                    len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()))
