@@ -72,7 +72,7 @@ def test_a_log_from_a_newer_schema_is_refused_not_misread(old_log, capsys):
 def test_an_older_log_is_migrated_step_by_step_when_opened(old_log, monkeypatch):
     """The migration machinery, exercised with a stand-in next schema: each step runs once,
     in order, in its own transaction, and the log says which version it is after."""
-    from bench.store import runlog
+    from bench.store import schema
 
     steps = []
 
@@ -80,8 +80,8 @@ def test_an_older_log_is_migrated_step_by_step_when_opened(old_log, monkeypatch)
         steps.append("1->2")
         db.execute("ALTER TABLE runs ADD COLUMN note TEXT")
 
-    monkeypatch.setattr(runlog, "SCHEMA_VERSION", 2)
-    monkeypatch.setattr(runlog, "_MIGRATIONS", {1: to_next})
+    monkeypatch.setattr(schema, "SCHEMA_VERSION", 2)
+    monkeypatch.setattr(schema, "MIGRATIONS", {1: to_next})
     with RunLog(old_log) as log:
         assert log.schema_version == 2 and log.frame_count(2) == 6
     with RunLog(old_log) as log:  # already migrated: not again

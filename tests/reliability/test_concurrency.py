@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.store import runlog as runlog_mod
+from bench.store import claims
 from bench.cli import main
 from bench.store.runlog import RunBusy, RunLog
 
@@ -30,11 +30,11 @@ def two_processes():
         ids = []
         for p in procs:
             for _ in range(200):
-                started = runlog_mod._process_started(p.pid)
+                started = claims.process_started(p.pid)
                 if started is not None:
                     break
                 time.sleep(0.005)
-            ids.append({"host": runlog_mod._this_process()["host"], "pid": p.pid, "started": started})
+            ids.append({"host": claims.this_process()["host"], "pid": p.pid, "started": started})
         yield ids
     finally:
         for p in procs:

@@ -194,12 +194,13 @@ def test_sigkill_at_seeded_moments_then_resume_logs_every_frame_once(tmp_path):
 def test_a_log_killed_while_its_schema_was_created_opens_and_completes_it(tmp_path):
     """SIGKILL during the very first open (tables created one statement at a time) leaves
     some tables and not others; the next open must finish the schema, not trust it."""
-    from bench.store.runlog import RunLog, _SCHEMA
+    from bench.store.runlog import RunLog
+    from bench.store.schema import SCHEMA
 
     path = tmp_path / "runlog.sqlite"
     db = sqlite3.connect(str(path), isolation_level=None)
     db.execute("PRAGMA journal_mode=WAL")
-    statements = [s for s in _SCHEMA.split(";") if s.strip()]
+    statements = [s for s in SCHEMA.split(";") if s.strip()]
     for stmt in statements[:2]:  # meta and runs exist, frames/samples/events do not
         db.execute(stmt)
     db.close()
