@@ -22,7 +22,9 @@ broadcastable shape.
 - float64 accuracy is absolute, ~1e-16 rad (a unit vector's last bit); float32
   (``dtype=np.float32``) is ~5e-7 rad, see :mod:`bench.model.mirror`.
 """
-from bench.model.mirror import CHUNK, GRAZING_EPS, Forward, Mirror, tilt, tilt_basis
+from bench.model._blocks import CHUNK
+from bench.model.forward import GRAZING_EPS, Forward
+from bench.model.mirror import Mirror, tilt, tilt_basis
 from bench.model.pointing import PointingError, los_from_scan_angles, pointing_error, scan_angles
 
 __all__ = [

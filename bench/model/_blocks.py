@@ -1,5 +1,7 @@
-"""Blocks of a broadcast computation on lines of sight, for bounded memory.
+"""Chunks and blocks of a broadcast computation, for bounded memory and cache-sized work.
 
+``Chunks`` flattens the broadcast inputs of the mirror's forward and inverse and gives
+per-chunk buffers of at most ``CHUNK`` elements (``finish`` reshapes a flat output).
 ``blocks(shape)`` yields index tuples that cut ``shape`` (the broadcast leading shape, without
 the vectors' last axis) into pieces of at most ``CHUNK`` elements (or one row of the
 trailing axes, when that is bigger); indexing a broadcast view with them gives views, so
@@ -12,9 +14,9 @@ import math
 
 import numpy as np
 
-from bench.model.errors import ModelInputError
+from bench.model.errors import ModelInputError, real_array
 
-CHUNK = 16384
+CHUNK = 16384  # elements per chunk (or block): the inverse's ~30 float64 buffers (4 MB) stay near L2; 8-64 K measured within 10%
 
 
 def broadcast_vectors(arrays, names, where):
@@ -51,3 +53,40 @@ def scaled(v):
     m = np.max(np.abs(v), axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return v / m
+
+
+class Chunks:
+    """Flattened broadcast inputs and per-chunk buffers for one call."""
+
+    def __init__(self, arrays, dtype, where="Mirror", names=None):
+        names = names or [f"argument {k}" for k in range(len(arrays))]
+        arrays = [real_array(x, f"{where} {nm}") for x, nm in zip(arrays, names)]
+        try:
+            self.shape = np.broadcast_shapes(*(x.shape for x in arrays))
+        except ValueError:
+            raise ModelInputError("shapes " + ", ".join(f"{nm} {x.shape}" for nm, x in zip(names, arrays))
+                                  + " do not broadcast", where=where) from None
+        self.size = int(np.prod(self.shape, dtype=np.int64))
+        self.dtype = dtype
+        flat = []
+        for x in arrays:
+            if x.shape == self.shape:
+                flat.append(np.ascontiguousarray(x, dtype=dtype).reshape(-1))
+            else:
+                flat.append(np.ascontiguousarray(np.broadcast_to(x.astype(dtype, copy=False), self.shape)).reshape(-1))
+        self.flat = flat
+        self.m = max(1, min(self.size, CHUNK))
+
+    def buffers(self, k):
+        return [np.empty(self.m, self.dtype) for _ in range(k)]
+
+    def ranges(self):
+        for i in range(0, self.size, CHUNK):
+            j = min(i + CHUNK, self.size)
+            yield i, j
+
+
+def finish(arr, shape):
+    """Reshape a flat output to ``shape`` (a 0-d result becomes a numpy scalar)."""
+    arr = arr.reshape(shape)
+    return arr[()] if shape == () else arr

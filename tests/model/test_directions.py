@@ -456,12 +456,12 @@ def test_the_model_imports_nothing_of_the_application():
 def test_inverse_check_is_the_same_for_a_few_points_and_for_arrays(m, monkeypatch):
     # chunks of <= _SMALL points check their poses with Python floats, bigger ones with numpy:
     # the same flags and poses over the whole front hemisphere, grazing edges included
-    import bench.model.mirror as mirror_mod
+    import bench.model.inverse as inverse_mod
     rng = np.random.default_rng(7)
     ew = np.concatenate([rng.uniform(-1.5707, 1.5707, 3000), rng.uniform(1.55, 1.5707963, 500) * rng.choice([-1, 1], 500)])
     ns = np.concatenate([rng.uniform(-1.5707, 1.5707, 3000), rng.uniform(-1.5707, 1.5707, 500)])
     b1, a1, ok1 = m.inverse(ew, ns, return_mask=True)
-    monkeypatch.setattr(mirror_mod, "_SMALL", 10**6)
+    monkeypatch.setattr(inverse_mod, "_SMALL", 10**6)
     b2, a2, ok2 = m.inverse(ew, ns, return_mask=True)
     assert np.array_equal(ok1, ok2)
     assert np.array_equal(b1, b2, equal_nan=True) and np.array_equal(a1, a2, equal_nan=True)

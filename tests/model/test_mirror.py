@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-import bench.model.mirror as mirror_mod
+import bench.model._blocks as blocks_mod
 from bench.errors import InputError
 from bench.model import Mirror, tilt, tilt_basis
 
@@ -232,7 +232,7 @@ def test_rotation_from_los_has_no_cancellation_near_the_object_axis():
 
 
 def test_chunk_boundaries(monkeypatch):
-    monkeypatch.setattr(mirror_mod, "CHUNK", 1000)
+    monkeypatch.setattr(blocks_mod, "CHUNK", 1000)
     m = MISALIGNED
     n = 2 * 1000 + 7
     b = RNG.uniform(-0.3, 0.3, n)
