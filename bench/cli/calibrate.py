@@ -57,7 +57,8 @@ def _run_id(text: str, log) -> int:
 
 
 def handle(args) -> int:
-    from bench.analysis.calibrate import TERM_LABELS, TERMS, calibrate_run, write_calibration
+    from bench.analysis.calibrate import TERM_LABELS, TERMS, calibrate_run
+    from bench.analysis.calibration_file import write_calibration
     from bench.errors import InputError
     from bench.store.runlog import RunLog
 

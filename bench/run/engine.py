@@ -908,7 +908,7 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     if label is not None:  # a varied scene is another scene: make its hash say so
         scene_text += f"\n# varied by the bench: {label}\n"
     if calibration is not None:
-        from bench.analysis.calibrate import apply_calibration
+        from bench.analysis.calibration_file import apply_calibration
 
         scene = apply_calibration(scene, calibration)
     cal = getattr(scene, "calibration", None)
@@ -919,7 +919,7 @@ def run_scene(scene_path, *, rig_path=None, out_dir="runs", resume: int | None =
     plan.check_limits(rig_cfg)
     mismatch = forced = None
     if cal is not None:
-        from bench.analysis.calibrate import approach_mismatch, check_calibration_rig
+        from bench.analysis.calibration_file import approach_mismatch, check_calibration_rig
 
         forced = check_calibration_rig(scene, rig_cfg, force=force_calibration)
         if forced is not None:

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.analysis.calibrate import (TERMS, calibrate_run, effective_terms, fit_pointing,
-                             load_calibration, perturbed_mirror)
+from bench.analysis.calibrate import TERMS, calibrate_run, effective_terms, fit_pointing, perturbed_mirror
+from bench.scene.config import load_calibration
 from bench.cli import main
 from bench.scene.config import DEFAULT_RIG
 from bench.errors import InputError
@@ -296,7 +296,7 @@ def test_one_gimbal_in_two_frames(tmp_path, angles):
         cal = calibrate_run(log, rid, angles=angles)
     assert cal.command_offsets == pytest.approx((true[0], true[1]), abs=1e-12)
     assert cal.encoder_offsets == pytest.approx((true[0] - emc[0], true[1] - emc[1]), abs=1e-12)
-    from bench.analysis.calibrate import write_calibration
+    from bench.analysis.calibration_file import write_calibration
 
     loaded = load_calibration(write_calibration(cal, tmp_path / "cal.toml"))
     assert loaded.encoder_minus_commanded == pytest.approx(emc, abs=1e-15)
@@ -309,7 +309,7 @@ def test_one_gimbal_in_two_frames(tmp_path, angles):
 def test_the_rig_is_read_back_from_each_way_a_run_log_records_it():
     import dataclasses
 
-    from bench.analysis.calibrate import _run_rig_identity, rig_identity, rig_sha256
+    from bench.analysis.calibration_file import rig_identity, rig_sha256, run_rig_identity
     from bench.scene.config import load_rig, rig_from_dict
 
     sim = load_rig(ROOT / "rigs" / "sim.toml")
@@ -321,7 +321,7 @@ def test_the_rig_is_read_back_from_each_way_a_run_log_records_it():
     texts = [(ROOT / "rigs" / "sim.toml").read_text(), json.dumps(DEFAULT_RIG, sort_keys=True),
              json.dumps(dataclasses.asdict(rig_from_dict(DEFAULT_RIG, "built")), default=str)]
     for text in texts:
-        assert _run_rig_identity({"id": 1, "rig_text": text, "rig_path": "x"}) == want
+        assert run_rig_identity({"id": 1, "rig_text": text, "rig_path": "x"}) == want
     # what the identity holds changes its hash; what it leaves out does not
     other = {**DEFAULT_RIG, "mounting_deg": [0.0, 0.0, 0.1]}
     assert rig_sha256(rig_identity(rig_from_dict(other, "o"))) != rig_sha256(want)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.analysis.calibrate import rig_identity, rig_identity_toml, rig_sha256
+from bench.analysis.calibration_file import rig_identity, rig_identity_toml, rig_sha256
 from bench.cli import main
 from bench.scene.config import load_rig, load_scene
 from bench.errors import InputError
