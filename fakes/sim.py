@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import math
 
+from bench.model.roles import AXIS_ROLES, DEVICE_ROLES
 from fakes.clock import SimClock, WallClock
 from fakes.faults import FaultInjector
 from fakes.plant import AxisConfig, HiddenErrors, Plant, PlantConfig
 
 PROTOCOLS = ("modbus-tcp", "modbus-rtu", "zaber-ascii", "canopen", "elcomat")
-ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 ROLE_ALIASES = {"axis_ns": "axis.ns", "axis_ew": "axis.ew", "enc_ns": "encoder.ns",
                 "enc_ew": "encoder.ew", "encoder_ns": "encoder.ns", "encoder_ew": "encoder.ew"}
 # which protocols can play which kind of device
@@ -39,23 +39,15 @@ DRIVER_PROTOCOLS = {"modbus-drive": "modbus-{bus}", "modbus-encoder": "modbus-{b
                     "zaber-ascii": "zaber-ascii", "cia402": "canopen", "cia406": "canopen",
                     "elcomat": "elcomat"}
 
-# The default simulated rig: axes and encoders on one Modbus TCP server, an ELCOMAT on a PTY.
-DEFAULT_DEVICES = (
-    {"role": "axis.ns", "protocol": "modbus-tcp", "unit": 1},
-    {"role": "axis.ew", "protocol": "modbus-tcp", "unit": 2},
-    {"role": "encoder.ns", "protocol": "modbus-tcp", "unit": 3},
-    {"role": "encoder.ew", "protocol": "modbus-tcp", "unit": 4},
-    {"role": "truth", "protocol": "elcomat"},
-)
 CANOPEN_DEFAULT_NODES = {"axis.ns": 1, "axis.ew": 2, "encoder.ns": 11, "encoder.ew": 12}
 
 
 def canonical_role(role: str) -> str:
     """``axis_ns`` / ``axis.ns`` ... -> the canonical ``axis.ns`` (ValueError if unknown)."""
     r = ROLE_ALIASES.get(role, role)
-    if r not in ROLES:
+    if r not in DEVICE_ROLES:
         raise ValueError(f"simulated bench: unknown device role {role!r}; expected one of "
-                         f"{', '.join(ROLES)}")
+                         f"{', '.join(DEVICE_ROLES)}")
     return r
 
 
@@ -94,10 +86,10 @@ class SimulatedBench:
     ``plant_config`` overrides the plant's configuration (its mirror then wins).
     """
 
-    def __init__(self, devices=None, *, seed: int = 0, clock="sim", mirror: str = "planar",
+    def __init__(self, devices, *, seed: int = 0, clock="sim", mirror: str = "planar",
                  faults: dict | None = None, plant_config: PlantConfig | None = None,
                  can_transport: str = "virtual"):
-        self.devices = [self._check(d) for d in (DEFAULT_DEVICES if devices is None else devices)]
+        self.devices = [self._check(d) for d in devices]
         seen = {}
         for d in self.devices:
             if d["role"] in seen:
@@ -159,14 +151,14 @@ class SimulatedBench:
         bus = getattr(rig, "bus", "tcp")
         devices = []
         for kind, table in (("axis", rig.axes), ("encoder", rig.encoders)):
-            for r in ("ns", "ew"):
+            for r in AXIS_ROLES:
                 dev = table[r]
                 devices.append(_rig_device(f"{kind}.{r}", dev.driver, dev.params, bus))
         if getattr(rig, "truth", None) is not None:
             devices.append(_rig_device("truth", rig.truth.driver, rig.truth.params, bus))
         hidden = HiddenErrors.draw(rig.seed)
         axes = {}
-        for r in ("ns", "ew"):
+        for r in AXIS_ROLES:
             a, e = rig.axes[r], rig.encoders[r]
             cpr = e.counts_per_rad * 2.0 * math.pi
             axes[r] = AxisConfig(steps_per_rev=a.steps_per_rev, gear_ratio=a.gear_ratio,

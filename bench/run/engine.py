@@ -55,8 +55,8 @@ from bench.analysis.verdict import Verdict, judge, needed_statistics
 from drivers.base import axis_statuses, drain_retries, link_requests, read_encoders
 from drivers.clock import REAL_CLOCK
 from drivers.errors import DeviceError, DeviceFault, DeviceTimeout
+from bench.model.roles import AXIS_ROLES as ROLES
 
-ROLES = ("ns", "ew")
 # Ctrl-C, kill, a dropped terminal or ssh session, Ctrl-\\: each stops the axes and marks the
 # run aborted (exit 130); none may kill the process with the axes moving.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)

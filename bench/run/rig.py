@@ -9,7 +9,8 @@ protocols the rig uses are loaded.
 """
 from __future__ import annotations
 
-from bench.scene.config import ROLES, RigConfig
+from bench.model.roles import AXIS_ROLES as ROLES
+from bench.scene.config import RigConfig
 from bench.errors import InputError
 
 # driver name -> protocol the simulated bench serves it with (fakes speak protocols, not drivers)

@@ -21,6 +21,7 @@ from drivers import files
 from tomllib import loads as tomllib_loads
 from bench import model
 from bench.model import earth as _earth
+from bench.model.roles import AXIS_ROLES as ROLES, DEVICE_ROLES
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
 FIELD_EW_DEG = 23.0
@@ -729,37 +730,16 @@ def estimate_frames(width, height, frame_ew, frame_ns, overlap) -> int:
 
 # --------------------------------------------------------------------------- rigs
 
-ROLES = ("ns", "ew")
 INT32_MAX = 2 ** 31 - 1
 # A stepper loses steps in whole electrical cycles: 4 full steps of a 200 full-step/rev
 # (1.8 deg) motor, 1/50 of a motor revolution whatever the microstepping.
 STEP_CYCLES_PER_REV = 50
-# device roles on a rig (the simulated bench and fault tables use these names)
-DEVICE_ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 
 DEFAULT_RIG_NAME = "<default simulated rig>"  # the path of the rig load_rig(None) gives
-# The default simulated rig; rigs/sim.toml holds the same thing as a file (a test keeps
-# them equal). Built in so that `bench` works from any directory.
-DEFAULT_RIG: dict = {
-    "name": "sim",
-    "simulated": True,
-    "seed": 1,
-    "clock": "sim",
-    "bus": "tcp",
-    "axes": {
-        role: {"driver": "modbus-drive", "steps_per_rev": 12800, "gear_ratio": 100,
-               "soft_limits_deg": [-15.0, 15.0], "home_deg": 0.0,
-               "max_speed_steps_s": 40000, "accel_steps_s2": 400000,
-               "params": {"profile": "leadshine_cs2rs", "unit": unit}}
-        for role, unit in (("ns", 1), ("ew", 2))
-    },
-    "encoders": {
-        role: {"driver": "modbus-encoder", "counts_per_rev": 16777216, "zero_counts": 0,
-               "params": {"profile": "briter_multiturn", "unit": unit}}
-        for role, unit in (("ns", 3), ("ew", 4))
-    },
-    "truth": {"driver": "elcomat", "params": {}},
-}
+# The default simulated rig: one file, shipped with the package (rigs/sim.toml is a link to it),
+# read once here so that `bench` works from any directory.
+DEFAULT_RIG_FILE = Path(__file__).with_name("default_rig.toml")
+DEFAULT_RIG: dict = files.load_toml(DEFAULT_RIG_FILE)
 
 
 def _axis_from(t: _Table) -> AxisConfig:

@@ -228,6 +228,70 @@ def test_default_rig_is_the_shipped_sim_rig():
         assert getattr(built_in, f) == getattr(shipped, f), f
 
 
+def test_the_default_rig_is_defined_once():
+    """One default rig: the packaged file load_rig(None) reads. rigs/sim.toml is a link to it
+    (committed as a symlink), no other TOML file of the tree holds the same rig, and no module
+    of bench, drivers or fakes defines a default rig or device list of its own."""
+    import ast
+    import subprocess
+    import tomllib
+
+    from bench.scene.config import DEFAULT_RIG_FILE
+
+    assert DEFAULT_RIG_FILE.parent == ROOT / "bench" / "scene" and DEFAULT_RIG_FILE.is_file()
+    assert DEFAULT_RIG == tomllib.loads(DEFAULT_RIG_FILE.read_text(encoding="utf-8"))
+    link = ROOT / "rigs" / "sim.toml"
+    assert link.is_symlink() and link.resolve() == DEFAULT_RIG_FILE.resolve()
+    tracked = subprocess.run(["git", "ls-files", "-s", "rigs/sim.toml"], cwd=ROOT,
+                             capture_output=True, text=True).stdout
+    if tracked:  # in a git checkout: committed as a link (mode 120000), not as a copy
+        assert tracked.startswith("120000 "), tracked
+    same = []
+    for f in ROOT.rglob("*.toml"):
+        if ".venv" in f.parts or f.resolve() == DEFAULT_RIG_FILE.resolve():
+            continue
+        try:
+            data = tomllib.loads(f.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+            continue
+        if data == DEFAULT_RIG or (data.get("axes") == DEFAULT_RIG["axes"]
+                                   and data.get("encoders") == DEFAULT_RIG["encoders"]):
+            same.append(str(f.relative_to(ROOT)))
+    assert same == []
+    defined = []
+    for top in ("bench", "drivers", "fakes"):
+        for py in (ROOT / top).rglob("*.py"):
+            for node in ast.walk(ast.parse(py.read_text(encoding="utf-8"))):
+                targets = (node.targets if isinstance(node, ast.Assign) else
+                           [node.target] if isinstance(node, ast.AnnAssign) else [])
+                defined += [f"{py.relative_to(ROOT)}:{t.id}" for t in targets
+                            if isinstance(t, ast.Name) and t.id.startswith(("DEFAULT_RIG", "DEFAULT_DEVICES"))]
+    assert sorted(defined) == ["bench/scene/config.py:DEFAULT_RIG", "bench/scene/config.py:DEFAULT_RIG_FILE",
+                               "bench/scene/config.py:DEFAULT_RIG_NAME"]
+
+
+def test_the_roles_are_defined_once():
+    """The axis and device role names are spelt out in bench.model.roles alone (the bench's
+    configuration, engine and rig, and the fakes, import them from there)."""
+    import ast
+
+    from bench.model.roles import AXIS_ROLES, DEVICE_ROLES
+
+    assert AXIS_ROLES == ("ns", "ew")
+    assert DEVICE_ROLES == ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
+    spelt = []
+    for top in ("bench", "drivers", "fakes"):
+        for py in (ROOT / top).rglob("*.py"):
+            for node in ast.walk(ast.parse(py.read_text(encoding="utf-8"))):
+                if not isinstance(node, (ast.Assign, ast.AnnAssign)) or node.value is None:
+                    continue
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                names = [t.id for t in targets if isinstance(t, ast.Name)]
+                if any(n.endswith("ROLES") for n in names):
+                    spelt.append(f"{py.relative_to(ROOT)}:{names[0]}")
+    assert sorted(spelt) == ["bench/model/roles.py:AXIS_ROLES", "bench/model/roles.py:DEVICE_ROLES"]
+
+
 def test_rig_derived_scales():
     rig = load_rig(None)
     ax = rig.axes["ns"]

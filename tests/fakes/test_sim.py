@@ -11,11 +11,14 @@ import pytest
 import serial
 from pymodbus.client import ModbusTcpClient
 
+from bench.run.rig import sim_devices
 from bench.scene.config import load_rig
 from fakes.plant import Plant
-from fakes.sim import DEFAULT_DEVICES, SimulatedBench
+from fakes.sim import SimulatedBench
 
 RIGS = Path(__file__).resolve().parents[2] / "rigs"
+# the devices of the bench's one default rig (bench/scene/default_rig.toml)
+DEFAULT_DEVICES = sim_devices(load_rig(None))
 ARCSEC = math.pi / 648000
 
 
@@ -31,7 +34,7 @@ def serial_ask(port: str, line: bytes) -> bytes:
 
 
 def test_default_bench_endpoints_share_one_modbus_server():
-    with SimulatedBench(seed=4) as sim:
+    with SimulatedBench(DEFAULT_DEVICES, seed=4) as sim:
         eps = sim.endpoints
         assert [e["role"] for e in eps] == [d["role"] for d in DEFAULT_DEVICES]
         assert [e["protocol"] for e in eps] == ["modbus-tcp"] * 4 + ["elcomat"]
@@ -46,7 +49,7 @@ def test_default_bench_endpoints_share_one_modbus_server():
 
 
 def test_modbus_encoder_registers_are_the_plant_encoder():
-    with SimulatedBench(seed=4) as sim:
+    with SimulatedBench(DEFAULT_DEVICES, seed=4) as sim:
         ax = sim.plant.axes["ew"]
         ax.enable()
         ax.move_to(-25_000)
@@ -175,7 +178,7 @@ def test_faults_of_every_role_on_a_shared_device_reach_its_injector():
 
 
 def test_faults_from_the_rig_reach_the_emulators():
-    with SimulatedBench(seed=2, faults={"encoder.ns": {"no_answer": 1.0}, "truth": {"garble": 0.25}}) as sim:
+    with SimulatedBench(DEFAULT_DEVICES, seed=2, faults={"encoder.ns": {"no_answer": 1.0}, "truth": {"garble": 0.25}}) as sim:
         assert sim.faults["encoder.ns"].rates == {"no_answer": 1.0}
         assert sim.faults["truth"].rates == {"garble": 0.25}
         assert sim.faults["axis.ns"].rates == {}

@@ -23,6 +23,7 @@ from collections import Counter
 import pytest
 
 import bench.run.rig as bench_rig
+from bench.model.roles import DEVICE_ROLES as ROLES
 from bench.run.engine import EngineOptions, run_scene
 from bench.store.runlog import RunLog
 from reliability_harness import rig_text
@@ -61,8 +62,6 @@ action = "abort"
 [criteria]
 max_urad = 1000.0
 """
-
-ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 
 
 def soak_rig() -> str:
