@@ -86,7 +86,7 @@ def _make_kernel(K):
     """``los(cb, sb, ca, sa)`` for the normal coefficients ``K`` (nested lists, K[k][i][j]):
     ``Mirror._normal_chunk`` term by term, zero terms left out as that function skips them,
     each operation in the array path's order (so the results are the same bits), then ``_sx``
-    and the -2 n_x products of ``_compute_los``. The terms are prepared once per Mirror."""
+    and the -2 n_x products of :func:`bench.model.forward.compute_los`. The terms are prepared once per Mirror."""
     plan = []
     for k in range(3):
         terms = []
