@@ -11,11 +11,11 @@ from bench.analysis.compare import compare_frame
 from bench.run import events as ev
 from bench.run.state import RunState
 from bench.run.wait import Standing, wait_for
-from bench.scene.planner import approach_points
+from bench.model.roles import AXIS_ROLES as ROLES
+from bench.scene.motion import approach_points
 from drivers.base import axis_statuses, read_encoders
 from drivers.errors import DeviceFault, DeviceTimeout
 
-ROLES = ("ns", "ew")
 S = RunState
 
 

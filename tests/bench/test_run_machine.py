@@ -295,7 +295,7 @@ def test_scales_are_bit_identical_to_the_configuration_and_the_planner():
 
     from bench.run.motion import ROLES, Scales
     from bench.scene.config import load_rig
-    from bench.scene.planner import move_time
+    from bench.scene.motion import move_time
 
     from pathlib import Path
 

@@ -24,6 +24,7 @@ import pytest
 
 import bench.run.rig as bench_rig
 from bench.cli.exits import exit_code
+from bench.model.roles import DEVICE_ROLES as ROLES
 from bench.run.engine import EngineOptions
 from bench.run.session import run_scene
 from bench.store.runlog import RunLog
@@ -63,8 +64,6 @@ action = "abort"
 [criteria]
 max_urad = 1000.0
 """
-
-ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 
 
 def soak_rig() -> str:
