@@ -326,7 +326,7 @@ def test_the_rig_is_read_back_from_each_way_a_run_log_records_it():
     other = {**DEFAULT_RIG, "mounting_deg": [0.0, 0.0, 0.1]}
     assert rig_sha256(rig_identity(rig_from_dict(other, "o"))) != rig_sha256(want)
     no_truth = {k: v for k, v in DEFAULT_RIG.items() if k != "truth"}
-    no_truth["axes"] = {r: {**v, "max_speed_steps_s": 20000, "params": {"unit": 9}}
+    no_truth["axes"] = {r: {**v, "max_speed_steps_s": 20000, "params": {"profile": "leadshine_cs2rs", "unit": 9}}
                         for r, v in DEFAULT_RIG["axes"].items()}
     assert rig_identity(rig_from_dict(no_truth, "n")) == want
 

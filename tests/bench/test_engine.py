@@ -25,8 +25,12 @@ from fakes.plant import Plant, PlantConfig
 RIG = {
     "name": "double", "simulated": True, "seed": 3, "clock": "sim",
     "axes": {r: {"driver": "modbus-drive", "steps_per_rev": 51200, "gear_ratio": 25,
-                 "soft_limits_deg": [-15.0, 15.0]} for r in ("ns", "ew")},
-    "encoders": {r: {"driver": "modbus-encoder", "counts_per_rev": 2 ** 20} for r in ("ns", "ew")},
+                 "soft_limits_deg": [-15.0, 15.0],
+                 "params": {"profile": "leadshine_cs2rs", "unit": u}}
+             for r, u in (("ns", 1), ("ew", 2))},
+    "encoders": {r: {"driver": "modbus-encoder", "counts_per_rev": 2 ** 20,
+                     "params": {"profile": "briter_multiturn", "unit": u}}
+                 for r, u in (("ns", 3), ("ew", 4))},
     "truth": {"driver": "elcomat"},
 }
 

@@ -122,9 +122,18 @@ def test_mirror_override_and_faults_reach_the_plant():
 
 
 def test_failure_half_way_releases_everything():
+    import dataclasses
+
     d = copy.deepcopy(DEFAULT_RIG)
-    d["truth"]["params"] = {"bogus_key": 1}   # the truth driver refuses it: opened last
-    cfg = rig_from_dict(d, "r.toml")
+    d["truth"]["params"] = {"bogus_key": 1}
+    with pytest.raises(InputError) as exc:   # refused when the rig is loaded ...
+        rig_from_dict(d, "r.toml")
+    assert str(exc.value) == ("r.toml:truth.params.bogus_key: unknown key; known keys: baudrate, "
+                              "mode, offset_x_deg, offset_y_deg, port, retries, scale_x, scale_y, "
+                              "sign_x, sign_y, swap_xy, timeout")
+    # ... and by the driver (opened last) when a config built in code bypasses the file's model
+    cfg = rig_from_dict(DEFAULT_RIG, "r.toml")
+    cfg = dataclasses.replace(cfg, truth=dataclasses.replace(cfg.truth, params={"bogus_key": 1}))
     with pytest.raises(InputError) as exc:
         open_rig(cfg)
     assert str(exc.value) == "r.toml:truth.params: truth [bogus_key]: unknown key(s) bogus_key"

@@ -433,33 +433,54 @@ def test_bad_input_through_the_real_command(tmp_path, which, key, value, message
 
 
 @pytest.mark.parametrize("role, extra, words", [
-    ("axes.ew", {"colour": "red"}, "[colour]: unknown key"),
-    ("axes.ns", {"timeout": -1.0}, "[timeout]: must be a number of seconds in (0, 60]"),
-    ("encoders.ns", {"retries": "many"}, "[retries]: must be an integer in"),
-    ("encoders.ew", {"parity": "Q"}, "[parity]: must be one of"),
-    ("truth", {"timeout": "slow"}, "[timeout]: must be a number of seconds in (0, 60]"),
-    ("truth", {"swap_xy": "yes"}, "[swap_xy]: must be true or false"),
+    ("axes.ew", {"colour": "red"}, "colour: unknown key; known keys: baudrate, channel, parity, "
+                                   "port, profile, retries, stopbits, timeout, unit"),
+    ("axes.ew", {"timeot": 1.0}, "timeot: unknown key; did you mean 'timeout'?"),
+    ("axes.ns", {"timeout": -1.0}, "timeout: must be in (0, 60], got -1"),
+    ("axes.ns", {"unit": True}, "unit: must be an integer, got true (a boolean)"),
+    ("axes.ns", {"unit": "3"}, 'unit: must be an integer, got "3" (a string)'),
+    ("axes.ns", {"profile": "leadshine_cs2r"}, "profile: no such profile; shipped: "),
+    ("axes.ns", {"profile": "briter_multiturn"}, "profile: needs a drive profile"),
+    ("encoders.ns", {"retries": "many"}, 'retries: must be an integer, got "many" (a string)'),
+    ("encoders.ew", {"parity": "Q"}, "parity: must be one of 'N', 'E', 'O', got 'Q'"),
+    ("truth", {"timeout": "slow"}, 'timeout: must be a number, got "slow" (a string)'),
+    ("truth", {"timeout": math.nan}, "timeout: must be a finite number, got nan"),
+    ("truth", {"swap_xy": "yes"}, 'swap_xy: must be true or false, got "yes" (a string)'),
 ])
-def test_bad_driver_params_exit_2_naming_the_rig_key_before_any_run(tmp_path, capsys, role,
-                                                                     extra, words):
-    """Driver parameters are checked by the driver when the rig opens: still bad input
-    (exit 2, the rig file and key), and no run is started, so nothing moves."""
+@pytest.mark.parametrize("command", ["plan", "scan"])
+def test_bad_driver_params_exit_2_naming_the_rig_key_before_any_port_opens(
+        tmp_path, capsys, no_rig_opened, command, role, extra, words):
+    """Driver parameters are checked against the driver's params model when the rig file is
+    loaded: `bench plan --rig` finds a typo, a lenient type or a value out of range (exit 2,
+    the rig file and the dotted key), and no port is opened, no run started."""
     rig = copy.deepcopy(BASE_RIG)
     node = rig
     for p in role.split("."):
         node = node[p]
     node["params"].update(extra)
-    sp, rp = tmp_path / "scene.toml", tmp_path / "rig.toml"
-    sp.write_text(to_toml(BASE_SCENE))
-    rp.write_text(to_toml(rig))
-    assert main(["scan", str(sp), "--rig", str(rp), "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
+    code, out, err, sp, rp = _with_files(command, tmp_path, to_toml(BASE_SCENE), to_toml(rig))
+    assert code == 2, err
     line, = err.splitlines()
-    assert line.startswith(f"bench: {rp}:{role}.params: ") and words in line, line
-    from bench.store.runlog import RunLog
+    key, _, needle = words.partition(": ")
+    assert line.startswith(f"bench: {rp}:{role}.params.{key}: ") and needle in line, line
+    assert no_rig_opened == [] and not (tmp_path / "out").exists()
 
-    with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
-        assert log.runs() == []
+
+def test_canopen_params_are_strict_at_load(tmp_path, no_rig_opened):
+    """CANopen params once took ``true`` and ``"3"`` (int() in the driver): now refused when
+    the rig is loaded, naming the key."""
+    text = (ROOT / "rigs" / "sim-can.toml").read_text()
+    for old, new, words in [("node_id = 1 }", "node_id = true }", "must be an integer, got true"),
+                            ("node_id = 2 }", 'node_id = "2" }', 'must be an integer, got "2"'),
+                            ("node_id = 3 }", "node_id = 3, sdo_timeout = nan }",
+                             "must be a finite number, got nan"),
+                            ("node_id = 4 }", "node_id = 4, feedbak = \"sdo\" }",
+                             "unknown key; did you mean 'feedback'?")]:
+        assert old in text
+        code, out, err, sp, rp = _with_files("plan", tmp_path, to_toml(BASE_SCENE),
+                                             text.replace(old, new))
+        assert code == 2 and words in err and f"{rp}:" in err, err
+    assert no_rig_opened == []
 
 
 # --------------------------------------------------------------------------- numbers anywhere
