@@ -306,5 +306,15 @@ def describe_error(err: dict, root) -> tuple[str, str]:
 
 
 def describe(exc: ValidationError, root) -> tuple[str, str]:
-    """(dotted key, one-line message) of the first error of ``exc`` (validating ``root``)."""
-    return describe_error(exc.errors(include_url=False)[0], root)
+    """(dotted key, one-line message) of the first error of ``exc`` (validating ``root``) in
+    the model's declared order; but an unknown key that is the near-miss of a missing key
+    beside it (``ns_dg`` for ``ns_deg``) comes first: the did-you-mean says what is wrong."""
+    errors = exc.errors(include_url=False)
+    missing = {tuple(e["loc"]) for e in errors if e["type"] == "missing"}
+    for e in errors:
+        if e["type"] == "extra_forbidden" and e["loc"] and isinstance(e["loc"][-1], str):
+            near = [m[-1] for m in missing if m[:-1] == tuple(e["loc"][:-1])
+                    and isinstance(m[-1], str)]
+            if difflib.get_close_matches(e["loc"][-1], near, n=1, cutoff=0.8):
+                return describe_error(e, root)
+    return describe_error(errors[0], root)

@@ -51,16 +51,20 @@ def _bad(tmp_path, text, name="lab_drive.toml"):
 
 
 @pytest.mark.parametrize("old,new,key,msg", [
-    ('word_order = "big"', 'word_order = "middle"', "device.word_order", "must be one of big, little"),
-    ("[registers.status]", "[registers.statuz]", "registers.statuz", "unknown key"),
+    ('word_order = "big"', 'word_order = "middle"', "device.word_order",
+     "must be one of 'big', 'little', got 'middle'"),
+    ("[registers.status]", "[registers.statuz]", "registers.statuz",
+     "unknown key; did you mean 'status'?"),
     ("address = 0x602A", "address = 0x1602A", "registers.position.address", "must be in [0, 65535]"),
     ('type = "int32"', 'type = "int24"', "registers.position.type", "must be one of"),
-    ("moving = 2", "movin = 2", "status_bits.movin", "unknown key"),
+    ("moving = 2", "movin = 2", "status_bits.movin", "unknown key; did you mean 'moving'?"),
     ("homed = 6", "homed = 16", "status_bits.homed", "must be in [0, 15]"),
     ('"motion.speed"', '"motion.sped"', "commands.move_to[0].words[2]", "no key 'sped'"),
     ('"target"', '"targt"', "commands.move_to[0].words[1]", "unknown token"),
-    ('retry = "never"', 'retry = "sometimes"', "commands.home[0].retry", "must be one of safe"),
-    ("stop = { write = 0x6002, words = [0x0040] }", "", "commands.stop", "missing command"),
+    ('retry = "never"', 'retry = "sometimes"', "commands.home[0].retry",
+     "must be one of 'safe', 'verify', 'never', got 'sometimes'"),
+    ("stop = { write = 0x6002, words = [0x0040] }", "", "commands.stop",
+     "required key is missing (a drive profile needs this command)"),
     ("slots = 10", "slots = 0", "mapping.slots", "must be in [1, 125]"),
     ("scale = 1.0", "scale = 0", "registers.position.scale", "non-zero"),
     ("scale = 1.0", "scale = nan", "registers.position.scale", "finite"),
@@ -75,7 +79,10 @@ def test_each_bad_key_is_named(tmp_path, old, new, key, msg):
 
 
 def test_structural_errors(tmp_path):
-    assert _bad(tmp_path, "x = 1").where == "x"
+    assert _bad(tmp_path, "x = 1\n" + LEADSHINE).where == "x"
+    assert _bad(tmp_path, "x = 1").where == "device"   # missing comes first ...
+    err = _bad(tmp_path, LEADSHINE.replace("[device]", "[devise]"))
+    assert (err.where, err.message) == ("devise", "unknown key; did you mean 'device'?")  # ... but a near miss
     assert _bad(tmp_path, "[device]\nname='a'\nkind='drive'\nmodel='m'\n").where == "device.manual"
     assert "TOML syntax error" in _bad(tmp_path, "[device\n").message
     err = _bad(tmp_path, LEADSHINE.replace("enable = { write = 0x000F, words = [1] }",
