@@ -13,11 +13,11 @@ Nothing here imports a protocol library.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import BeforeValidator, Field, model_validator
 
-from drivers.schema import Strict, fail, integer, number
+from drivers.schema import Strict, fail, integer, number, show
 
 # defaults of the drivers (drivers/modbus/link.py, zaber.py, autocollimator.py,
 # canopen_drives.py); a test keeps them equal to the drivers' own
@@ -29,6 +29,15 @@ Seconds = number(0.0, 60.0, lo_open=True)      # a duration in (0, 60] s
 Baudrate = integer(300, 4_000_000)
 Retries = integer(0, 10)
 Port = str
+
+
+def _no_bool(v):
+    if isinstance(v, bool):  # Literal[1, -1] alone would take true for 1
+        raise fail(None, f"must be one of 1, -1, got {show(v)}")
+    return v
+
+
+Sign = Annotated[Literal[1, -1], BeforeValidator(_no_bool)]
 
 
 class _Params(Strict):
@@ -61,8 +70,8 @@ class ElcomatParams(_Params):
     mode: Literal["absolute", "relative"] = "absolute"
     scale_x: number(0.0, lo_open=True) = 1.0
     scale_y: number(0.0, lo_open=True) = 1.0
-    sign_x: Literal[1, -1] = 1
-    sign_y: Literal[1, -1] = 1
+    sign_x: Sign = 1
+    sign_y: Sign = 1
     offset_x_deg: number() = 0.0
     offset_y_deg: number() = 0.0
     swap_xy: bool = False

@@ -124,17 +124,27 @@ _BAD_TAG = "\0not a string"
 
 def tagged(key: str, members: dict, default: str | None = None, *, tag_of=None):
     """A union of models told apart by ``key`` (``default`` when absent), as pydantic's
-    callable discriminator; ``tag_of(dict) -> str | None`` overrides how the tag is found."""
+    callable discriminator; ``tag_of(dict) -> str | None`` overrides how the tag is found.
+    Several tags may name one model (the JSON Schema then lists it once)."""
+    canonical: dict[str, str] = {}
+    models: dict[str, type] = {}
+    for t, m in members.items():
+        first = next((c for c, cm in models.items() if cm is m), None)
+        canonical[t] = first or t
+        if first is None:
+            models[t] = m
 
     def discriminate(v):
         if isinstance(v, BaseModel):
-            return getattr(v, key, None)
+            return canonical.get(getattr(v, key, None))
         if not isinstance(v, dict):
             return None
         t = tag_of(v) if tag_of is not None else v.get(key, default)
-        return t if t is None or isinstance(t, str) else _BAD_TAG
+        if t is None:
+            return None
+        return canonical.get(t, t) if isinstance(t, str) else _BAD_TAG
 
-    union = Union[tuple(Annotated[m, Tag(t)] for t, m in members.items())]  # noqa: UP007
+    union = Union[tuple(Annotated[m, Tag(t)] for t, m in models.items())]  # noqa: UP007
     choices = tuple(t for t in members if not t.startswith("<"))
     return Annotated[union, Discriminator(discriminate), TagKey(key, choices)]
 

@@ -53,7 +53,7 @@ from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchErr
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 # command name -> module under bench.cli that registers it
-COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate"]
+COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate", "schema"]
 
 
 class _Parser(argparse.ArgumentParser):

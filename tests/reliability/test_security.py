@@ -223,7 +223,8 @@ def test_the_registry_and_the_command_table_are_fixed_tables():
     from drivers import registry
 
     assert all(m.startswith("drivers.") for m, _, _ in registry.DRIVERS.values())
-    assert {"model", "plan", "scan", "report", "sweep", "sim"} <= set(cli.COMMAND_MODULES)
+    assert {"model", "plan", "scan", "report", "sweep", "sim", "calibrate", "schema"} <= set(
+        cli.COMMAND_MODULES)
     assert all(re.fullmatch(r"[a-z_]+", n) and (ROOT / "bench" / "cli" / f"{n}.py").is_file()
                for n in cli.COMMAND_MODULES)
     # the CLI imports only "bench.cli.<name from its own list>"
