@@ -1,8 +1,13 @@
-"""Typed reading of one device's table from the rig file.
+"""Typed reading of one device's table from the rig file, key by key.
 
 Each reader returns the value of ``key`` (or ``default`` when it is absent) or raises a
 :class:`~drivers.errors.ConfigurationError` naming the device and the key: a string where a
 number belongs, NaN or infinity, a value out of range, never a bare ``ValueError``.
+
+A rig file's params are checked before this, when the rig is loaded, against each driver's
+declared model (:mod:`drivers.params`, strict: the same keys and ranges). These readers remain
+for the drivers' ``from_config`` (a driver built in code, without a rig file) until each
+driver validates with :func:`drivers.params.params_of` instead; then they can go.
 """
 from __future__ import annotations
 

@@ -6,8 +6,10 @@ lenient type (``true`` or ``"3"`` for a node id), a value out of range. The keys
 and ranges are the ones each driver's ``from_config`` documents and checks; ``port`` (and a
 CAN ``channel``) may be absent from a simulated rig, whose bench fills them in when it starts.
 
-:data:`PARAMS` maps a driver name to its model; :func:`check_modbus_profile` loads the Modbus
-profile a device names and checks that it fits the driver (drive or encoder, the channel).
+:data:`PARAMS` maps a driver name to its model, :func:`params_of` validates a params table
+against it (what a driver's ``from_config`` can call in place of the drivers/config.py readers);
+:func:`check_modbus_profile` loads the Modbus profile a device names and checks that it fits the
+driver (drive or encoder, the channel).
 Nothing here imports a protocol library.
 """
 from __future__ import annotations
@@ -157,21 +159,53 @@ PARAMS: dict[str, type[_Params]] = {
 _PROFILE_KIND = {"modbus-drive": "drive", "modbus-encoder": "encoder"}
 
 
+def params_of(driver: str, cfg: dict, device: str) -> _Params:
+    """``cfg`` (a device's params table) validated against the model of ``driver``: the one
+    check a driver's ``from_config`` can make instead of its own readers (drivers/config.py);
+    :class:`drivers.errors.ConfigurationError` naming ``device`` and the dotted key."""
+    from drivers.errors import ConfigurationError
+    from drivers.schema import ValidationError, describe
+
+    model = PARAMS[driver]
+    try:
+        return model.model_validate({k: v for k, v in cfg.items() if k not in ("driver", "role")})
+    except ValidationError as exc:
+        key, message = describe(exc, model)
+        raise ConfigurationError(device, message, key or None) from None
+
+
+_profiles: dict = {}  # (path, mtime, size) -> Profile: a rig names one profile several times
+
+
+def _profile(name: str):
+    from drivers.modbus.profile import load_profile, resolve
+
+    path = resolve(name)
+    try:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    except OSError:
+        return load_profile(name)  # its own error: no such profile
+    if key not in _profiles:
+        _profiles[key] = load_profile(name)
+    return _profiles[key]
+
+
 def check_modbus_profile(driver: str, params: ModbusParams) -> None:
     """The profile a Modbus device names loads, is of the driver's kind and has its channel;
     else :class:`drivers.errors.ConfigurationError` with ``where`` the params key to blame
     (``profile`` or ``channel``) and the profile file's own error in the message."""
     from drivers.errors import ConfigurationError
-    from drivers.modbus.profile import load_profile
 
     try:
-        prof = load_profile(params.profile)
+        prof = _profile(params.profile)
     except ConfigurationError as exc:
         raise ConfigurationError(driver, str(exc), "profile") from None
     want = _PROFILE_KIND[driver]
     if prof.kind != want:
         raise ConfigurationError(driver, f"{prof.path} is a {prof.kind} profile; driver "
-                                 f"{driver} needs {'an' if want == 'encoder' else 'a'} {want} profile", "profile")
+                                 f"{driver} needs {'an' if want == 'encoder' else 'a'} {want} "
+                                 f"profile", "profile")
     if params.channel >= prof.channels:
         raise ConfigurationError(driver, f"channel {params.channel} not in 0.."
                                  f"{prof.channels - 1} of profile {prof.name}", "channel")

@@ -161,6 +161,8 @@ def show(v) -> str:
         return "an array"
     if isinstance(v, dict):
         return "a table"
+    if isinstance(v, int) and abs(v) >= 10 ** 20:
+        return f"an integer of {len(str(abs(v)))} digits"
     return repr(v)
 
 
@@ -220,6 +222,8 @@ def _walk(root, loc):
             node, meta = field.annotation, list(field.metadata)
         elif typing.get_origin(node) in (Union, types.UnionType):
             member = next((m for m in typing.get_args(node) if _tag_of(m) == el), None)
+            if member is None and isinstance(el, str):  # a plain union: pydantic names the
+                continue                                # member tried (str, int): keep all
             node, meta = (member, []) if member is not None else (Any, [])
         elif typing.get_origin(node) in (list, tuple) and isinstance(el, int):
             if not any(isinstance(m, Expect) and not m.index for m in meta):
@@ -256,6 +260,9 @@ def _expected(node, meta) -> str:
         return "a table"
     if typing.get_origin(node) in (list, tuple):
         return "an array"
+    if typing.get_origin(node) in (Union, types.UnionType):
+        alts = [_expected(*_unwrap(a, [])) for a in typing.get_args(node) if a is not type(None)]
+        return ", ".join(alts[:-1]) + " or " + alts[-1] if len(alts) > 1 else alts[0]
     return "a valid value"
 
 
