@@ -16,7 +16,8 @@ from typing import Annotated, Literal
 from annotated_types import Len
 from pydantic import Field, create_model, model_validator
 
-from drivers.params import PARAMS, ModbusParams, check_modbus_profile
+from drivers.params import (PARAMS, CanopenParams, ElcomatParams, ModbusParams, ZaberParams,
+                            check_modbus_profile)
 from drivers.registry import DRIVERS
 from drivers.schema import Expect, Strict, fail, integer, number, tagged
 
@@ -263,8 +264,52 @@ class RigModel(Strict):
                     check_modbus_profile(dev.driver, dev.params)
                 except ConfigurationError as exc:
                     raise fail(f"{key}.params.{exc.where}", exc.message) from None
+        self._check_shared_links()
         self._check_faults()
         return self
+
+    def _check_shared_links(self) -> None:
+        """Devices on one port (or CAN bus) share one link: one protocol on it, the same link
+        settings, distinct CAN node ids. Ports a simulated bench assigns are not known here."""
+        seen: dict = {}
+        nodes: dict = {}
+        for key, dev, _ in self.devices():
+            p = dev.params
+            if isinstance(p, CanopenParams):
+                bus = (p.interface, p.channel or "<default>")
+                if p.node_id in nodes.setdefault(bus, {}):
+                    raise fail(f"{key}.params.node_id", f"node {p.node_id} is already "
+                               f"{nodes[bus][p.node_id]}'s: each device on a CAN bus has its "
+                               f"own node id")
+                nodes[bus][p.node_id] = key
+                if p.channel is None:
+                    continue
+                family, link, fields = "CANopen", f"{p.interface}:{p.channel}", ("bitrate",)
+            elif getattr(p, "port", None) is None:
+                continue
+            elif isinstance(p, ModbusParams):
+                family, link = "Modbus", p.port
+                fields = ("baudrate", "parity", "stopbits", "timeout", "retries")
+            elif isinstance(p, ZaberParams):
+                family, link, fields = "Zaber ASCII", p.port, ("baudrate", "timeout", "retries",
+                                                               "checksum")
+            elif isinstance(p, ElcomatParams):
+                family, link, fields = "ELCOMAT", p.port, None  # one instrument per port
+            else:
+                continue
+            where = "channel" if family == "CANopen" else "port"
+            if link not in seen:
+                seen[link] = (key, family, p)
+                continue
+            other, other_family, q = seen[link]
+            if other_family != family or fields is None:
+                raise fail(f"{key}.params.{where}", f"{link} is already {other}'s port "
+                           f"({other_family}): devices on one port share one link, of one "
+                           f"protocol")
+            for f in fields:
+                if getattr(p, f) != getattr(q, f):
+                    raise fail(f"{key}.params.{f}", f"must equal {other}'s ({getattr(q, f)!r}): "
+                               f"devices on one port share one link ({link})")
 
     def _check_faults(self) -> None:
         faults = self.faults.by_role()

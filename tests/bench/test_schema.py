@@ -194,6 +194,36 @@ def test_rigs_and_their_driver_params_are_strict(tmp_path, text, old, new, messa
     assert _rig_error(tmp_path, text.replace(old, new, 1)) == message
 
 
+PORT = "/dev/serial/by-id/usb-FTDI_USB-RS485_A10K3XYZ-if00-port0"
+
+
+@pytest.mark.parametrize("text,old,new,message", [
+    (LAB, 'baudrate = 115200, profile = "briter_multiturn", unit = 3',
+     'baudrate = 9600, profile = "briter_multiturn", unit = 3',
+     f"encoders.ns.params.baudrate: must equal axes.ns's (115200): devices on one port share "
+     f"one link ({PORT})"),
+    (LAB, 'port = "/dev/ttyS0"', f'port = "{PORT}"',
+     f"truth.params.port: {PORT} is already axes.ns's port (Modbus): devices on one port share "
+     f"one link, of one protocol"),
+    (SIM_CAN, "params = { node_id = 2 }", "params = { node_id = 1 }",
+     "axes.ew.params.node_id: node 1 is already axes.ns's: each device on a CAN bus has its own "
+     "node id"),
+    (SIM_CAN, "params = { node_id = 2 }", 'params = { node_id = 2, channel = "can0" }', None),
+    (SIM_CAN.replace("node_id = 1 }", 'node_id = 1, channel = "can0" }'), "params = { node_id = 4 }",
+     'params = { node_id = 4, channel = "can0", bitrate = 500000 }',
+     "encoders.ew.params.bitrate: must equal axes.ns's (1000000): devices on one port share one "
+     "link (socketcan:can0)"),
+])
+def test_devices_sharing_a_port_or_bus_must_agree_at_load(tmp_path, text, old, new, message):
+    """What the drivers find only when the second device opens (ModbusLink.shared, ZaberLink,
+    CanLink.acquire, a node id twice on a bus) is found when the rig is loaded."""
+    assert old in text
+    if message is None:
+        assert load_rig(_write(tmp_path, text.replace(old, new, 1), "r.toml")).axes
+    else:
+        assert _rig_error(tmp_path, text.replace(old, new, 1)) == message
+
+
 @pytest.mark.parametrize("text,role,kind,can", [
     (SIM_CAN, "encoder.ns", "exception", "latency, no_answer, drop, garble, emcy, disconnect, stall"),
     (SIM_SERIAL, "axis.ns", "drop", "latency, no_answer, garble, bad_crc, exception, disconnect, stall"),
