@@ -568,7 +568,7 @@ def impossible_rig(draw):
         return scene, rig, "rig", f"axes.{role}.steps_per_rev"
     if how == "home_outside":
         lo = draw(st.floats(-179.0, 170.0))
-        hi = lo + draw(st.floats(0.1, 180.0 - lo))
+        hi = lo + draw(st.floats(0.1, 179.9 - lo))  # below 180: room for a home beyond it
         home = draw(st.one_of(st.floats(-180.0, lo, exclude_max=True),
                               st.floats(hi, 180.0, exclude_min=True)))
         ax.update(soft_limits_deg=[lo, hi], home_deg=home)
