@@ -58,11 +58,13 @@ RIG_NUMBERS = {
     "axes.ns.accel_steps_s2": [0.0, 1e13], "encoders.ew.counts_per_rev": [0.0, -1.0],
     "frame_overhead_s": [-1.0, 61.0], "settle_estimate_s": [-0.5, 100.0],
 }
-RIG_INTS = {"seed": [-1], "encoders.ns.zero_counts": [2**62 + 1]}
+RIG_INTS = {"seed": [-1], "encoders.ns.zero_counts": [2**62 + 1],
+            "axes.ew.params.unit": [-1, 248], "encoders.ns.params.unit": [248, 2**31]}
 RIG_STRINGS = {"name": None, "clock": "wall", "bus": "usb", "axes.ns.driver": "modbus-drives",
                "encoders.ew.driver": "os.system", "sim_mirror": "flat"}
 RIG_REQUIRED = ["axes", "encoders", "axes.ns", "encoders.ew", "axes.ew.driver",
-                "axes.ns.steps_per_rev", "axes.ew.soft_limits_deg", "encoders.ns.driver"]
+                "axes.ns.steps_per_rev", "axes.ew.soft_limits_deg", "encoders.ns.driver",
+                "axes.ns.params.profile", "encoders.ew.params.unit"]
 
 
 # --------------------------------------------------------------------------- TOML writing
@@ -123,10 +125,11 @@ def _delete(data: dict, dotted: str) -> None:
 
 
 def _tables(data: dict, prefix: str = ""):
-    """Dotted names of the tables a file validates (free-form driver params excluded)."""
+    """Dotted names of the tables a file validates (driver params included: each driver's
+    params are a declared model, checked when the rig is loaded)."""
     yield prefix
     for k, v in data.items():
-        if isinstance(v, dict) and k != "params":
+        if isinstance(v, dict):
             yield from _tables(v, f"{prefix}.{k}" if prefix else k)
 
 
