@@ -63,16 +63,16 @@ def fov_range(mirror, fov_ew: float, fov_ns: float, *, n_edge: int = 2001, n_gri
     ``UnreachableError`` if part of the field is out of reach."""
     E = real_scalar(fov_ew, "fov_range fov_ew") / 2
     N = real_scalar(fov_ns, "fov_range fov_ns") / 2
-    n_edge = real_scalar(n_edge, "fov_range n_edge")
-    n_grid = real_scalar(n_grid, "fov_range n_grid")
+    edge_f = real_scalar(n_edge, "fov_range n_edge")  # checked as floats, then taken as ints
+    grid_f = real_scalar(n_grid, "fov_range n_grid")
     if not (math.isfinite(E) and math.isfinite(N)) or E < 0 or N < 0:
         raise InputError(f"field of view must be finite and >= 0, got {fov_ew!r} x {fov_ns!r}", where="fov_range")
-    if int(n_edge) != n_edge or int(n_grid) != n_grid or n_edge < 2 or n_grid < 2:
-        raise InputError(f"n_edge and n_grid must be integers >= 2, got {n_edge!r}, {n_grid!r}", where="fov_range")
+    if int(edge_f) != edge_f or int(grid_f) != grid_f or edge_f < 2 or grid_f < 2:
+        raise InputError(f"n_edge and n_grid must be integers >= 2, got {edge_f!r}, {grid_f!r}", where="fov_range")
     if E >= math.pi / 2 or N >= math.pi / 2:
         raise UnreachableError(f"field of view {math.degrees(2 * E):.6g}° x {math.degrees(2 * N):.6g}° "
                                "reaches the target plane's horizon (half width >= 90°)", where="fov_range")
-    n_edge, n_grid = int(n_edge), int(n_grid)
+    n_edge, n_grid = int(edge_f), int(grid_f)
     t = np.linspace(-1.0, 1.0, n_edge)
     edges = [(t * E, np.full_like(t, N)), (t * E, np.full_like(t, -N)),
              (np.full_like(t, E), t * N), (np.full_like(t, -E), t * N)]
@@ -80,7 +80,7 @@ def fov_range(mirror, fov_ew: float, fov_ns: float, *, n_edge: int = 2001, n_gri
     ge, gn = np.meshgrid(g * E, g * N, indexing="ij")
     sets = edges + [(ge.ravel(), gn.ravel())]
     he, hn = 2 * E / (n_grid - 1), 2 * N / (n_grid - 1)
-    results = []
+    results: list[tuple[float, float, float]] = []
     evaluated = []
     for es, ns_ in sets:
         ok, q = _quantities(mirror, es, ns_)
@@ -89,12 +89,13 @@ def fov_range(mirror, fov_ew: float, fov_ns: float, *, n_edge: int = 2001, n_gri
             _unreachable(mirror, es[i], ns_[i])
         evaluated.append((es, ns_, q))
     for k in range(3):
-        best = None
+        best: tuple[float, float, float] | None = None
         for es, ns_, q in evaluated:
             i = int(np.argmax(q[k]))
             cand = _refine(mirror, k, float(es[i]), float(ns_[i]), he, hn, E, N)
             if best is None or cand[0] > best[0]:
                 best = cand
+        assert best is not None  # evaluated holds the four edges and the interior
         results.append(best)
     (bm, *bat), (am, *aat), (dm, *dat) = results
     return FovRange(bm, am, dm, tuple(bat), tuple(aat), tuple(dat))

@@ -219,11 +219,11 @@ class Mirror:
         a pure-Python path, a few µs, for per-reading use such as the fake truth sensor)."""
         beta, alpha = real_array(beta, "Mirror.normal beta"), real_array(alpha, "Mirror.normal alpha")
         if beta.ndim == 0 and alpha.ndim == 0:
-            b, a = float(beta), float(alpha)
-            f = (1.0, math.cos(b), math.sin(b))
-            g = (1.0, math.cos(a), math.sin(a))
+            bs, as_ = float(beta), float(alpha)
+            fs = (1.0, math.cos(bs), math.sin(bs))
+            gs = (1.0, math.cos(as_), math.sin(as_))
             K = self._K_list
-            return np.array([sum(f[i] * (K[k][i][0] + g[1] * K[k][i][1] + g[2] * K[k][i][2])
+            return np.array([sum(fs[i] * (K[k][i][0] + gs[1] * K[k][i][1] + gs[2] * K[k][i][2])
                                  for i in range(3)) for k in range(3)])
         b, a = np.broadcast_arrays(beta.astype(np.float64, copy=False), alpha.astype(np.float64, copy=False))
         f = np.stack([np.ones_like(b), np.cos(b), np.sin(b)], -1)

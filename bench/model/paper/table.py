@@ -288,8 +288,8 @@ def _conclusions(rec: dict) -> list[str]:
     d = {m: rec[m]["delta"][0] for m in MODES}
     fmt = lambda v: ", ".join(f"{m} {v[m]:.3f}°" for m in sorted(MODES, key=v.get))  # noqa: E731
     lines = []
-    smallest_b = min(MODES, key=b.get)
-    smallest_a = min(MODES, key=a.get)
+    smallest_b = min(MODES, key=b.__getitem__)
+    smallest_a = min(MODES, key=a.__getitem__)
     lines.append(f"  'The planar mirror has the smallest swing angles': β {'yes' if smallest_b == 'planar' else 'NO'} "
                  f"({fmt(b)}); α {'yes' if smallest_a == 'planar' else 'NO'} ({fmt(a)}). The paper's own table "
                  f"already has planar's α (5.67°) the largest of the three.")
