@@ -7,8 +7,14 @@ import json
 import os
 import socket
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench.store.faults import RunLogError, guarded
+
+if TYPE_CHECKING:
+    import sqlite3
+
+    from bench.store.faults import Transaction
 
 
 def process_started(pid: int) -> int | None:
@@ -26,7 +32,7 @@ def process_started(pid: int) -> int | None:
     return int(fields[19])
 
 
-def this_process() -> dict:
+def this_process() -> dict[str, str | int | None]:
     return {"host": socket.gethostname(), "pid": os.getpid(), "started": process_started(os.getpid())}
 
 
@@ -40,8 +46,18 @@ class RunBusy(RunLogError):
 
 
 class RunClaims:
-    """The claim methods of :class:`bench.store.runlog.RunLog` (its ``_db``, ``path``, ``_me``
-    and ``_tx``)."""
+    """The claim methods of :class:`bench.store.runlog.RunLog` (its ``_db``, through ``_conn``,
+    ``path``, ``_me`` and ``_tx``)."""
+
+    if TYPE_CHECKING:  # what the claim methods use of RunLog, which defines them
+        _db: sqlite3.Connection | None
+        path: Path
+        _me: dict[str, str | int | None]
+
+        @property
+        def _conn(self) -> sqlite3.Connection: ...
+
+        def _tx(self) -> Transaction: ...
 
     # -- which process runs a run ------------------------------------------------------------
     @guarded(lambda run_id, *a, **k: f"claiming run {run_id}")
@@ -54,13 +70,13 @@ class RunClaims:
         with self._tx():
             self._refuse_live_runs()
             if status is not None:
-                self._db.execute("UPDATE runs SET status = ?, reason = NULL, stop = NULL "
-                                 "WHERE id = ?", (status, int(run_id)))
+                self._conn.execute("UPDATE runs SET status = ?, reason = NULL, stop = NULL "
+                                   "WHERE id = ?", (status, int(run_id)))
             self._write_claim(int(run_id))
 
     def _write_claim(self, run_id: int) -> None:
-        self._db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                         (f"owner:{run_id}", json.dumps(self._me)))
+        self._conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                           (f"owner:{run_id}", json.dumps(self._me)))
 
     def _refuse_live_runs(self) -> None:
         for rid, pid in self.live_runs():
@@ -70,7 +86,7 @@ class RunClaims:
     def live_runs(self) -> list[tuple[int, int]]:
         """(run id, pid) of each ``running`` run another live process on this machine owns."""
         out = []
-        for (rid,) in self._db.execute("SELECT id FROM runs WHERE status = 'running' ORDER BY id"):
+        for (rid,) in self._conn.execute("SELECT id FROM runs WHERE status = 'running' ORDER BY id"):
             pid = self.live_owner(rid)
             if pid is not None:
                 out.append((int(rid), pid))
@@ -81,8 +97,8 @@ class RunClaims:
         """The pid of another process on this machine that still runs ``run_id`` (it claimed
         the run and is alive: same pid and process start time, so a reused pid does not
         count), or None."""
-        row = self._db.execute("SELECT value FROM meta WHERE key = ?",
-                               (f"owner:{int(run_id)}",)).fetchone()
+        row = self._conn.execute("SELECT value FROM meta WHERE key = ?",
+                                 (f"owner:{int(run_id)}",)).fetchone()
         if row is None:
             return None
         try:

@@ -83,6 +83,8 @@ def content_hash(text: str) -> str:
 class RunLog(RunClaims):
     """A run log in one SQLite file; ``RunLog(path)`` creates it (and its folder) if absent."""
 
+    _db: sqlite3.Connection | None  # None once closed (or when opening for writing failed)
+
     def __init__(self, path: str | Path, *, synchronous: str = "NORMAL", readonly: bool = False):
         """Open (or create) the log. ``readonly``: open an existing log without writing to it
         (reports; a log on read-only storage, or one another process is writing), read as it
@@ -169,6 +171,12 @@ class RunLog(RunClaims):
         # OR IGNORE + UNIQUE(run, repeat, idx): a resumed run logs each frame exactly once.
         self._frame_sql = f"INSERT OR IGNORE INTO frames ({cols}) VALUES ({marks})"
 
+    @property
+    def _conn(self) -> sqlite3.Connection:
+        """The open connection (a closed log has none)."""
+        assert self._db is not None, f"the run log {self.path} is closed"
+        return self._db
+
     # -- lifecycle -----------------------------------------------------------------------
     def close(self) -> None:
         """Close the database (a checkpoint folds the WAL back into the main file)."""
@@ -186,7 +194,7 @@ class RunLog(RunClaims):
         """Fold the WAL into the main file and truncate it (``wal_checkpoint(TRUNCATE)``): after
         a write refused for want of space, the room a small write needs (marking a run aborted)
         may be had back this way. Raises StorageFault when even that cannot be done."""
-        busy, _, _ = self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+        busy, _, _ = self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
         if busy:
             raise StorageFault(self.path, "the WAL could not be checkpointed (another "
                                           "connection is reading it)", "checkpointing it")
@@ -211,21 +219,23 @@ class RunLog(RunClaims):
         with self._tx():
             if claim:
                 self._refuse_live_runs()
-            cur = self._db.execute(
+            cur = self._conn.execute(
                 "INSERT INTO runs (scene_path, scene_hash, scene_text, rig_path, rig_text, "
                 "versions, label, planned_frames, start, status) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, 'running')",
                 (str(scene_path), content_hash(scene_text), scene_text, rig_path, rig_text,
                  json.dumps(vers, sort_keys=True), label, int(planned_frames),
                  time.time() if start is None else start))
+            run_id = cur.lastrowid
+            assert run_id is not None  # set by the INSERT
             if claim:
-                self._write_claim(int(cur.lastrowid))
-        return int(cur.lastrowid)
+                self._write_claim(int(run_id))
+        return int(run_id)
 
     @guarded(lambda run_id, *a, **k: f"reading run {run_id}")
     def run(self, run_id: int) -> dict:
         """The runs row of ``run_id`` as a dict (``versions`` decoded); RunLogError if absent."""
-        row = self._db.execute("SELECT * FROM runs WHERE id = ?", (int(run_id),)).fetchone()
+        row = self._conn.execute("SELECT * FROM runs WHERE id = ?", (int(run_id),)).fetchone()
         if row is None:
             raise RunLogError(f"{self.path}: no run {run_id}")
         out = dict(row)
@@ -235,7 +245,7 @@ class RunLog(RunClaims):
     @guarded("reading the runs")
     def runs(self) -> list[dict]:
         """Every run, oldest first (without the scene and rig texts)."""
-        rows = self._db.execute(
+        rows = self._conn.execute(
             "SELECT id, scene_path, scene_hash, label, planned_frames, start, stop, status, "
             "reason FROM runs ORDER BY id").fetchall()
         return [dict(r) for r in rows]
@@ -249,8 +259,8 @@ class RunLog(RunClaims):
         self.run(run_id)  # raises if unknown
         stop_t = None if status == "running" else (time.time() if stop is None else stop)
         with self._tx():
-            self._db.execute("UPDATE runs SET status = ?, reason = ?, stop = ? WHERE id = ?",
-                             (status, reason, stop_t, int(run_id)))
+            self._conn.execute("UPDATE runs SET status = ?, reason = ?, stop = ? WHERE id = ?",
+                               (status, reason, stop_t, int(run_id)))
 
     def finish(self, run_id: int, status: str, reason: str | None = None) -> None:
         """End a run: ``completed``, ``aborted`` or ``failed``, with the reason."""
@@ -274,10 +284,10 @@ class RunLog(RunClaims):
         INSERT each (one multi-row statement for the samples, prepared once per count), in
         one BEGIN IMMEDIATE ... COMMIT."""
         row = self._frame_row(run_id, rec)
-        db = self._db
+        db = self._conn
         if samples:
             rid, rep, idx = int(run_id), rec["repeat"], rec["idx"]
-            values = []
+            values: list[float] = []
             for t, a, b in samples:
                 values += (rid, rep, idx, float(t), int(a), int(b))
         try:
@@ -303,18 +313,18 @@ class RunLog(RunClaims):
         """Log many frames in one transaction (the fast path); returns how many were new."""
         rows = [self._frame_row(run_id, r) for r in recs]
         with self._tx():
-            before = self._db.total_changes
-            self._db.executemany(self._frame_sql, rows)
-            return self._db.total_changes - before
+            before = self._conn.total_changes
+            self._conn.executemany(self._frame_sql, rows)
+            return self._conn.total_changes - before
 
     @guarded(lambda run_id, *a, **k: f"logging frames of run {run_id}")
     def log_rows(self, run_id: int, rows: Iterable[Sequence]) -> int:
         """Fast path for tuples already in :data:`FRAME_COLUMNS` order; one transaction."""
         rid = int(run_id)
         with self._tx():
-            before = self._db.total_changes
-            self._db.executemany(self._frame_sql, ((rid, *r) for r in rows))
-            return self._db.total_changes - before
+            before = self._conn.total_changes
+            self._conn.executemany(self._frame_sql, ((rid, *r) for r in rows))
+            return self._conn.total_changes - before
 
     @guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def frames(self, run_id: int, columns: Sequence[str] | None = None) -> list[dict]:
@@ -323,7 +333,7 @@ class RunLog(RunClaims):
         bad = set(cols) - set(FRAME_COLUMNS)
         if bad:
             raise RunLogError(f"unknown frame column(s): {', '.join(sorted(bad))}")
-        rows = self._db.execute(
+        rows = self._conn.execute(
             f"SELECT {', '.join(cols)} FROM frames WHERE run_id = ? ORDER BY rowid",
             (int(run_id),)).fetchall()
         return [dict(r) for r in rows]
@@ -331,14 +341,14 @@ class RunLog(RunClaims):
     @guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def frame_count(self, run_id: int) -> int:
         """How many frames run ``run_id`` has logged."""
-        return self._db.execute("SELECT COUNT(*) FROM frames WHERE run_id = ?",
-                                (int(run_id),)).fetchone()[0]
+        return self._conn.execute("SELECT COUNT(*) FROM frames WHERE run_id = ?",
+                                  (int(run_id),)).fetchone()[0]
 
     @guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def done_keys(self, run_id: int) -> set[tuple[int, int]]:
         """The (repeat, idx) pairs already logged for a run: what a resume skips."""
-        rows = self._db.execute("SELECT repeat, idx FROM frames WHERE run_id = ?",
-                                (int(run_id),)).fetchall()
+        rows = self._conn.execute("SELECT repeat, idx FROM frames WHERE run_id = ?",
+                                  (int(run_id),)).fetchall()
         return {(r[0], r[1]) for r in rows}
 
     @guarded(lambda run_id, *a, **k: f"reading the samples of run {run_id}")
@@ -353,15 +363,15 @@ class RunLog(RunClaims):
         if idx is not None:
             sql += " AND idx = ?"
             args.append(int(idx))
-        return [tuple(r) for r in self._db.execute(sql + " ORDER BY rowid", args).fetchall()]
+        return [tuple(r) for r in self._conn.execute(sql + " ORDER BY rowid", args).fetchall()]
 
     # -- events ----------------------------------------------------------------------------
     @guarded(lambda run_id, kind, *a, **k: f"logging a {kind} event of run {run_id}")
     def event(self, run_id: int, kind: str, message: str = "", t: float | None = None) -> None:
         """Record an event (fault, retry, pause, resume, abort...) at rig-clock time ``t`` (s)."""
         with self._tx():
-            self._db.execute("INSERT INTO events VALUES (?, ?, ?, ?, ?)",
-                             (int(run_id), None if t is None else float(t), time.time(), str(kind), str(message)))
+            self._conn.execute("INSERT INTO events VALUES (?, ?, ?, ?, ?)",
+                               (int(run_id), None if t is None else float(t), time.time(), str(kind), str(message)))
 
     @guarded(lambda run_id, *a, **k: f"reading the events of run {run_id}")
     def events(self, run_id: int, kind: str | None = None) -> list[dict]:
@@ -371,16 +381,16 @@ class RunLog(RunClaims):
         if kind is not None:
             sql += " AND kind = ?"
             args.append(kind)
-        return [dict(r) for r in self._db.execute(sql + " ORDER BY rowid", args).fetchall()]
+        return [dict(r) for r in self._conn.execute(sql + " ORDER BY rowid", args).fetchall()]
 
     # -- maintenance -----------------------------------------------------------------------
     @guarded("checking integrity")
     def integrity_check(self) -> str:
         """``PRAGMA integrity_check``: 'ok' when the file is sound."""
-        return self._db.execute("PRAGMA integrity_check").fetchone()[0]
+        return self._conn.execute("PRAGMA integrity_check").fetchone()[0]
 
     def _tx(self):
-        return Transaction(self._db)
+        return Transaction(self._conn)
 
 
 def _connect_readonly(path: Path) -> sqlite3.Connection:
