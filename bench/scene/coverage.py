@@ -156,4 +156,6 @@ def grazing(los_centre, directions, min_depth: float = 1e-3):
 
 def polygons(corners) -> np.ndarray:
     """Shapely polygons from corner arrays (N, K, 2)."""
-    return shapely.polygons(np.asarray(corners, dtype=float))
+    polys = shapely.polygons(np.asarray(corners, dtype=float))
+    assert isinstance(polys, np.ndarray)  # (N, K, 2) corners: an array of N polygons, never one
+    return polys

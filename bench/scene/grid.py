@@ -125,7 +125,7 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
     k_ns = min(1.0, step_ns / (scene.frame_ns * (1 - scene.overlap)))
     g_ew, g_ns, g_rows = grid_centres(region.bounds, scene.frame_ew * k_ew, scene.frame_ns * k_ns,
                                step_ew, step_ns, f"{scene.path}:frame")
-    why = Counter()
+    why: Counter[str] = Counter()
     # candidate poses on the branch nearest home (vectorised), to find what is needed
     b0, a0 = inverse(scene.mirror, g_ew, g_ns, home)
     ok = np.isfinite(b0) & np.isfinite(a0)
@@ -144,7 +144,7 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
     touch[inner] = True
     touch[edge] = shapely.area(shapely.intersection(polys0[edge], region)) > 0.0
     why[_leave_out_reason(scene)] = int(np.sum(ok & ~touch))
-    polys0 = hit = inner = edge = None  # the candidates' footprints: not needed any more
+    del polys0, hit, inner, edge  # the candidates' footprints: not needed any more
     keep = np.flatnonzero(touch)
     order = keep[serpentine(g_ew[keep], g_rows[keep])]
     ew, ns, rows = g_ew[order], g_ns[order], g_rows[order]

@@ -25,7 +25,7 @@ import shapely
 
 from bench.scene import coverage as cov
 from bench.scene import grid
-from bench.scene.config import MAX_FRAMES, RigConfig, Scene, check_lost_step_threshold
+from bench.scene.config import MAX_FRAMES, Region, RigConfig, Scene, check_lost_step_threshold
 from bench.scene.estimate import SWEEP_NOTE, Estimate, Pacing, estimate
 from bench.scene.motion import APPROACH_SIGN, move_time, overshoot_steps
 from bench.errors import InputError, UnreachableError
@@ -86,12 +86,13 @@ class Plan:
     footprints: list = field(default_factory=list)  # shapely polygon per frame (same order)
     mounting: object = None                     # the rig's 3x3 mounting (None: the default)
     rig: RigConfig | None = None                # the rig planned on (its dynamics time the plan)
-    pacing: object = None                       # Pacing of the estimate (None: the engine's)
+    pacing: Pacing | None = None                # Pacing of the estimate (None: the engine's)
 
     @functools.cached_property
     def estimate(self) -> Estimate:
         """The duration estimate (:mod:`bench.scene.estimate`), worked out when first asked for: a run
         needs the frames, not the estimate, and the encoder-settle model costs ms a frame."""
+        assert self.rig is not None, "a plan's estimate needs the rig it was planned on (make_plan gives it)"
         return estimate(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
 
     slew_s = property(lambda self: self.estimate.slew_s, doc="moves, as the engine sees them (s)")
@@ -190,15 +191,24 @@ class Plan:
 
 # --------------------------------------------------------------------------- regions
 
+def _bounds(reg: Region) -> tuple[float, float, float, float]:
+    """ew_min, ns_min, ew_max, ns_max (rad) of a box or grid region (the loader requires them)."""
+    assert reg.ew_min is not None and reg.ew_max is not None
+    assert reg.ns_min is not None and reg.ns_max is not None
+    return reg.ew_min, reg.ns_min, reg.ew_max, reg.ns_max
+
+
 def region_geometry(scene: Scene, mounting=None):
     """The scene's region as a shapely geometry in (ew, ns) rad (a Point for point scenes,
     a MultiPoint for grids); ``mounting`` (3x3, the rig's; None = default) places the Earth."""
     reg = scene.region
     if reg.kind == "box":
-        return shapely.box(reg.ew_min, reg.ns_min, reg.ew_max, reg.ns_max)
+        ew0, ns0, ew1, ns1 = _bounds(reg)
+        return shapely.box(ew0, ns0, ew1, ns1)
     if reg.kind == "full_disk":
         return cov.earth_disk(mounting=mounting)
     if reg.kind == "sector":
+        assert scene.sub_lon is not None  # the loader requires sub_lon_deg of a sector
         poly, visible = cov.sector_outline(reg.lat_min, reg.lat_max, reg.lon_min, reg.lon_max,
                                            scene.sub_lon, mounting=mounting)
         if not visible:
@@ -207,9 +217,12 @@ def region_geometry(scene: Scene, mounting=None):
                              f"{scene.path}:region")
         return poly
     if reg.kind == "point":
+        assert reg.ew is not None and reg.ns is not None  # the loader requires them
         return shapely.Point(reg.ew, reg.ns)
-    ew = np.linspace(reg.ew_min, reg.ew_max, reg.n_ew)
-    ns = np.linspace(reg.ns_max, reg.ns_min, reg.n_ns)
+    ew0, ns0, ew1, ns1 = _bounds(reg)
+    assert reg.n_ew is not None and reg.n_ns is not None  # the loader requires a grid's counts
+    ew = np.linspace(ew0, ew1, reg.n_ew)
+    ns = np.linspace(ns1, ns0, reg.n_ns)
     g_ew, g_ns = np.meshgrid(ew, ns)
     return shapely.MultiPoint(np.column_stack([g_ew.ravel(), g_ns.ravel()]))
 
@@ -311,7 +324,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         grid.refuse_unsound(scene, ew, ns, sound)
         covered = shapely.contains_xy(polys, ew, ns)
         coverage = Coverage(0.0, float(np.sum(~covered)), 0.0, 1, 0.0, 0.0)
-        candidates, left_out, why = len(ew), 0, Counter()
+        candidates, left_out, why = len(ew), 0, Counter[str]()
     else:
         _refuse_from_bounds(scene, rig_cfg, region, home)
         region_area = region.area
@@ -334,7 +347,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
             step_ew *= SHRINK
             step_ns *= SHRINK
             # this pass's frames and footprints go before the next pass makes its own
-            g = ew = ns = rows = beta = alpha = polys = rot = None
+            del g, ew, ns, rows, beta, alpha, polys, rot
         else:
             raise InputError(f"could not cover the region after {MAX_ITERATIONS} iterations "
                              f"({uncovered / _DEG ** 2:.3g} deg^2 uncovered; unreachable targets?)",
@@ -345,7 +358,8 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
 
     looks = _order_looks(_space_looks(scene, directions, home, mounting), rig_cfg, home,
                          (beta[0], alpha[0]) if len(ew) else home)
-    frames, fps = [], []
+    frames: list[Frame] = []
+    fps: list[shapely.Polygon] = []
     steps = lambda axis, ang: rig_cfg.axes[axis].to_steps(ang)  # noqa: E731
     s_ns, s_ew = steps("ns", np.asarray(beta)), steps("ew", np.asarray(alpha))
     n_img = len(ew)
