@@ -52,7 +52,8 @@ def write_report(log: RunLog, run_id: int, out_dir, *, plots: Sequence[str] = PL
         raise InputError(f"cannot create the report folder: {exc.strerror}", str(out)) from None
     files = {"summary": "summary.json", "frames": "frames.csv"}
     write_frames_csv(out / "frames.csv", data)
-    drawn, captions = {}, {}
+    drawn: dict[str, str] = {}
+    captions: dict[str, str] = {}
     if plots and data.frames:
         drawn, captions = draw_plots(out, data, plots)
     files.update(drawn)

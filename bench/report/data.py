@@ -8,16 +8,20 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench.analysis.compare import summarize
 from bench.analysis.verdict import FrameVerdicts, Verdict, judge, judge_frames, needed_statistics
 from bench.errors import InputError
 from bench.store.runlog import RunLog, RunLogError
 
+if TYPE_CHECKING:  # at run time scene_of_run and rig_of_run import bench.scene.config when called
+    from bench.scene.config import RigConfig, Scene
+
 DEG = 180.0 / math.pi
 
 
-def scene_of_run(run: dict):
+def scene_of_run(run: dict) -> tuple[Scene, None] | tuple[None, str]:
     """The run's scene rebuilt from the text stored in the log, read as if it were still at
     its path (so a relative ``[mirror] calibration`` is found): (scene, None), or (None, why
     it no longer loads)."""
@@ -29,7 +33,7 @@ def scene_of_run(run: dict):
         return None, str(exc)
 
 
-def rig_of_run(run: dict):
+def rig_of_run(run: dict) -> RigConfig | None:
     """The run's rig configuration rebuilt from the rig text in the log, or None (a text
     that is neither the rig's TOML nor its JSON, e.g. a test double's)."""
     from bench.scene.config import logged_rig
@@ -70,9 +74,9 @@ class ReportData:
     run: dict
     frames: list
     events: list
-    scene: object | None
+    scene: Scene | None
     scene_error: str | None
-    rig: object | None
+    rig: RigConfig | None
     summary: dict
     verdict: Verdict
     frame_verdicts: FrameVerdicts

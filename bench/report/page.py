@@ -6,7 +6,7 @@ import html
 from pathlib import Path
 
 from bench.analysis.compare import ENCODER_CURVE_NOTE
-from bench.analysis.verdict import FAIL, FRAME_CRITERIA, NA, PASS
+from bench.analysis.verdict import FAIL, FRAME_CRITERIA, NA, PASS, FrameVerdict
 from bench.report.data import DEG as _DEG, ReportData
 from bench.report.files import FORMAT
 
@@ -26,16 +26,17 @@ def _stat_rows(s: dict) -> list[tuple[str, str, dict]]:
     """(row name, unit, statistics) for the statistics table: readable names, each once."""
     src = s["source"]
     judged = "truth sensor vs target" if src == "truth" else "encoders vs target (through the model)"
-    rows = [(f"Pointing error, {judged} (judged)", "µrad", s.get("pointing_urad")),
-            ("\u2003E/W component", "µrad", s.get("pointing_ew_urad")),
-            ("\u2003N/S component", "µrad", s.get("pointing_ns_urad"))]
+    rows: list[tuple[str, str, dict | None]] = [
+        (f"Pointing error, {judged} (judged)", "µrad", s.get("pointing_urad")),
+        ("\u2003E/W component", "µrad", s.get("pointing_ew_urad")),
+        ("\u2003N/S component", "µrad", s.get("pointing_ns_urad"))]
     if src == "truth":  # else the encoders' row is the judged row above
         rows.append(("Pointing error, encoders vs target (through the model)", "µrad",
                      s.get("encoder_urad")))
     rows.append(("Image-rotation error", "µrad", s.get("rotation_urad")))
     if "ground_km" in s:
         rows.append((f"Ground distance at the Earth point ({src})", "km", s["ground_km"]))
-    return [r for r in rows if r[2] is not None]
+    return [(name, unit, st) for name, unit, st in rows if st is not None]
 
 
 def page_html(doc: dict, data: ReportData, drawn: dict, captions: dict) -> str:
@@ -114,6 +115,13 @@ Files: <a href="summary.json">summary.json</a>, <a href="frames.csv">frames.csv<
 """
 
 
+def _check_cell(fv: FrameVerdict, name: str) -> str:
+    """The table cell of a frame's check on one of the per-frame criteria the scene sets."""
+    c = fv.check(name)
+    assert c is not None  # judge_frames gives every frame a check on each criterion set
+    return f'<td class="{ {PASS: "ok", FAIL: "bad"}.get(c.result, "na") }">{html.escape(c.result)}</td>'
+
+
 def _frames_html(data: ReportData) -> str:
     """The per-frame verdict section: counts per criterion and a table of the frames."""
     e = html.escape
@@ -150,9 +158,7 @@ def _frames_html(data: ReportData) -> str:
     for f, fv in rows:
         ew = _fmt(None if f.get("target_ew") is None else f["target_ew"] * _DEG)
         ns = _fmt(None if f.get("target_ns") is None else f["target_ns"] * _DEG)
-        cells = "".join(
-            f'<td class="{ {PASS: "ok", FAIL: "bad"}.get(c.result, "na") }">{e(c.result)}</td>'
-            for n in limits for c in (fv.check(n),))
+        cells = "".join(_check_cell(fv, n) for n in limits)
         why = "; ".join(fv.failures())
         body.append(
             f'<tr class="{"bad" if not fv.passed else ""}" id="frame-{e(fv.id)}"><td>{e(fv.id)}</td>'
