@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 
 from pydantic import BeforeValidator, Field, model_validator
 
-from drivers.schema import Strict, fail, integer, number, show
+from drivers.schema import Bounds, Strict, fail, show
 
 # defaults of the drivers (drivers/modbus/link.py, zaber.py, autocollimator.py,
 # canopen_drives.py); a test keeps them equal to the drivers' own
@@ -27,9 +27,9 @@ MODBUS_BAUDRATE = 115200
 MODBUS_TIMEOUT_S = 0.3
 MODBUS_RETRIES = 2
 
-Seconds = number(0.0, 60.0, lo_open=True)      # a duration in (0, 60] s
-Baudrate = integer(300, 4_000_000)
-Retries = integer(0, 10)
+Seconds = Annotated[float, Bounds(0.0, 60.0, lo_open=True)]      # a duration in (0, 60] s
+Baudrate = Annotated[int, Bounds(300, 4_000_000)]
+Retries = Annotated[int, Bounds(0, 10)]
 Port = str
 
 
@@ -51,15 +51,15 @@ class ZaberParams(_Params):
 
     port: Port | None = Field(None, description="device path, PTY path or pyserial URL; "
                                                 "filled in by a simulated rig")
-    device: integer(1, 99) = Field(1, description="device address on the chain")
-    axis: integer(1, 9) = 1
+    device: Annotated[int, Bounds(1, 99)] = Field(1, description="device address on the chain")
+    axis: Annotated[int, Bounds(1, 9)] = 1
     baudrate: Baudrate = 115200
     timeout: Seconds = 0.5
     retries: Retries = 2
     checksum: bool = True
-    maxspeed: number(0.0, lo_open=True) | None = Field(None, description="microsteps/s, "
+    maxspeed: Annotated[float, Bounds(0.0, lo_open=True)] | None = Field(None, description="microsteps/s, "
                                                        "written to the device on open")
-    accel: number(0.0, lo_open=True) | None = Field(None, description="microsteps/s^2")
+    accel: Annotated[float, Bounds(0.0, lo_open=True)] | None = Field(None, description="microsteps/s^2")
 
 
 class ElcomatParams(_Params):
@@ -70,12 +70,12 @@ class ElcomatParams(_Params):
     timeout: Seconds = 0.5
     retries: Retries = 2
     mode: Literal["absolute", "relative"] = "absolute"
-    scale_x: number(0.0, lo_open=True) = 1.0
-    scale_y: number(0.0, lo_open=True) = 1.0
+    scale_x: Annotated[float, Bounds(0.0, lo_open=True)] = 1.0
+    scale_y: Annotated[float, Bounds(0.0, lo_open=True)] = 1.0
     sign_x: Sign = 1
     sign_y: Sign = 1
-    offset_x_deg: number() = 0.0
-    offset_y_deg: number() = 0.0
+    offset_x_deg: Annotated[float, Bounds()] = 0.0
+    offset_y_deg: Annotated[float, Bounds()] = 0.0
     swap_xy: bool = False
 
 
@@ -84,12 +84,12 @@ class ModbusParams(_Params):
     (drivers/modbus/devices.py), its register map a profile (drivers/profiles)."""
 
     port: Port | None = Field(None, description="tcp://HOST:PORT or a serial device path")
-    unit: integer(0, 247)
+    unit: Annotated[int, Bounds(0, 247)]
     profile: str = Field(description="a shipped profile name or a profile file's path")
-    channel: integer(0, 15) = 0
+    channel: Annotated[int, Bounds(0, 15)] = 0
     baudrate: Baudrate = MODBUS_BAUDRATE
     parity: Literal["N", "E", "O"] = "N"
-    stopbits: integer(1, 2) = 1
+    stopbits: Annotated[int, Bounds(1, 2)] = 1
     timeout: Seconds = MODBUS_TIMEOUT_S
     retries: Retries = MODBUS_RETRIES
 
@@ -113,10 +113,10 @@ class CanopenParams(_Params):
                                                     "socketcan, slcan, ...)")
     channel: str | None = Field(None, description="bus channel (can0); default can0, filled "
                                                   "in by a simulated rig")
-    bitrate: integer(1_000, 8_000_000) = 1_000_000
+    bitrate: Annotated[int, Bounds(1_000, 8_000_000)] = 1_000_000
     bus_options: dict[str, str | int | float | bool] = Field(
         default_factory=dict, description="extra keyword arguments of python-can's bus")
-    node_id: integer(1, 127)
+    node_id: Annotated[int, Bounds(1, 127)]
     eds: str | None = Field(None, description="the device's EDS file (default: the copy "
                                               "shipped in drivers/eds)")
     sdo_timeout: Seconds = 0.3
@@ -134,10 +134,10 @@ class CanopenParams(_Params):
 class Cia402Params(CanopenParams):
     """``cia402``: a CiA 402 drive in profile position mode."""
 
-    profile_velocity: integer(1, 2**32 - 1) | None = Field(None, description="units/s (0x6081)")
-    profile_acceleration: integer(1, 2**32 - 1) | None = Field(None, description="units/s^2")
-    profile_deceleration: integer(1, 2**32 - 1) | None = Field(None, description="units/s^2")
-    homing_method: integer(-128, 127) | None = Field(None, description="written to 0x6098")
+    profile_velocity: Annotated[int, Bounds(1, 2**32 - 1)] | None = Field(None, description="units/s (0x6081)")
+    profile_acceleration: Annotated[int, Bounds(1, 2**32 - 1)] | None = Field(None, description="units/s^2")
+    profile_deceleration: Annotated[int, Bounds(1, 2**32 - 1)] | None = Field(None, description="units/s^2")
+    homing_method: Annotated[int, Bounds(-128, 127)] | None = Field(None, description="written to 0x6098")
     state_timeout: Seconds = 1.0
     stop_timeout: Seconds = 5.0
     poll_interval: Seconds = 0.002

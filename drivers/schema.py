@@ -5,8 +5,8 @@ Every file the bench reads (scene, rig, Modbus profile, calibration file) and ev
 ``params`` table is a model derived from :class:`Strict`: unknown keys refused (with a
 did-you-mean), no type coercion (``true`` is not 1, ``"3"`` is not 3, an integer key refuses
 1.5), NaN and infinity refused, denormal numbers refused. Numbers carry their bounds as
-:func:`number` / :func:`integer` annotations, which also write them into the JSON Schema
-(``bench schema``). Checks between keys raise :func:`fail` naming the key they blame.
+``Annotated[float, Bounds(lo, hi)]`` (or ``int``), which also writes them into the JSON
+Schema (``bench schema``): plain annotations the type checker reads. Checks between keys raise :func:`fail` naming the key they blame.
 
 :func:`describe` turns the first error of a :class:`pydantic.ValidationError` into
 ``(dotted key, message)`` in the wording the bench has always used ("must be in [0, 0.5),
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Tag, ValidationError
-from pydantic_core import PydanticCustomError, core_schema
+from pydantic_core import ErrorDetails, PydanticCustomError, core_schema
 
-__all__ = ["Strict", "Bounds", "Expect", "TagKey", "number", "integer", "tagged", "fail",
+__all__ = ["Strict", "Bounds", "Expect", "TagKey", "tagged", "fail",
            "describe", "ValidationError", "show", "one_line"]
 
 
@@ -89,17 +89,8 @@ class Bounds:
                     f"{')' if self.hi_open else ']'}")
         if lo is not None:
             return f"{'>' if self.lo_open else '>='} {_fmt(lo)}"
+        assert hi is not None  # a Bounds with neither end is never asked for its text
         return f"{'<' if self.hi_open else '<='} {_fmt(hi)}"
-
-
-def number(lo=None, hi=None, *, lo_open=False, hi_open=False):
-    """A finite float (an integer is taken as a float) within the bounds."""
-    return Annotated[float, Bounds(lo, hi, lo_open, hi_open)]
-
-
-def integer(lo=None, hi=None):
-    """An integer (1.5, true and "3" refused) within [lo, hi]."""
-    return Annotated[int, Bounds(lo, hi)]
 
 
 @dataclass(frozen=True)
@@ -144,7 +135,7 @@ def tagged(key: str, members: dict, default: str | None = None, *, tag_of=None):
             return None
         return canonical.get(t, t) if isinstance(t, str) else _BAD_TAG
 
-    union = Union[tuple(Annotated[m, Tag(t)] for t, m in models.items())]  # noqa: UP007
+    union = Union[tuple(Annotated[m, Tag(t)] for t, m in models.items())]  # type: ignore[valid-type]  # noqa: UP007 - a union built at run time, for pydantic
     choices = tuple(t for t in members if not t.startswith("<"))
     return Annotated[union, Discriminator(discriminate), TagKey(key, choices)]
 
@@ -184,9 +175,9 @@ def _unwrap(tp, meta: list):
             tp, meta = args[0], meta + list(args[1:])
             continue
         if typing.get_origin(tp) in (Union, types.UnionType):
-            args = [a for a in typing.get_args(tp) if a is not type(None)]
-            if len(args) == 1:
-                tp = args[0]
+            members = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(members) == 1:
+                tp = members[0]
                 continue
         return tp, meta
 
@@ -287,7 +278,7 @@ def unknown_key_message(key: str, model) -> str:
     return f"{label}; {getattr(model, 'known_label', 'known keys')}: {', '.join(known)}"
 
 
-def describe_error(err: dict, root) -> tuple[str, str]:
+def describe_error(err: ErrorDetails, root) -> tuple[str, str]:
     """(dotted key, one-line message) of one pydantic error dict, for the model ``root``."""
     parts, node, meta, parent = _walk(root, err["loc"])
     kind, v, ctx = err["type"], err.get("input"), err.get("ctx") or {}

@@ -220,10 +220,15 @@ def _check_grid_size(scene: Scene) -> None:
     space looks; the repeats) before anything is allocated."""
     reg = scene.region
     if reg.kind in ("point", "grid"):
-        n = 1 if reg.kind == "point" else reg.n_ew * reg.n_ns
+        if reg.kind == "point":
+            n = 1
+        else:
+            assert reg.n_ew is not None and reg.n_ns is not None  # a grid region has both
+            n = reg.n_ew * reg.n_ns
     else:
         if reg.kind == "box":
-            w, h = reg.ew_max - reg.ew_min, reg.ns_max - reg.ns_min
+            assert None not in (reg.ew_min, reg.ew_max, reg.ns_min, reg.ns_max)  # a box has all
+            w, h = reg.ew_max - reg.ew_min, reg.ns_max - reg.ns_min  # type: ignore[operator]  # asserted just above (mypy narrows no tuple membership)
         else:
             w = h = 2 * DISK_RADIUS_DEG * _DEG
         n = estimate_frames(w, h, scene.frame_ew, scene.frame_ns, scene.overlap)

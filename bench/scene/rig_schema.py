@@ -11,7 +11,7 @@ the Modbus profile a device names) are model validators naming the key they blam
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeAlias
 
 from annotated_types import Len
 from pydantic import Field, create_model, model_validator
@@ -21,7 +21,7 @@ from bench.model.roles import DEVICE_ROLES
 from drivers.params import (PARAMS, CanopenParams, ElcomatParams, ModbusParams, ZaberParams,
                             check_modbus_profile)
 from drivers.registry import DRIVERS
-from drivers.schema import Expect, Strict, fail, integer, number, tagged
+from drivers.schema import Bounds, Expect, Strict, fail, tagged
 
 INT32_MAX = 2 ** 31 - 1
 # A stepper loses steps in whole electrical cycles: 4 full steps of a 200 full-step/rev
@@ -62,25 +62,25 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-Pair = Annotated[list[number(-180.0, 180.0)], Len(2, 2), Expect("an array of two numbers",
+Pair = Annotated[list[Annotated[float, Bounds(-180.0, 180.0)]], Len(2, 2), Expect("an array of two numbers",
                                                                  index=False)]
 
 
 class AxisBase(Strict):
     """One stepper axis: motion in steps, angles in mechanical degrees."""
 
-    steps_per_rev: number(0.0, 1e9, lo_open=True) = Field(
+    steps_per_rev: Annotated[float, Bounds(0.0, 1e9, lo_open=True)] = Field(
         description="motor microsteps per motor revolution")
-    gear_ratio: number(0.0, 1e6, lo_open=True) = Field(1.0, description="motor revolutions "
+    gear_ratio: Annotated[float, Bounds(0.0, 1e6, lo_open=True)] = Field(1.0, description="motor revolutions "
                                                        "per mirror revolution")
     soft_limits_deg: Pair = Field(description="[low, high] mechanical angle, deg")
-    home_deg: number(-180.0, 180.0) = Field(0.0, description="mechanical angle at step 0")
-    max_speed_steps_s: number(0.0, 1e9, lo_open=True) = 40_000.0
-    accel_steps_s2: number(0.0, 1e12, lo_open=True) = 400_000.0
-    resonance_hz: number(0.0, 1e6, lo_open=True) = 120.0
-    damping_ratio: number(0.0, 1.0, hi_open=True) = 0.01
-    home_speed_steps_s: number(0.0, 1e9, lo_open=True) = 4_000.0
-    home_approach_steps: integer(1, 10 ** 9) = 2_000
+    home_deg: Annotated[float, Bounds(-180.0, 180.0)] = Field(0.0, description="mechanical angle at step 0")
+    max_speed_steps_s: Annotated[float, Bounds(0.0, 1e9, lo_open=True)] = 40_000.0
+    accel_steps_s2: Annotated[float, Bounds(0.0, 1e12, lo_open=True)] = 400_000.0
+    resonance_hz: Annotated[float, Bounds(0.0, 1e6, lo_open=True)] = 120.0
+    damping_ratio: Annotated[float, Bounds(0.0, 1.0, hi_open=True)] = 0.01
+    home_speed_steps_s: Annotated[float, Bounds(0.0, 1e9, lo_open=True)] = 4_000.0
+    home_approach_steps: Annotated[int, Bounds(1, 10 ** 9)] = 2_000
 
     @model_validator(mode="after")
     def _mechanics(self):
@@ -107,11 +107,11 @@ class AxisBase(Strict):
 class EncoderBase(Strict):
     """An encoder on a mirror axis: angle = (counts - zero_counts) / counts_per_rad."""
 
-    counts_per_rad: number(0.0, 1e12, lo_open=True) | None = Field(
+    counts_per_rad: Annotated[float, Bounds(0.0, 1e12, lo_open=True)] | None = Field(
         None, description="give this or counts_per_rev")
-    counts_per_rev: number(0.0, 1e13, lo_open=True) | None = None
-    zero_counts: integer(-(2 ** 62), 2 ** 62) = Field(0, description="reading at mechanical zero")
-    noise_counts: number(0.0, 1e6) = Field(1.3, description="reading noise, RMS counts")
+    counts_per_rev: Annotated[float, Bounds(0.0, 1e13, lo_open=True)] | None = None
+    zero_counts: Annotated[int, Bounds(-(2 ** 62), 2 ** 62)] = Field(0, description="reading at mechanical zero")
+    noise_counts: Annotated[float, Bounds(0.0, 1e6)] = Field(1.3, description="reading noise, RMS counts")
 
     @model_validator(mode="after")
     def _resolution(self):
@@ -124,31 +124,38 @@ class EncoderBase(Strict):
     @property
     def per_rad(self) -> float:
         """Counts per radian, from whichever key the file gave."""
-        return self.counts_per_rad if self.counts_per_rad is not None \
-            else self.counts_per_rev / (2 * math.pi)
+        if self.counts_per_rad is not None:
+            return self.counts_per_rad
+        assert self.counts_per_rev is not None  # the validator above requires one of the two
+        return self.counts_per_rev / (2 * math.pi)
 
 
 class TruthBase(Strict):
     """The optical truth sensor."""
 
 
-def _by_driver(kind: str, base: type):
+def _by_driver(kind: str, base: type[Strict]) -> Any:
     """The union of ``base`` per registered driver of ``kind``, told apart by ``driver``."""
-    members = {}
+    members: dict[str, type[Strict]] = {}
     for name in sorted(n for n, (_, _, k) in DRIVERS.items() if k == kind):
         params = PARAMS[name]
         members[name] = create_model(
             f"{kind.capitalize()}_{name.replace('-', '_')}", __base__=base,
             __doc__=f"{base.__doc__} Driver {name!r}.",
-            driver=(Literal[name], Field(description=f"registered driver ({kind})")),
+            driver=(Literal[name], Field(description=f"registered driver ({kind})")),  # type: ignore[arg-type]  # a Literal built from a runtime name
             params=(params, Field(default_factory=dict, validate_default=True,
                                   description=params.__doc__)))
     return tagged("driver", members)
 
 
-Axis = _by_driver("axis", AxisBase)
-Encoder = _by_driver("encoder", EncoderBase)
-Truth = _by_driver("truth", TruthBase)
+if TYPE_CHECKING:  # the checker sees the base; pydantic gets one model per driver
+    Axis: TypeAlias = AxisBase
+    Encoder: TypeAlias = EncoderBase
+    Truth: TypeAlias = TruthBase
+else:
+    Axis = _by_driver("axis", AxisBase)
+    Encoder = _by_driver("encoder", EncoderBase)
+    Truth = _by_driver("truth", TruthBase)
 
 
 class Axes(Strict):
@@ -161,7 +168,7 @@ class Encoders(Strict):
     ew: Encoder
 
 
-Rate = number(0.0, 1.0)
+Rate = Annotated[float, Bounds(0.0, 1.0)]
 
 
 class FaultRates(Strict):
@@ -204,7 +211,7 @@ class Faults(Strict):
 
     def by_role(self) -> dict:
         """{role: {kind: rate}} of every role the file named (nested tables as dotted)."""
-        out = {}
+        out: dict[str, dict] = {}
         for role in DEVICE_ROLES:
             group, _, r = role.partition(".")
             for fr in (getattr(self, role.replace(".", "_")),
@@ -214,7 +221,7 @@ class Faults(Strict):
         return out
 
 
-Mounting = Annotated[list[number(-MAX_MOUNTING_DEG, MAX_MOUNTING_DEG)], Len(3, 3),
+Mounting = Annotated[list[Annotated[float, Bounds(-MAX_MOUNTING_DEG, MAX_MOUNTING_DEG)]], Len(3, 3),
                      Expect("an array of three numbers [roll, pitch, yaw] in degrees",
                             index=False)]
 
@@ -224,15 +231,15 @@ class RigModel(Strict):
 
     name: str | None = Field(None, description="default: the file's stem")
     simulated: bool = False
-    seed: integer(0, 2 ** 63 - 1) = 0
+    seed: Annotated[int, Bounds(0, 2 ** 63 - 1)] = 0
     clock: Literal["sim", "real"] | None = Field(None, description="default: sim when simulated")
     bus: Literal["tcp", "rtu"] | None = Field(None, description="simulated Modbus transport "
                                                                 "(default tcp)")
     sim_mirror: Literal["planar", "y45", "x45"] = "planar"
-    frame_overhead_s: number(0.0, 60.0) | None = Field(
+    frame_overhead_s: Annotated[float, Bounds(0.0, 60.0)] | None = Field(
         None, description="per-frame controller and I/O time (default 0 on a simulated "
                           "clock, 0.005 s on a real one)")
-    settle_estimate_s: number(0.0, 60.0) | None = None
+    settle_estimate_s: Annotated[float, Bounds(0.0, 60.0)] | None = None
     mounting_deg: Mounting | None = Field(None, description="[roll, pitch, yaw] of the imager")
     axes: Axes
     encoders: Encoders
@@ -283,6 +290,9 @@ class RigModel(Strict):
                 nodes[bus][p.node_id] = key
                 if p.channel is None:
                     continue
+                family: str
+                link: str | None  # a port, known not None here (checked above)
+                fields: tuple[str, ...] | None
                 family, link, fields = "CANopen", f"{p.interface}:{p.channel}", ("bitrate",)
             elif getattr(p, "port", None) is None:
                 continue

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeAlias
 
 from annotated_types import Len
 from pydantic import AfterValidator, ConfigDict, Field, model_validator
 
-from drivers.schema import Expect, Strict, fail, integer, number, tagged
+from drivers.schema import Bounds, Expect, Strict, fail, tagged
 
 # The seed instrument's optical field: 21 deg (N/S) x 23 deg (E/W).
 FIELD_EW_DEG = 23.0
@@ -44,7 +44,7 @@ def _nonzero(v: list) -> list:
     return v
 
 
-Vector3 = Annotated[list[number()], Len(3, 3), Expect("an array of three numbers", index=False),
+Vector3 = Annotated[list[Annotated[float, Bounds()]], Len(3, 3), Expect("an array of three numbers", index=False),
                     AfterValidator(_nonzero)]
 
 
@@ -63,8 +63,8 @@ class GeneralMirror(Strict):
     outer_axis: Vector3
     inner_axis: Vector3
     rest_normal: Vector3
-    beta0_deg: number(-10.0, 10.0) = 0.0
-    alpha0_deg: number(-10.0, 10.0) = 0.0
+    beta0_deg: Annotated[float, Bounds(-10.0, 10.0)] = 0.0
+    alpha0_deg: Annotated[float, Bounds(-10.0, 10.0)] = 0.0
 
 
 class CalibratedMirror(Strict):
@@ -84,16 +84,19 @@ class CalibratedMirror(Strict):
         return data
 
 
-Mirror = tagged("mode", {"planar": NamedMirror, "y45": NamedMirror, "x45": NamedMirror,
-                         "general": GeneralMirror, "<calibration>": CalibratedMirror},
-                default="planar",
-                tag_of=lambda v: "<calibration>" if "calibration" in v else v.get("mode", "planar"))
+if TYPE_CHECKING:  # the checker sees the union; pydantic gets it with its discriminator
+    Mirror: TypeAlias = NamedMirror | GeneralMirror | CalibratedMirror
+else:
+    Mirror = tagged("mode", {"planar": NamedMirror, "y45": NamedMirror, "x45": NamedMirror,
+                             "general": GeneralMirror, "<calibration>": CalibratedMirror},
+                    default="planar",
+                    tag_of=lambda v: "<calibration>" if "calibration" in v else v.get("mode", "planar"))
 
 
 # --------------------------------------------------------------------------- region
 
-Lon = number(-180.0, 180.0)
-OpticalDeg = number(-89.0, 89.0)
+Lon = Annotated[float, Bounds(-180.0, 180.0)]
+OpticalDeg = Annotated[float, Bounds(-89.0, 89.0)]
 
 
 class _Region(Strict):
@@ -130,8 +133,8 @@ class GridRegion(_BoxLike):
     """points_ew x points_ns points spanning the box, one frame centred on each."""
 
     kind: Literal["grid"]
-    points_ew: integer(1, MAX_FRAMES)
-    points_ns: integer(1, MAX_FRAMES)
+    points_ew: Annotated[int, Bounds(1, MAX_FRAMES)]
+    points_ns: Annotated[int, Bounds(1, MAX_FRAMES)]
 
     @model_validator(mode="after")
     def _grid(self):
@@ -155,8 +158,8 @@ class SectorRegion(_Region):
 
     kind: Literal["sector"]
     sub_lon_deg: Lon
-    lat_min_deg: number(-90.0, 90.0)
-    lat_max_deg: number(-90.0, 90.0)
+    lat_min_deg: Annotated[float, Bounds(-90.0, 90.0)]
+    lat_max_deg: Annotated[float, Bounds(-90.0, 90.0)]
     lon_min_deg: Lon
     lon_max_deg: Lon
 
@@ -174,12 +177,15 @@ class PointRegion(_Region):
     """One direction (optical angles), within the field."""
 
     kind: Literal["point"]
-    ew_deg: number(-FIELD_EW_DEG / 2, FIELD_EW_DEG / 2)
-    ns_deg: number(-FIELD_NS_DEG / 2, FIELD_NS_DEG / 2)
+    ew_deg: Annotated[float, Bounds(-FIELD_EW_DEG / 2, FIELD_EW_DEG / 2)]
+    ns_deg: Annotated[float, Bounds(-FIELD_NS_DEG / 2, FIELD_NS_DEG / 2)]
 
 
-Region = tagged("kind", {"box": BoxRegion, "full_disk": FullDiskRegion, "sector": SectorRegion,
-                         "point": PointRegion, "grid": GridRegion})
+if TYPE_CHECKING:
+    Region: TypeAlias = BoxRegion | FullDiskRegion | SectorRegion | PointRegion | GridRegion
+else:
+    Region = tagged("kind", {"box": BoxRegion, "full_disk": FullDiskRegion, "sector": SectorRegion,
+                             "point": PointRegion, "grid": GridRegion})
 
 
 # --------------------------------------------------------------------------- the rest
@@ -187,22 +193,22 @@ Region = tagged("kind", {"box": BoxRegion, "full_disk": FullDiskRegion, "sector"
 class Frame(Strict):
     """One frame's size (optical deg) and the overlap of neighbours."""
 
-    ew_deg: number(0.0, FIELD_EW_DEG, lo_open=True)
-    ns_deg: number(0.0, FIELD_NS_DEG, lo_open=True)
-    overlap: number(0.0, 0.5, hi_open=True) = 0.0
+    ew_deg: Annotated[float, Bounds(0.0, FIELD_EW_DEG, lo_open=True)]
+    ns_deg: Annotated[float, Bounds(0.0, FIELD_NS_DEG, lo_open=True)]
+    overlap: Annotated[float, Bounds(0.0, 0.5, hi_open=True)] = 0.0
 
 
-Look = Annotated[list[number(-45.0, 45.0)], Len(2, 2), Expect("an array of two numbers",
+Look = Annotated[list[Annotated[float, Bounds(-45.0, 45.0)]], Len(2, 2), Expect("an array of two numbers",
                                                               index=False)]
 
 
 class Scan(Strict):
     pattern: Literal["serpentine", "sweep"] = "serpentine"
-    repeats: integer(1, MAX_FRAMES) = 1
+    repeats: Annotated[int, Bounds(1, MAX_FRAMES)] = 1
     space_looks_deg: Annotated[list[Look], Expect("an array of [ew, ns] pairs")] = Field(
         default_factory=list, description="[ew, ns] optical deg of each space look")
     approach: Literal["direct", "positive", "negative"] = "direct"
-    approach_overshoot_deg: number(0.0, APPROACH_OVERSHOOT_MAX_DEG, lo_open=True) = \
+    approach_overshoot_deg: Annotated[float, Bounds(0.0, APPROACH_OVERSHOOT_MAX_DEG, lo_open=True)] = \
         APPROACH_OVERSHOOT_DEG
 
     @model_validator(mode="after")
@@ -217,16 +223,16 @@ class DwellSettle(Strict):
     """A fixed dwell after each move."""
 
     kind: Literal["dwell"] = "dwell"
-    dwell_s: number(0.0, 60.0) = 0.0
+    dwell_s: Annotated[float, Bounds(0.0, 60.0)] = 0.0
 
 
 class EncoderSettle(Strict):
     """Encoder-stable within ``counts`` for ``dwell_s``, at most ``timeout_s``."""
 
     kind: Literal["encoder"]
-    counts: integer(0, 1_000_000)
-    timeout_s: number(0.0, 60.0, lo_open=True)
-    dwell_s: number(0.0, 60.0) = 0.0
+    counts: Annotated[int, Bounds(0, 1_000_000)]
+    timeout_s: Annotated[float, Bounds(0.0, 60.0, lo_open=True)]
+    dwell_s: Annotated[float, Bounds(0.0, 60.0)] = 0.0
 
     @model_validator(mode="after")
     def _dwell(self):
@@ -236,15 +242,18 @@ class EncoderSettle(Strict):
         return self
 
 
-Settle = tagged("kind", {"dwell": DwellSettle, "encoder": EncoderSettle}, default="dwell")
+if TYPE_CHECKING:
+    Settle: TypeAlias = DwellSettle | EncoderSettle
+else:
+    Settle = tagged("kind", {"dwell": DwellSettle, "encoder": EncoderSettle}, default="dwell")
 
 
 class LostSteps(Strict):
-    threshold_counts: integer(1, 10 ** 9) = 400
+    threshold_counts: Annotated[int, Bounds(1, 10 ** 9)] = 400
     action: Literal["abort", "rehome"] = "abort"
 
 
-Urad = number(0.0, CRITERION_MAX_URAD, lo_open=True)
+Urad = Annotated[float, Bounds(0.0, CRITERION_MAX_URAD, lo_open=True)]
 
 
 class Criteria(Strict):
@@ -254,7 +263,7 @@ class Criteria(Strict):
     rms_urad: Urad | None = None
     p9973_urad: Urad | None = None
     max_rotation_urad: Urad | None = None
-    max_frame_time_s: number(0.0, 3600.0, lo_open=True) | None = None
+    max_frame_time_s: Annotated[float, Bounds(0.0, 3600.0, lo_open=True)] | None = None
 
 
 class Output(Strict):
@@ -293,8 +302,8 @@ class CalibrationMirror(GeneralMirror):
 class EncoderMinusCommanded(Strict):
     """Mean encoder-minus-commanded angle of the calibration run, µrad."""
 
-    ns: number(-MAX_EMC_URAD, MAX_EMC_URAD)
-    ew: number(-MAX_EMC_URAD, MAX_EMC_URAD)
+    ns: Annotated[float, Bounds(-MAX_EMC_URAD, MAX_EMC_URAD)]
+    ew: Annotated[float, Bounds(-MAX_EMC_URAD, MAX_EMC_URAD)]
 
 
 _SHA256 = re.compile(r"[0-9a-f]{64}")

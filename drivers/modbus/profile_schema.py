@@ -13,7 +13,7 @@ from typing import Annotated, Literal, Union
 from annotated_types import Len
 from pydantic import BeforeValidator, Field, PlainValidator, model_validator
 
-from drivers.schema import Expect, Strict, fail, integer, number, show
+from drivers.schema import Bounds, Expect, Strict, fail, show
 
 TYPES = {"int16": (1, True), "uint16": (1, False), "int32": (2, True), "uint32": (2, False)}
 TABLES = ("holding", "input")
@@ -26,7 +26,7 @@ DRIVE_COMMANDS = {"enable": True, "disable": True, "move_to": True, "home": True
                   "clear_fault": False}
 ENCODER_COMMANDS = {"set_zero": False}
 
-Address = integer(0, 0xFFFF)
+Address = Annotated[int, Bounds(0, 0xFFFF)]
 
 
 class Device(Strict):
@@ -38,12 +38,12 @@ class Device(Strict):
     manual: str = Field(description="the manual (and sections) the map was written from")
     word_order: Literal["big", "little"] = Field("big", description="32-bit values: which "
                                                  "16-bit word comes first")
-    max_read_registers: integer(1, 125) = 125
-    read_alignment: integer(1, 2) = 1
-    max_read_gap: integer(0, 125) = 0
-    channels: integer(1, 16) = 1
-    channel_stride: integer(0, 4096) = 0
-    coil_stride: integer(0, 4096) = 0
+    max_read_registers: Annotated[int, Bounds(1, 125)] = 125
+    read_alignment: Annotated[int, Bounds(1, 2)] = 1
+    max_read_gap: Annotated[int, Bounds(0, 125)] = 0
+    channels: Annotated[int, Bounds(1, 16)] = 1
+    channel_stride: Annotated[int, Bounds(0, 4096)] = 0
+    coil_stride: Annotated[int, Bounds(0, 4096)] = 0
 
     @model_validator(mode="after")
     def _stride(self):
@@ -58,7 +58,7 @@ class RegisterSpec(Strict):
     address: Address
     type: Literal["int16", "uint16", "int32", "uint32"] = "uint16"
     table: Literal["holding", "input"] = "holding"
-    scale: number() = 1.0
+    scale: Annotated[float, Bounds()] = 1.0
 
     @model_validator(mode="after")
     def _scale(self):
@@ -76,7 +76,7 @@ class Registers(Strict):
     target: RegisterSpec | None = None
 
 
-Bit = integer(0, 31)
+Bit = Annotated[int, Bounds(0, 31)]
 
 
 class StatusBits(Strict):
@@ -151,7 +151,7 @@ class MappingSpec(Strict):
 
     config_address: Address
     read_address: Address
-    slots: integer(1, 125)
+    slots: Annotated[int, Bounds(1, 125)]
 
 
 class ProfileModel(Strict):

@@ -144,6 +144,7 @@ def _refused(capsys, args, out: Path) -> str:
 
 def test_a_calibration_from_another_rig_is_refused_naming_the_difference(calibrated, tmp_path, capsys):
     c = calibrated("sim")
+    capsys.readouterr()  # the fixture's own scans (when this test is the first to use it)
     out = tmp_path / "runs"
     point = _point(tmp_path)
     err = _refused(capsys, ["scan", str(point), "--rig", str(ROOT / "rigs" / "sim-serial.toml"),
