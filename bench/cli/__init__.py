@@ -53,7 +53,8 @@ from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchErr
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 # command name -> module under bench.cli that registers it
-COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate", "serve"]
+COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate", "schema",
+                   "serve"]
 
 
 class _Parser(argparse.ArgumentParser):

@@ -77,7 +77,7 @@ def plan_view(run: Mapping) -> dict:
     way in-process and from another process): every planned target (degrees), the Earth disk
     (a full-disk scene) and the region outline, how many candidates the planner left out, and
     the scene's criteria. A scene that no longer loads gives a plan without targets."""
-    from bench.report import rig_of_run, scene_of_run
+    from bench.report.data import rig_of_run, scene_of_run
 
     scene, why = scene_of_run(dict(run))
     out: dict = {"frames": [], "outlines": [], "left_out": None, "left_out_why": {},

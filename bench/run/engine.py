@@ -49,7 +49,7 @@ from bench.run.control import FILE_DOOR, Control
 from bench.run.result import Cause, RunResult, Timing
 from bench.run.state import RunState, check_transition
 from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, Scales, StopRequested
-from bench.scene.planner import overshoot_steps
+from bench.scene.motion import overshoot_steps
 from bench.run.resume import busy_folder, open_resumed
 from bench.store.runlog import RunBusy, RunLog, storage_fault
 from drivers.base import drain_retries, link_requests

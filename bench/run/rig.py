@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from bench.scene.config import ROLES, RigConfig
+from bench.model.roles import AXIS_ROLES as ROLES
+from bench.scene.config import RigConfig
 from drivers.clock import Clock
 from bench.errors import InputError
 
