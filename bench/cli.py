@@ -43,6 +43,7 @@ import threading  # noqa: E402
 
 from bench import __version__, stop  # noqa: E402
 from bench.errors import EXIT_BAD_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED, BenchError
+from drivers.errors import ConfigurationError, DeviceError  # noqa: E402
 
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
@@ -132,12 +133,12 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
-    except Exception as exc:  # device errors come from drivers; no traceback for users
-        from_drivers = type(exc).__module__.startswith("drivers")
-        if from_drivers:
-            sys.stderr.write(f"bench: device fault: {exc}\n")
-            return EXIT_DEVICE
-        raise
+    except DeviceError as exc:  # by type: a device fault (any other exception is a bug: traceback)
+        sys.stderr.write(f"bench: device fault: {exc}\n")
+        return EXIT_DEVICE
+    except ConfigurationError as exc:  # a driver refused what it was given: bad input
+        sys.stderr.write(f"bench: {exc}\n")
+        return EXIT_BAD_INPUT
     return 0 if code is None else int(code)
 
 

@@ -234,7 +234,7 @@ def elcomat_rows() -> list[dict]:
                                          write_timeout=RAW_TIMEOUT_S)
         try:
             raw_fn = _elcomat_raw(raw_port)
-            work = _compare("elcomat", emu, sensor._ser, sensor.read, raw_port, raw_fn)
+            work = _compare("elcomat", emu, sensor.link._ser, sensor.read, raw_port, raw_fn)
             reply = (b"4 003 %.3f %.3f\r" % tuple(sensor.read_arcsec()[:2]))
             row = _row("elcomat one reading (x, y)", sensor.read, raw_fn, work,
                        _bound(b"a\r\n", reply, ELCOMAT_BAUD), f"'a' at {ELCOMAT_BAUD} baud; raw: " + RAW_NOTE)

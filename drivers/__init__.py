@@ -18,5 +18,6 @@ from drivers.errors import (  # noqa: F401
     ProtocolError,
     DeviceFault,
     DeviceDisconnected,
+    PortUnavailable,
     ConfigurationError,
 )

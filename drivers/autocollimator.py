@@ -37,16 +37,13 @@ from __future__ import annotations
 
 import math
 import re
-import time
 
-import serial
-
-from drivers.base import TruthReading, TruthSensor, note_retry
+from drivers.base import TruthReading, TruthSensor
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
-from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
-                            ProtocolError)
-from drivers.serial_io import slack_s
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout, ProtocolError
+from drivers.link import SAFE, attempt
+from drivers.serial_io import SerialLink
 
 ARCSEC = math.pi / 648000.0
 _isfinite = math.isfinite
@@ -99,16 +96,9 @@ class ElcomatSensor(TruthSensor):
         self._map = (self.sign[0] * self.scale[0], self.offset[0], self.sign[1] * self.scale[1],
                      self.offset[1], bool(swap_xy))
         self.clock = clock or REAL_CLOCK
-        self._buf = bytearray()
-        self._dead: str | None = None
-        self.transactions = 0
-        self._slack = slack_s(self.timeout)
-        self._port_timeout = self.timeout     # the port's read timeout, as last set here
-        try:
-            self._ser = serial.serial_for_url(port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
-                                              timeout=self.timeout, write_timeout=self.timeout)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise ConfigurationError(name, f"cannot open port {port!r}: {exc}", "port") from None
+        self._closed = False
+        self.link = ElcomatLink.shared(port, device=name, baudrate=baudrate, timeout=self.timeout,
+                                       clock=self.clock)
 
     @classmethod
     def from_config(cls, cfg: dict, *, name: str, clock=None) -> "ElcomatSensor":
@@ -134,66 +124,31 @@ class ElcomatSensor(TruthSensor):
                    swap_xy=cfg_bool(name, cfg, "swap_xy", False), name=name, clock=clock)
 
     # -- transport -------------------------------------------------------------------
+    @property
+    def transactions(self) -> int:
+        """Requests sent on this sensor's port (its link's count)."""
+        return self.link.transactions
+
     def _query(self, command: bytes, where: str | None = None) -> str:
         where = where or command.decode()
-        ser = self._ser
-        if ser is None or self._dead:
-            raise DeviceDisconnected(self.name, self._dead or "port closed", where)
-        self.transactions += 1
+        if self._closed:
+            raise DeviceDisconnected(self.name, "port closed", where)
+        link = self.link
+        link.flush_input()      # no request ids: drop anything stale first
+        line = link.exchange(command + b"\r\n", b"\r", self.name, where, "no answer").strip(b"\n ")
+        while not line:
+            line = link.exchange(None, b"\r", self.name, where, "no answer").strip(b"\n ")
         try:
-            ser.reset_input_buffer()   # no request ids: drop anything stale first
-            self._buf.clear()
-            ser.write(command + b"\r\n")
-        except serial.SerialTimeoutException:
-            # pyserial also says this when the write went out but the thread got the CPU back
-            # only after write_timeout: a slow moment, not a lost port (the query is repeated)
-            raise DeviceTimeout(self.name, f"write not done within {self.timeout:g} s", where) from None
-        except (serial.SerialException, OSError) as exc:
-            self._dead = f"port lost: {exc}"
-            raise DeviceDisconnected(self.name, self._dead, where) from None
-        deadline = time.monotonic() + self.timeout   # I/O timeout: real time by nature
-        buf, slack = self._buf, self._slack
-        while True:
-            # the reading rule of drivers.serial_io (what is waiting, up to the deadline)
-            i = buf.find(b"\r")
-            while i < 0:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise DeviceTimeout(self.name, f"no answer within {self.timeout:g} s", where)
-                try:
-                    waiting = ser.in_waiting
-                    if not waiting:     # block for the first byte, at most until about the deadline
-                        t = self._port_timeout      # what ser.timeout is (only this driver sets it)
-                        if not remaining - slack <= t <= remaining + slack:
-                            ser.timeout = remaining
-                            self._port_timeout = remaining
-                    buf += ser.read(waiting or 1)
-                except (serial.SerialException, OSError) as exc:
-                    self._dead = f"port lost: {exc}"
-                    raise DeviceDisconnected(self.name, self._dead, where) from None
-                i = buf.find(b"\r")
-            line = bytes(buf[:i]).strip(b"\n ")
-            del buf[:i + 1]
-            if not line:
-                continue
-            try:
-                return line.decode("ascii")
-            except UnicodeDecodeError:
-                raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
+            return line.decode("ascii")
+        except UnicodeDecodeError:
+            raise ProtocolError(self.name, f"non-ASCII answer {line[:60]!r}", where) from None
 
     def _query_retried(self, command: bytes, parse, where: str | None = None, first=None):
         """``parse(answer)`` of ``command``, the query repeated after a timeout or a malformed
-        answer (``retries``). ``first``: the error of an attempt already made, counted."""
-        for attempt in range(1 + self.retries):
-            try:
-                if attempt == 0 and first is not None:
-                    raise first
-                return parse(self._query(command, where))
-            except (DeviceTimeout, ProtocolError) as exc:
-                if attempt == self.retries:
-                    raise
-                note_retry(self, exc)
-        raise AssertionError("unreachable")  # pragma: no cover
+        answer (retry class ``safe``, ``retries``). ``first``: the error of an attempt already
+        made, counted."""
+        return attempt(lambda: parse(self._query(command, where)), SAFE, attempts=1 + self.retries,
+                       owner=self, first=first)
 
     # -- TruthSensor -----------------------------------------------------------------
     def _parse_reading(self, text: str):
@@ -260,9 +215,23 @@ class ElcomatSensor(TruthSensor):
 
     def close(self) -> None:
         """Release the port (the instrument has no motor to stop)."""
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
-            self._ser = None
+        if not self._closed:
+            self._closed = True
+            self.link.release()
+
+
+class ElcomatLink(SerialLink):
+    """The serial port of one ELCOMAT (a :class:`~drivers.serial_io.SerialLink`: opened,
+    shared, counted and traced as every link). The instrument answers whoever asks, so a
+    second sensor on the same port shares it."""
+
+    @classmethod
+    def shared(cls, port: str, *, device: str, baudrate: int, timeout: float, clock=None) -> "ElcomatLink":
+        def agree(link):
+            if (link.baudrate, link.timeout) != (baudrate, float(timeout)):
+                raise ConfigurationError(device, f"port {port} is open at {link.baudrate} baud, "
+                                         f"timeout {link.timeout:g} s", "port")
+
+        return super().shared(port, lambda: cls(port, name=f"elcomat@{port}", device=device,
+                                                baudrate=baudrate, timeout=timeout, clock=clock),
+                              agree)

@@ -1,21 +1,38 @@
-"""The serial drivers' reading rule (Zaber ASCII, ELCOMAT): what is waiting, up to a deadline.
+"""Serial links (Zaber ASCII, ELCOMAT): a pyserial port shared through :class:`drivers.link.Link`,
+and the one line reader both drivers use.
 
-Both drivers read a reply the same way, in a loop inlined in their exchange (the polling
-path: one Python call less per request; keep the two alike): take every byte already
-waiting (``in_waiting``), or block for the first one, into a buffer the driver keeps, until
-the line's end is in it; bytes after it (the start of the next line) stay in the buffer.
-The exchange's deadline (``time.monotonic()``) is checked before each read.
+The port is opened with ``serial.serial_for_url``, so a device path, a PTY path,
+``socket://host:port`` and ``loop://`` all work. A malformed URL or setting is a
+:class:`~drivers.errors.ConfigurationError`; a port that cannot be opened (no such device,
+connection refused) is :class:`~drivers.errors.PortUnavailable`; both name the device and the
+``port`` key.
+
+The reading rule (:meth:`SerialLink.exchange`): take every byte already waiting
+(``in_waiting``), or block for the first one, into a buffer the link keeps, until the line's
+end is in it; the line is returned and bytes after it (the start of the next line) stay in
+the buffer. The exchange's deadline (``time.monotonic()``) is checked before each read.
 
 The port's ``timeout`` bounds each blocking read. Setting it is not free: pyserial
 reconfigures a POSIX port (``tcgetattr``/``tcsetattr`` and more) on every assignment, which
 on a fast link cost the drivers a tenth of their rate when it was done before every read.
 So it is set only when it is off the time left to the deadline by more than a slack
 (:func:`slack_s`: 5 ms, or a tenth of the timeout if that is less): a read then ends at
-most that slack after the deadline, or wakes early and the loop reads again. The driver
+most that slack after the deadline, or wakes early and the loop reads again. The link
 compares with the value it last set (``_port_timeout``, the open timeout at first), not
 with ``ser.timeout`` (a Python property call on each read): it alone sets the timeout.
+
+Speed: this is the polling path of both drivers (one request, one reply line, thousands of
+times a second), so :meth:`~SerialLink.exchange` writes the request and reads its line in one call, with the statistics kept in plain integer attributes and the trace
+hook tested (``if self.tracers``) before any record is built.
 """
 from __future__ import annotations
+
+import time
+
+import serial
+
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceTimeout, PortUnavailable
+from drivers.link import Link
 
 SLACK_S = 0.005
 
@@ -23,3 +40,119 @@ SLACK_S = 0.005
 def slack_s(timeout: float) -> float:
     """How far a blocking read may end past the deadline of a ``timeout`` second exchange."""
     return min(SLACK_S, timeout / 10.0)
+
+
+def open_port(url: str, *, device: str, baudrate: int, timeout: float):
+    """``serial.serial_for_url(url)`` at 8N1 with ``timeout`` for reads and writes; the typed
+    errors of the module docstring."""
+    try:
+        return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
+                                     timeout=timeout, write_timeout=timeout)
+    except ValueError as exc:        # an unknown URL scheme, a baud rate pyserial refuses
+        raise ConfigurationError(device, f"cannot open port {url!r}: {exc}", "port") from None
+    except (serial.SerialException, OSError) as exc:
+        raise PortUnavailable(device, f"cannot open port {url!r}: {exc}", "port") from None
+
+
+class SerialLink(Link):
+    """One serial port: the pyserial object, its read buffer, the reading rule, statistics
+    and the trace hook. ``timeout`` (s) bounds each exchange. Every serial link shares one
+    key space: a port is open for one kind of device at a time."""
+
+    registry_kind = "serial"
+
+    def __init__(self, url: str, *, name: str, device: str | None = None, baudrate: int,
+                 timeout: float, clock=None):
+        Link.__init__(self, name, clock)
+        self.url = self.port = url
+        self.baudrate = baudrate
+        self.timeout = float(timeout)
+        self._buf = bytearray()
+        self._dead: str | None = None
+        self._slack = slack_s(self.timeout)
+        self._port_timeout = self.timeout     # the port's read timeout, as last set here
+        self._deadline = 0.0                  # of the last request (time.monotonic())
+        self._ser = open_port(url, device=device or name, baudrate=baudrate, timeout=self.timeout)
+
+    @property
+    def closed(self) -> bool:
+        return self._ser is None
+
+    def close(self) -> None:
+        """Close the port now."""
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def flush_input(self) -> None:
+        """Drop what is buffered here and in the port's input (best effort: a dead port
+        shows itself on the next read or write)."""
+        self._buf.clear()
+        ser = self._ser
+        if ser is None or self._dead:
+            return                  # the next write says so
+        try:
+            ser.reset_input_buffer()
+        except (serial.SerialException, OSError):
+            pass
+
+    def exchange(self, data: bytes | None, end: bytes, who: str, where: str | None,
+                 nothing: str) -> bytes:
+        """Write the request ``data`` (one transaction), then return the next line ended by
+        ``end`` (without it), read by the reading rule within the link's timeout. With ``data``
+        None, nothing is written and the next line is read before the deadline of the last
+        request (a reply that was not the one awaited: the next may be).
+
+        Errors: DeviceTimeout (the write not done, or ``nothing`` -- "no reply" -- within
+        the timeout), DeviceDisconnected (the port is gone, or was lost before)."""
+        ser = self._ser
+        if ser is None or self._dead:
+            raise DeviceDisconnected(who, self._dead or "port closed", where)
+        if data is not None:
+            self.transactions += 1
+            self.bytes_sent += len(data)
+            if self.tracers:
+                self.emit("tx", data)
+            try:
+                ser.write(data)
+            except serial.SerialTimeoutException:
+                # pyserial also says this when the write went out but the thread got the CPU
+                # back only after write_timeout: a slow moment, not a lost port
+                raise DeviceTimeout(who, f"write not done within {self.timeout:g} s", where) from None
+            except (serial.SerialException, OSError) as exc:
+                self._dead = f"port lost on write: {exc}"
+                raise DeviceDisconnected(who, self._dead, where) from None
+            deadline = self._deadline = time.monotonic() + self.timeout   # I/O: real time by nature
+        else:
+            deadline = self._deadline
+        buf = self._buf
+        i = buf.find(end)
+        if i < 0:
+            slack = self._slack
+            while i < 0:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise DeviceTimeout(who, f"{nothing} within {self.timeout:g} s", where)
+                try:
+                    waiting = ser.in_waiting
+                    if not waiting:     # block for the first byte, at most until about the deadline
+                        t = self._port_timeout      # what ser.timeout is (only this link sets it)
+                        if not remaining - slack <= t <= remaining + slack:
+                            ser.timeout = remaining
+                            self._port_timeout = remaining
+                    chunk = ser.read(waiting or 1)
+                except (serial.SerialException, OSError) as exc:
+                    self._dead = f"port lost: {exc}"
+                    raise DeviceDisconnected(who, self._dead, where) from None
+                if chunk:
+                    self.bytes_received += len(chunk)
+                    if self.tracers:
+                        self.emit("rx", chunk)
+                    buf += chunk
+                    i = buf.find(end)
+        line = bytes(buf[:i])
+        del buf[:i + len(end)]
+        return line

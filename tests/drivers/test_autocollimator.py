@@ -92,7 +92,7 @@ def test_device_info(emu, plant):
 
 @pytest.mark.parametrize("cfg, key", [({"mode": "sideways"}, "mode"), ({"sign_x": 2}, "sign_x"),
                                       ({"scale_y": 0}, "scale_y"), ({"gain": 1}, "gain"),
-                                      ({"timeout": 0}, "timeout"), ({"port": "/nonexistent/tty"}, "port"),
+                                      ({"timeout": 0}, "timeout"), ({"port": "nosuchscheme://x"}, "port"),
                                       ({"timeout": "fast"}, "timeout"), ({"baudrate": "9600"}, "baudrate"),
                                       ({"offset_x_deg": float("nan")}, "offset_x_deg"),
                                       ({"scale_x": "2"}, "scale_x"), ({"swap_xy": "yes"}, "swap_xy")])
@@ -175,14 +175,14 @@ def test_readings_do_not_reconfigure_the_port_each_read(plant):
         s = open_sensor(quiet, plant)
         try:
             sets = []
-            base = type(s._ser)
+            base = type(s.link._ser)
 
             class Counting(base):
                 @base.timeout.setter
                 def timeout(self, value):
                     sets.append(value)
                     base.timeout.fset(self, value)
-            s._ser.__class__ = Counting
+            s.link._ser.__class__ = Counting
             for _ in range(50):
                 s.read()
             assert sets == []
@@ -212,8 +212,8 @@ def test_read_judges_every_answer_as_the_general_parse(plant, mode, answer):
     kind/validity checks take, with the same values; anything else gets their error."""
     s = ElcomatSensor("loop://", retries=0, mode=mode, scale=(2.0, 0.5), sign=(-1, 1),
                       offset=(0.25, -0.125), clock=plant.clock, name="ac")
-    s._ser.close()
-    s._ser = _Answering([answer])
+    s.link._ser.close()
+    s.link._ser = _Answering([answer])
     try:
         try:
             kind, status, xa, ya = parse_measurement(answer.decode())

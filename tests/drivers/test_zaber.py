@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from drivers.base import axis_statuses
-from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout, PortUnavailable
 from drivers.registry import driver_class
 from drivers.zaber import ZaberAxis, ZaberLink, lrc, parse_reply
 from drivers.errors import ProtocolError
@@ -64,7 +64,7 @@ def test_registry_resolves_zaber():
 def test_axes_on_one_port_share_a_link_and_close_it_with_the_last(emu, plant):
     a = ZaberAxis.from_config({"port": emu.address, "axis": 1}, name="a", clock=plant.clock)
     b = ZaberAxis.from_config({"port": emu.address, "axis": 2}, name="b", clock=plant.clock)
-    assert a.link is b.link and a.link._users == 2
+    assert a.link is b.link and a.link.users == 2
     a.close()
     assert b.status().position == 0           # the port is still open for b
     b.close()
@@ -74,7 +74,6 @@ def test_axes_on_one_port_share_a_link_and_close_it_with_the_last(emu, plant):
 @pytest.mark.parametrize("cfg, key", [({"device": 1}, "port"), ({"port": "loop://", "speed": 3}, "speed"),
                                       ({"port": "loop://", "axis": 10}, "axis"),
                                       ({"port": "loop://", "device": 0}, "device"),
-                                      ({"port": "/nonexistent/tty", "axis": 1}, "port"),
                                       ({"port": "loop://", "timeout": "fast"}, "timeout"),
                                       ({"port": "loop://", "timeout": float("nan")}, "timeout"),
                                       ({"port": "loop://", "retries": 1.5}, "retries"),
@@ -99,7 +98,7 @@ def test_axes_sharing_a_port_must_agree_on_link_settings(emu, plant):
 def test_a_profile_refused_on_open_releases_the_port(emu, plant):
     with pytest.raises(ConfigurationError, match=r"ns \[maxspeed\]: maxspeed must be > 0"):
         ZaberAxis.from_config({"port": emu.address, "maxspeed": -5}, name="ns", clock=plant.clock)
-    assert emu.address not in ZaberLink._open      # no half-open axis keeps the port
+    assert emu.address not in ZaberLink.open_links()      # no half-open axis keeps the port
 
 
 def test_link_refuses_a_nan_timeout():
@@ -296,8 +295,8 @@ def test_close_stops_the_motor_and_is_idempotent(pair, plant):
 
 def test_socket_url_is_accepted_by_the_opener():
     # serial_for_url understands socket://; nothing listens on this port, so opening fails
-    # with the driver's ConfigurationError naming the port (and no traffic leaves 127.0.0.1)
-    with pytest.raises(ConfigurationError, match=r"cannot open port 'socket://127.0.0.1:9'"):
+    # with PortUnavailable naming the port (and no traffic leaves 127.0.0.1)
+    with pytest.raises(PortUnavailable, match=r"sock \[port\]: cannot open port 'socket://127.0.0.1:9'"):
         ZaberLink("socket://127.0.0.1:9", name="sock")
 
 

@@ -1,0 +1,226 @@
+"""The shared-link base (drivers.link): one type for a port that cannot be opened on every bus,
+configuration mistakes outside the device-fault tree, sharing by reference count, the retry
+classes, and the trace hook of each bus's link (the bytes each one writes and reads)."""
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from drivers.errors import (ConfigurationError, DeviceError, DeviceFault, DeviceTimeout,
+                            PortUnavailable)
+from drivers.link import NEVER, SAFE, VERIFY, Link, NotExecuted, TraceRecord, attempt
+from fakes.clock import SimClock
+from fakes.plant import Plant, PlantConfig
+
+
+@pytest.fixture
+def plant():
+    p = Plant(PlantConfig(truth_noise_rad=0.0), clock=SimClock(), seed=3)
+    yield p
+    p.close()
+
+
+def _refused_port() -> int:
+    """A TCP port on 127.0.0.1 nothing listens on (bound, then closed again)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- errors by type ---------------------------------------------------------------------------
+def test_configuration_error_is_a_value_error_outside_the_device_fault_tree():
+    err = ConfigurationError("axis.ns", "must be an integer", "retries")
+    assert isinstance(err, ValueError) and not isinstance(err, DeviceError)
+    assert (err.device, err.where, str(err)) == ("axis.ns", "retries", "axis.ns [retries]: must be an integer")
+    assert issubclass(PortUnavailable, DeviceError)
+
+
+@pytest.mark.parametrize("driver", ["zaber-ascii", "elcomat"])
+def test_serial_path_that_does_not_exist_is_port_unavailable(driver):
+    from drivers.registry import driver_class
+    with pytest.raises(PortUnavailable) as info:
+        driver_class(driver).from_config({"port": "/nonexistent/tty"}, name="rig.dev", clock=SimClock())
+    assert info.value.device == "rig.dev" and info.value.where == "port"
+    assert "/nonexistent/tty" in str(info.value)
+
+
+@pytest.mark.parametrize("driver", ["zaber-ascii", "elcomat"])
+def test_serial_tcp_port_refused_is_port_unavailable(driver):
+    from drivers.registry import driver_class
+    port = f"socket://127.0.0.1:{_refused_port()}"
+    with pytest.raises(PortUnavailable, match=r"rig.dev \[port\]: cannot open port 'socket://127.0.0.1:"):
+        driver_class(driver).from_config({"port": port}, name="rig.dev", clock=SimClock())
+
+
+def test_a_malformed_serial_url_stays_a_configuration_error():
+    from drivers.zaber import ZaberAxis
+    with pytest.raises(ConfigurationError) as info:
+        ZaberAxis.from_config({"port": "nosuchscheme://x"}, name="rig.ns", clock=SimClock())
+    assert info.value.where == "port" and info.value.device == "rig.ns"
+
+
+# -- sharing ----------------------------------------------------------------------------------
+class _Dummy(Link):
+    opened = 0
+
+    def __init__(self, key):
+        Link.__init__(self, f"dummy {key}")
+        self._closed = False
+        _Dummy.opened += 1
+
+    @property
+    def closed(self):
+        return self._closed
+
+    def close(self):
+        self._closed = True
+
+
+def test_shared_counts_users_and_the_last_release_closes():
+    a = _Dummy.shared("k", lambda: _Dummy("k"))
+    b = _Dummy.shared("k", lambda: _Dummy("k"))
+    assert a is b and a.users == 2 and _Dummy.open_links() == {"k": a}
+    a.release()
+    assert not a.closed and _Dummy.open_links() == {"k": a}
+    b.release()
+    assert a.closed and _Dummy.open_links() == {}
+    c = _Dummy.shared("k", lambda: _Dummy("k"))      # opened anew after the last release
+    assert c is not a and c.users == 1
+    c.release()
+
+
+def test_settings_that_disagree_are_refused_and_count_no_user():
+    a = _Dummy.shared("k2", lambda: _Dummy("k2"))
+
+    def agree(link):
+        raise ConfigurationError("b", "differs", "timeout")
+    with pytest.raises(ConfigurationError, match="differs"):
+        _Dummy.shared("k2", lambda: _Dummy("k2"), agree)
+    assert a.users == 1
+    a.release()
+    assert a.closed
+
+
+# -- the retry classes --------------------------------------------------------------------------
+class _Owner:
+    def __init__(self):
+        from collections import Counter
+        self.stats = Counter()
+
+
+def _flaky(n_fail, exc=DeviceTimeout("dev", "no reply", "cmd")):
+    calls = []
+
+    def send():
+        calls.append(1)
+        if len(calls) <= n_fail:
+            raise exc
+        return "ok"
+    return send, calls
+
+
+def test_safe_is_resent_until_the_attempts_run_out():
+    owner = _Owner()
+    send, calls = _flaky(2)
+    assert attempt(send, SAFE, attempts=3, owner=owner) == "ok" and len(calls) == 3
+    assert owner.stats["retries"] == 2 and len(owner.retry_notes) == 2
+    send, calls = _flaky(5)
+    with pytest.raises(DeviceTimeout):
+        attempt(send, SAFE, attempts=3, owner=_Owner())
+    assert len(calls) == 3
+
+
+def test_never_is_sent_once_and_says_it_may_have_run():
+    send, calls = _flaky(1)
+    with pytest.raises(DeviceTimeout, match="not retried: the command may have run"):
+        attempt(send, NEVER, attempts=3, owner=_Owner())
+    assert len(calls) == 1
+
+
+def test_verify_asks_the_device_before_sending_again():
+    owner = _Owner()
+    send, calls = _flaky(1)
+    assert attempt(send, VERIFY, attempts=3, owner=owner, what="move_to", verify=lambda: True) is None
+    assert len(calls) == 1 and owner.stats["verified"] == 1
+    assert "the move_to ran (not re-sent)" in owner.retry_notes[-1]
+    owner = _Owner()
+    send, calls = _flaky(1)
+    assert attempt(send, VERIFY, attempts=3, owner=owner, what="move_to", verify=lambda: False) == "ok"
+    assert len(calls) == 2 and owner.stats["retries"] == 1
+    # a never step with a read-back: accepted if it ran, else its error, never re-sent
+    send, calls = _flaky(1)
+    with pytest.raises(DeviceTimeout, match="no reply"):
+        attempt(send, NEVER, attempts=3, owner=_Owner(), what="home", verify=lambda: False)
+    assert len(calls) == 1
+
+
+def test_not_executed_is_resent_whatever_the_class_and_a_refusal_never():
+    send, calls = _flaky(2, NotExecuted("dev", "rejected AGAIN", "home"))
+    assert attempt(send, NEVER, attempts=3, owner=_Owner()) == "ok" and len(calls) == 3
+    send, calls = _flaky(1, DeviceFault("dev", "rejected BADDATA", "move abs"))
+    with pytest.raises(DeviceFault, match="BADDATA"):
+        attempt(send, SAFE, attempts=3, owner=_Owner())
+    assert len(calls) == 1
+
+
+# -- the trace hook -------------------------------------------------------------------------------
+def _records(link):
+    got: list[TraceRecord] = []
+    link.add_tracer(got.append)
+    return got
+
+
+def test_zaber_link_traces_the_request_and_reply_bytes(plant):
+    from drivers.zaber import ZaberAxis
+    from fakes.zaber import ZaberEmulator
+    with ZaberEmulator(plant).start() as emu:
+        ax = ZaberAxis.from_config({"port": emu.address}, name="ns", clock=plant.clock)
+        try:
+            got = _records(ax.link)
+            n, sent, received = ax.link.transactions, ax.link.bytes_sent, ax.link.bytes_received
+            ax.link.request(1, 1, "get pos", retry=True)
+            tx = [r for r in got if r.direction == "tx"]
+            rx = b"".join(r.data for r in got if r.direction == "rx")
+            assert len(tx) == 1 and tx[0].data.startswith(b"/1 1 ") and b" get pos:" in tx[0].data
+            assert tx[0].txn == n + 1 and tx[0].t == plant.clock.now() and tx[0].link == ax.link.name
+            assert rx.startswith(b"@01 1 ") and rx.endswith(b"\r\n")
+            assert ax.link.bytes_sent - sent == len(tx[0].data)
+            assert ax.link.bytes_received - received == len(rx)
+            ax.link.remove_tracer(got.append)
+            ax.link.request(1, 1, "get pos", retry=True)
+            assert len(got) == len(tx) + len([r for r in got if r.direction == "rx"])  # nothing more
+        finally:
+            ax.close()
+
+
+def test_elcomat_link_traces_the_query_and_answer(plant):
+    from drivers.autocollimator import ElcomatSensor
+    from fakes.elcomat import ElcomatEmulator
+    with ElcomatEmulator(plant).start() as emu:
+        s = ElcomatSensor.from_config({"port": emu.address}, name="truth", clock=plant.clock)
+        try:
+            got = _records(s.link)
+            s.read()
+            assert [r.data for r in got if r.direction == "tx"] == [b"a\r\n"]
+            rx = b"".join(r.data for r in got if r.direction == "rx")
+            assert rx.startswith(b"4 003 ") and rx.endswith(b"\r")
+            assert s.link.statistics()["transactions"] == s.transactions
+        finally:
+            s.close()
+
+
+def test_a_raising_tracer_is_removed_and_the_exchange_goes_on(plant):
+    from drivers.zaber import ZaberAxis
+    from fakes.zaber import ZaberEmulator
+
+    def broken(rec):
+        raise RuntimeError("tracer bug")
+    with ZaberEmulator(plant).start() as emu:
+        ax = ZaberAxis.from_config({"port": emu.address}, name="ns", clock=plant.clock)
+        try:
+            ax.link.add_tracer(broken)
+            assert ax.status().position == 0
+            assert ax.link.tracers == []
+        finally:
+            ax.close()
