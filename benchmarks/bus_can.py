@@ -29,8 +29,8 @@ from pathlib import Path
 import can
 import canopen
 
-from drivers.canopen_drives import Cia402Axis, Cia406Encoder
-from fakes.canopen_slave import DRIVE_EDS, ENCODER_EDS, CanopenRig
+from drivers.canopen import Cia402Axis, Cia406Encoder
+from fakes.canopen import DRIVE_EDS, ENCODER_EDS, CanopenRig
 from fakes.clock import SimClock
 from fakes.plant import Plant, PlantConfig
 

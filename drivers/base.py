@@ -119,35 +119,62 @@ def make_truth(x: float, y: float, t: float) -> TruthReading:
     return _tuple_new(TruthReading, (x, y, t))
 
 
-def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
-    """Read several encoders, in one transaction where their driver can batch them.
+class BatchedReads(abc.ABC):
+    """A link that reads several of its devices in one transaction where its protocol allows
+    (one ``get pos`` per Zaber device, one Modbus read per unit, one CANopen SYNC for a bus).
 
-    A driver that can read several channels at once exposes ``read_many(encoders)`` as a
-    classmethod or on a shared link object (``encoder.link``); otherwise each is read in turn.
+    Links declare it by subclassing; :func:`axis_statuses` and :func:`read_encoders` hand a
+    batch to the link its devices share (``device.link``) when that link is a BatchedReads,
+    and read each device in turn otherwise. Each method returns one result per device, in
+    order, exactly what the devices' own ``status()`` / ``read()`` would have returned.
     """
+
+    @abc.abstractmethod
+    def axis_statuses(self, axes: Sequence[Axis]) -> list[AxisStatus]:
+        """The status of each of ``axes`` (all on this link)."""
+
+    @abc.abstractmethod
+    def read_encoders(self, encoders: Sequence[Encoder]) -> list[EncoderReading]:
+        """The reading of each of ``encoders`` (all on this link)."""
+
+
+def _shared_link(devices):
+    """The link every one of ``devices`` has (``device.link``), if it is a BatchedReads; else None."""
+    try:                # attribute reads rather than getattr() calls: this is each frame's poll
+        link = devices[0].link
+        for d in devices:
+            if d.link is not link:
+                return None
+    except AttributeError:
+        return None
+    return link if isinstance(link, BatchedReads) else None
+
+
+def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
+    """Read several encoders, in one transaction where their link can batch them
+    (:class:`BatchedReads`); otherwise each is read in turn."""
     if encoders:
-        link = getattr(encoders[0], "link", None)
-        if link is not None and all(getattr(e, "link", None) is link for e in encoders):
-            many = getattr(link, "read_encoders", None)
-            if many is not None:
-                return list(many(encoders))
+        link = _shared_link(encoders)
+        if link is not None:
+            out = link.read_encoders(encoders)
+            return out if type(out) is list else list(out)
     return [e.read() for e in encoders]
 
 
 def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
-    """Read several axes' status, in one transaction where their driver can batch them."""
+    """Read several axes' status, in one transaction where their link can batch them
+    (:class:`BatchedReads`); otherwise each is read in turn."""
     if axes:
-        try:            # attribute reads rather than getattr() calls: this is each frame's poll
+        try:            # _shared_link, inlined: this is each frame's poll
             link = axes[0].link
             for a in axes:
                 if a.link is not link:
                     link = None
                     break
-            many = link.axis_statuses       # AttributeError when link is None or lacks it
         except AttributeError:
-            many = None
-        if many is not None:
-            out = many(axes)
+            link = None
+        if link is not None and isinstance(link, BatchedReads):
+            out = link.axis_statuses(axes)
             return out if type(out) is list else list(out)   # a new list: as it is
     return [a.status() for a in axes]
 

@@ -16,8 +16,8 @@ DRIVERS: dict[str, tuple[str, str, str]] = {
     "elcomat":         ("drivers.autocollimator", "ElcomatSensor", "truth"),
     "modbus-drive":    ("drivers.modbus", "ModbusAxis", "axis"),
     "modbus-encoder":  ("drivers.modbus", "ModbusEncoder", "encoder"),
-    "cia402":          ("drivers.canopen_drives", "Cia402Axis", "axis"),
-    "cia406":          ("drivers.canopen_drives", "Cia406Encoder", "encoder"),
+    "cia402":          ("drivers.canopen", "Cia402Axis", "axis"),
+    "cia406":          ("drivers.canopen", "Cia406Encoder", "encoder"),
 }
 
 

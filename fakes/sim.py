@@ -282,7 +282,7 @@ class SimulatedBench:
     def _start_canopen(self, devs):
         import can
 
-        from fakes.canopen_slave import CanopenRig, SlcanPtyBridge
+        from fakes.canopen import CanopenRig, SlcanPtyBridge
 
         drives, encoders, injectors = {}, {}, {}
         for d in devs:

@@ -8,6 +8,7 @@ registers are adjacent (the two-channel encoder interface: one FC03 of 4 registe
 drive's address-mapped block (Leadshine: position + status in one read). Devices on separate
 units cost one transaction per unit — Modbus has no multi-unit read.
 """
-from drivers.modbus.devices import ModbusAxis, ModbusEncoder, plan_reads  # noqa: F401
+from drivers.modbus.devices import ModbusAxis, ModbusEncoder  # noqa: F401
 from drivers.modbus.link import LinkSettings, ModbusLink  # noqa: F401
+from drivers.modbus.plan import RegisterSpan, SpanRead, plan_reads  # noqa: F401
 from drivers.modbus.profile import Profile, load_profile, shipped  # noqa: F401

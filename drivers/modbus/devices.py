@@ -17,18 +17,19 @@ A device's exception response is never retried: it answered, and said no.
 """
 from __future__ import annotations
 
-from drivers.base import Axis, AxisStatus, Encoder, EncoderReading, note_retry
+from drivers.base import Axis, AxisStatus, Encoder, EncoderReading
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_choice, cfg_int, cfg_seconds
-from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout,
-                            ProtocolError)
-from drivers.modbus.link import (BatchReads, DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT, LinkSettings,
-                                 ModbusLink, parse_tcp, where_of)
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout, ProtocolError
+from drivers.link import attempt
+from drivers.modbus.link import (DEFAULT_BAUDRATE, DEFAULT_RETRIES, DEFAULT_TIMEOUT, LinkSettings,
+                                 ModbusLink, parse_tcp)
+from drivers.modbus.plan import compile_plan
 from drivers.modbus.profile import Profile, Register, load_profile
 
 CONFIG_KEYS = {"driver", "port", "unit", "profile", "baudrate", "parity", "stopbits", "timeout",
                "retries", "channel", "role"}
-_AMBIGUOUS = (DeviceTimeout, ProtocolError)
+_AMBIGUOUS = (DeviceTimeout, ProtocolError)   # a trigger's unknown outcomes (not a lost link)
 
 
 # -- words <-> values ---------------------------------------------------------------------
@@ -53,37 +54,13 @@ def encode32(value: int, word_order: str) -> list[int]:
     return [hi, lo] if word_order == "big" else [lo, hi]
 
 
-def plan_reads(regs: list[Register], profile: Profile) -> list[tuple[str, int, int, list]]:
-    """Group registers into as few reads as the device allows: (table, start, count, regs)."""
-    spans: list[list] = []
-    align = profile.read_alignment
-    for r in sorted(regs, key=lambda r: (r.table, r.address)):
-        start = r.address - r.address % align
-        end = r.address + r.words
-        end += (-end) % align
-        if spans:
-            s = spans[-1]
-            if (s[0] == r.table and start - s[2] <= profile.max_read_gap
-                    and max(end, s[2]) - s[1] <= profile.max_read_registers):
-                s[2] = max(end, s[2])
-                s[3].append(r)
-                continue
-        spans.append([r.table, start, end, [r]])
-    return [(t, a, e - a, rs) for t, a, e, rs in spans]
-
-
 # -- the devices ------------------------------------------------------------------------------
 class _ModbusDevice:
     kind = ""
 
     def __init__(self, link: ModbusLink, unit: int, profile: Profile, *, name: str,
                  clock=REAL_CLOCK, channel: int = 0):
-        if profile.kind != self.kind:
-            raise ConfigurationError(profile.path, f"is a {profile.kind} profile, not a "
-                                     f"{self.kind} profile", "device.kind")
-        if not 0 <= channel < profile.channels:
-            raise ConfigurationError(name, f"channel {channel} not in 0..{profile.channels - 1} "
-                                     f"of profile {profile.name}", "channel")
+        self._fits(profile, channel, name)
         self.link = link
         self.unit = unit
         self.profile = profile
@@ -99,6 +76,16 @@ class _ModbusDevice:
         # scale is 1 (then the raw integer is the position: no float round trip)
         self._bits = tuple(self._masks[k] for k in ("moving", "enabled", "fault", "homed"))
         self._unit_scale = self._scale == 1.0
+
+    @classmethod
+    def _fits(cls, profile: Profile, channel: int, name: str) -> None:
+        """ConfigurationError unless ``profile`` is one of this kind with a ``channel``."""
+        if profile.kind != cls.kind:
+            raise ConfigurationError(profile.path, f"is a {profile.kind} profile, not a "
+                                     f"{cls.kind} profile", "device.kind")
+        if not 0 <= channel < profile.channels:
+            raise ConfigurationError(name, f"channel {channel} not in 0..{profile.channels - 1} "
+                                     f"of profile {profile.name}", "channel")
 
     @classmethod
     def from_config(cls, cfg: dict, *, name: str, clock=REAL_CLOCK):
@@ -128,7 +115,8 @@ class _ModbusDevice:
         )
         profile = load_profile(cfg["profile"])
         channel = cfg_int(name, cfg, "channel", 0, 0, 15)
-        link = ModbusLink.shared(settings, BatchReads(read_statuses, read_positions))
+        cls._fits(profile, channel, name)       # every key checked before the port is opened
+        link = ModbusLink.shared(settings, device=name)
         try:
             return cls(link, unit, profile, name=name, clock=clock, channel=channel)
         except BaseException:
@@ -206,6 +194,12 @@ class ModbusAxis(_ModbusDevice, Axis):
     def status(self) -> AxisStatus:
         return read_statuses(self.link, [self])[0]
 
+    @staticmethod
+    def batch_read(link: ModbusLink, axes) -> list[AxisStatus]:
+        """Statuses of ``axes`` on ``link`` in as few reads as their maps allow (what
+        :meth:`ModbusLink.axis_statuses` calls the first time it sees these axes)."""
+        return read_statuses(link, axes)
+
     def close(self) -> None:
         """Stop the motor, then release the link; a failed stop is raised after the release."""
         if self._closed:
@@ -235,25 +229,9 @@ class ModbusAxis(_ModbusDevice, Axis):
         # "moving" after an unanswered trigger is evidence only if the axis was at rest
         # before it: for "never" steps (homing, rare) the status is read first.
         before = self.status() if retry == "never" else None
-        attempts = 1 + (self.link.settings.retries if retry == "verify" else 0)
-        for i in range(attempts):
-            try:
-                send(False)
-                return
-            except _AMBIGUOUS as exc:
-                # The request may or may not have been executed: ask the drive.
-                try:
-                    ran = self._took_effect(name, target, before)
-                except DeviceError:
-                    raise exc from None
-                if ran:
-                    self.link.stats["verified"] += 1
-                    note_retry(self.link, f"{exc}; status read back: the {name} ran (not re-sent)")
-                    return
-                if i + 1 >= attempts:
-                    raise
-                self.link.stats["retries"] += 1
-                note_retry(self.link, f"{exc}; status read back: {name} not run, sent again")
+        attempt(lambda: send(False), retry, attempts=1 + self.link.settings.retries, owner=self.link,
+                what=name, verify=lambda: self._took_effect(name, target, before),
+                ambiguous=_AMBIGUOUS)
 
     def _took_effect(self, name, target, before) -> bool:
         """After an ambiguous trigger: does the drive show that it executed ``name``?"""
@@ -280,6 +258,12 @@ class ModbusEncoder(_ModbusDevice, Encoder):
     def read(self) -> EncoderReading:
         return read_positions(self.link, [self])[0]
 
+    @staticmethod
+    def batch_read(link: ModbusLink, encoders) -> list[EncoderReading]:
+        """Readings of ``encoders`` on ``link`` in as few reads as their maps allow (what
+        :meth:`ModbusLink.read_encoders` calls the first time it sees these encoders)."""
+        return read_positions(link, encoders)
+
     def set_zero(self) -> None:
         """Make the current position the encoder's zero (profile command ``set_zero``)."""
         self._check_open("set_zero")
@@ -296,118 +280,42 @@ class ModbusEncoder(_ModbusDevice, Encoder):
 
 
 # -- batched reads ------------------------------------------------------------------------------
-def _plan(devices, regs_of) -> list:
-    """Per-unit read plan for ``devices``: [(unit, dev0, mapping, spans)], a span being
-    (table, start, count, where, decoders); ``mapping`` is None or the tuple of addresses
-    to map (then the single span reads the mapped block). See :func:`_decoders`."""
-    by_unit: dict[int, list[int]] = {}
-    for i, d in enumerate(devices):
-        by_unit.setdefault(d.unit, []).append(i)
-    plan = []
-    for unit, idx in by_unit.items():
-        dev0 = devices[idx[0]]
-        prof = dev0.profile
-        owners = [(i, key, reg) for i in idx for key, reg in regs_of(devices[i]).items()]
-        if prof.mapping is not None and len(idx) == 1:
-            # Drives with an address mapping (Leadshine §4.5): the polled addresses are
-            # written once; then every poll is one read of the mapped block.
-            addrs = tuple(r.address + k for _, _, r in owners for k in range(r.words))
-            if len(addrs) > prof.mapping.slots:
-                raise ConfigurationError(prof.path, f"needs {len(addrs)} mapped registers, the "
-                                         f"mapping has {prof.mapping.slots}", "mapping.slots")
-            mine, off = [], 0
-            for i, k, r in owners:
-                mine.append((i, k, r, off))
-                off += r.words
-            what = "mapped " + "+".join(k for _, k, _ in owners)
-            start = prof.mapping.read_address
-            plan.append((unit, dev0, addrs, [("holding", start, len(addrs),
-                                              where_of(unit, "holding", start, len(addrs), what),
-                                              _decoders(mine, prof))]))
-            continue
-        spans = []
-        for table, start, count, _ in plan_reads([r for _, _, r in owners], prof):
-            mine = [(i, k, r, r.address - start) for i, k, r in owners
-                    if r.table == table and start <= r.address < start + count]
-            what = "+".join(sorted({k for _, k, _, _ in mine}))
-            spans.append((table, start, count, where_of(unit, table, start, count, what),
-                          _decoders(mine, prof)))
-        plan.append((unit, dev0, None, spans))
-    return plan
+def _status_regs(a):
+    return {"position": a.profile.register("position", a.channel),
+            "status": a.profile.register("status", a.channel)}
 
 
-def _decoders(mine, prof: Profile) -> tuple:
-    """Per value of a span, precomputed at plan time: (index, key, hi, lo, top) -- the value
-    is ``words[hi]`` (16-bit, ``lo`` None) or ``words[hi] << 16 | words[lo]`` (32-bit, the
-    profile's word order), minus ``2 * top`` when signed and at least ``top`` (0: unsigned)."""
-    out = []
-    for i, k, reg, off in mine:
-        if reg.words == 1:
-            hi, lo, top = off, None, 0x8000
-        else:
-            hi, lo = (off, off + 1) if prof.word_order == "big" else (off + 1, off)
-            top = 0x80000000
-        out.append((i, k, hi, lo, top if reg.signed else 0))
-    return tuple(out)
-
-
-def _slotted(plan, keys: tuple) -> tuple:
-    """The plan with each decoder's (index, key) replaced by its slot in a flat list of
-    values, ``index * len(keys) + keys.index(key)``: a poll fills one list, no dicts."""
-    n = len(keys)
-    return tuple((unit, dev0, mapping,
-                  tuple((table, start, count, where,
-                         tuple((i * n + keys.index(k), hi, lo, top) for i, k, hi, lo, top in dec))
-                        for table, start, count, where, dec in spans))
-                 for unit, dev0, mapping, spans in plan)
+def _position_regs(e):
+    return {"position": e.profile.register("position", e.channel)}
 
 
 def _poller(link: ModbusLink, devices, axes: bool):
     """A function polling ``devices`` (all axes, or all encoders): their registers grouped
-    per unit into few reads, decoded into an AxisStatus / EncoderReading each. Call it with
-    ``link.lock`` held.
+    per unit into few reads (:func:`drivers.modbus.plan.compile_plan`), decoded into an
+    AxisStatus / EncoderReading each. Call it with ``link.lock`` held.
 
     The plan depends only on the devices (units, channels, profiles), so it is compiled once
-    per device set and kept on the link: a poll then costs what pymodbus costs, plus a few
-    compares (the read's first attempt is inlined; anything unusual goes to read_failed).
+    per device set and kept on the link (:meth:`ModbusLink.poll`): a poll then costs what
+    pymodbus costs, plus a few compares (each read is the link's :meth:`ModbusLink.read_block`).
     """
     keys = ("position", "status") if axes else ("position",)
-    steps = []
-    for unit, dev0, mapping, spans in _slotted(_plan(devices, _status_regs if axes else
-                                                     _position_regs), keys):
-        for j, (table, start, count, where, decoders) in enumerate(spans):
-            steps.append((dev0.name, unit, mapping if j == 0 else None,
-                          dev0.profile.mapping.config_address if mapping is not None else 0,
-                          table == "holding", 3 if table == "holding" else 4, start, count, where,
-                          decoders))
-    steps = tuple(steps)
+    reads = compile_plan(devices, _status_regs if axes else _position_regs, keys)
+    steps = tuple((r, tuple((d.slot, d.hi, d.lo, d.top) for d in r.decoders)) for r in reads)
     devices = tuple(devices)
     n = len(keys) * len(devices)
     # per device: (position scale or None for 1, status masks moving/enabled/fault/homed)
     per = tuple((None if d._unit_scale else d._scale, d._bits if axes else None) for d in devices)
+    read_block, ensure_mapping = link.read_block, link.ensure_mapping
 
     def poll() -> list:
         for d in devices:
             if d._closed:
                 d._check_open("read")
         values = [0] * n
-        mapped, stats, client = link._mapped, link.stats, link.client
-        for name, unit, mapping, config, holding, fc, start, count, where, decoders in steps:
-            if mapping is not None and mapped.get(unit) != mapping:
-                link.write(name, unit, config, list(mapping), resend=True, what="address mapping")
-                mapped[unit] = mapping
-            # ModbusLink.read's first attempt
-            link._rx = 0
-            stats["transactions"] += 1
-            try:
-                rr = (client.read_holding_registers if holding
-                      else client.read_input_registers)(start, count=count, device_id=unit)
-            except Exception as exc:  # noqa: BLE001 - read_failed re-raises what it does not map
-                words = link.read_failed(name, unit, holding, start, count, where, exc=exc)
-            else:
-                words = rr.registers if rr.function_code == fc else ()
-                if len(words) < count:
-                    words = link.read_failed(name, unit, holding, start, count, where, rr=rr)
+        for r, decoders in steps:
+            if r.mapping is not None:
+                ensure_mapping(r.device, r.unit, r.config_address, r.mapping)
+            words = read_block(r.device, r.unit, r.holding, r.start, r.count, r.where)
             for slot, hi, lo, top in decoders:
                 raw = words[hi] if lo is None else (words[hi] << 16) | words[lo]
                 values[slot] = raw - (top << 1) if top and raw >= top else raw
@@ -444,33 +352,12 @@ def _alarm(link: ModbusLink, a) -> str:
     return a.profile.alarms.get(code, f"alarm 0x{code:04X}")
 
 
-def _status_regs(a):
-    return {"position": a.profile.register("position", a.channel),
-            "status": a.profile.register("status", a.channel)}
-
-
-def _position_regs(e):
-    return {"position": e.profile.register("position", e.channel)}
-
-
-def _new_poller(link: ModbusLink, key: tuple, devices, axes: bool):
-    if len(link._plans) > 256:
-        link._plans.clear()
-    poll = link._plans[key] = _poller(link, devices, axes)
-    return poll
-
-
 def read_statuses(link: ModbusLink, axes) -> list[AxisStatus]:
     """AxisStatus of each axis: position and status word, as few reads per unit as allowed."""
-    # devices compare by identity: the poller of exactly these (ModbusLink.axis_statuses
-    # looks it up by the same key)
-    key = (True, *axes)
-    with link.lock:
-        return (link._plans.get(key) or _new_poller(link, key, axes, True))()
+    return link.poll(("status", *axes), lambda: _poller(link, axes, True))
 
 
 def read_positions(link: ModbusLink, encoders) -> list[EncoderReading]:
     """EncoderReading of each encoder, as few reads per unit as the profile allows."""
-    key = (False, *encoders)
-    with link.lock:
-        return (link._plans.get(key) or _new_poller(link, key, encoders, False))()
+    return link.poll(("position", *encoders), lambda: _poller(link, encoders, False))
+

@@ -15,9 +15,7 @@ import logging
 import select
 import struct
 import threading
-from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
 
 import serial
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
@@ -25,9 +23,11 @@ from pymodbus.constants import ExcCodes
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 from pymodbus.framer import FramerType
 
-from drivers.base import note_retry
-from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault,
-                            DeviceTimeout, ProtocolError)
+from drivers.base import BatchedReads
+from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
+                            PortUnavailable, ProtocolError)
+from drivers.link import SAFE, Link, attempt
+from drivers.modbus.plan import where_of
 
 DEFAULT_BAUDRATE = 115200
 DEFAULT_TIMEOUT = 0.3
@@ -39,9 +39,7 @@ DEFAULT_RETRIES = 2
 logging.getLogger("pymodbus").addHandler(logging.NullHandler())
 
 _EXC_NAMES = {int(c): c.name.lower().replace("_", " ") for c in ExcCodes}
-
-_registry: dict[str, "ModbusLink"] = {}
-_registry_lock = threading.Lock()
+_RESENT = (DeviceTimeout, ProtocolError, DeviceDisconnected)   # re-sent on a fresh attempt
 
 
 @dataclass(frozen=True)
@@ -65,73 +63,84 @@ def parse_tcp(port: str) -> tuple[str, int] | None:
     return host, int(p)
 
 
-class ModbusLink:
-    """A pymodbus sync client behind a lock; devices on it are addressed by unit id."""
+class ModbusLink(Link, BatchedReads):
+    """A pymodbus sync client behind a lock; devices on it are addressed by unit id. Shared,
+    counted and traced as every :class:`~drivers.link.Link` (the trace hook sees each ADU
+    pymodbus writes and the bytes it reads)."""
 
-    def __init__(self, settings: LinkSettings):
+    def __init__(self, settings: LinkSettings, device: str | None = None):
+        Link.__init__(self, settings.port)
         self.settings = settings
         self.port = settings.port
         self.lock = threading.RLock()
-        self.stats: Counter = Counter()
         self._rx = 0
-        self._users = 0
+        self._rx_prev = b""
+        self._closed = False
         self._mapped: dict[int, tuple[int, ...]] = {}
-        self._plans: dict[tuple, list] = {}
-        self._batch: BatchReads | None = None  # set by shared(): the devices' batched readers
+        self._polls: dict[tuple, object] = {}
         tcp = parse_tcp(settings.port)
         self.transport = "tcp" if tcp else "rtu"
         if tcp:
             self.client = ModbusTcpClient(tcp[0], port=tcp[1], timeout=settings.timeout, retries=0,
-                                          trace_packet=self._trace)
+                                          trace_packet=self._on_packet)
         else:
             self.client = ModbusSerialClient(settings.port, framer=FramerType.RTU,
                                              baudrate=settings.baudrate, parity=settings.parity,
                                              stopbits=settings.stopbits, timeout=settings.timeout,
-                                             retries=0, trace_packet=self._trace)
-
-    @property
-    def transactions(self) -> int:
-        """Requests sent on this link so far (retries included): ``stats["transactions"]``."""
-        return self.stats["transactions"]
+                                             retries=0, trace_packet=self._on_packet)
+        # open now, so that a port or server that is not there is said on opening, like on
+        # every bus (pymodbus would otherwise connect on the first request)
+        try:
+            ok = self.client.connect()
+        except (OSError, serial.SerialException, ModbusException) as exc:
+            ok, why = False, str(exc)
+        else:
+            why = "connection refused or no such device"
+        if not ok:
+            self.client.close()
+            raise PortUnavailable(device or settings.port, f"cannot open {settings.port}: {why}",
+                                  "port")
 
     # -- sharing -------------------------------------------------------------------------
     @classmethod
-    def shared(cls, settings: LinkSettings, batch: "BatchReads | None" = None) -> "ModbusLink":
-        """The link for ``settings.port`` (created on first use); call ``release()`` when done.
-        ``batch``: the devices' batched readers, which the link's batching hooks call (handed
-        in by drivers.modbus.devices, so that this module need not import it)."""
-        with _registry_lock:
-            link = _registry.get(settings.port)
-            if link is None:
-                link = _registry[settings.port] = cls(settings)
-            elif link.settings != settings:
+    def shared(cls, settings: LinkSettings, device: str | None = None) -> "ModbusLink":
+        """The link for ``settings.port`` (opened on first use), one more user; call
+        ``release()`` when done. ``device`` names the rig's device in errors."""
+        def agree(link):
+            if link.settings != settings:
                 raise ConfigurationError(settings.port, f"port already open with {link.settings}, "
                                          f"not {settings}", "port")
-            if batch is not None:
-                link._batch = batch
-            link._users += 1
-            return link
 
-    def release(self) -> None:
-        """Drop one user; the last one closes the client."""
-        with _registry_lock:
-            self._users -= 1
-            if self._users > 0:
-                return
-            if _registry.get(self.port) is self:
-                del _registry[self.port]
-        self.close()
+        return super().shared(settings.port, lambda: cls(settings, device), agree)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     def close(self) -> None:
         """Close the pymodbus client (socket or serial port)."""
         with self.lock:
+            self._closed = True
             self.client.close()
             self._mapped.clear()
 
     # -- one exchange ----------------------------------------------------------------------
-    def _trace(self, sending: bool, data: bytes) -> bytes:
-        if not sending:
+    def _on_packet(self, sending: bool, data: bytes) -> bytes:
+        """pymodbus's trace_packet hook: statistics and tracers. On receiving, pymodbus hands
+        over its whole buffer so far; only the bytes new since the last call are counted."""
+        if sending:
+            self._rx_prev = b""
+            self.bytes_sent += len(data)
+            if self.tracers:
+                self.emit("tx", data)
+        else:
+            prev = self._rx_prev
+            new = data[len(prev):] if prev and data.startswith(prev) else data
+            self._rx_prev = data
             self._rx = len(data)
+            self.bytes_received += len(new)
+            if self.tracers and new:
+                self.emit("rx", new)
         return data
 
     def _drop(self) -> None:
@@ -170,7 +179,7 @@ class ModbusLink:
         to an earlier request (or a garbled frame), never this request's answer."""
         with self.lock:
             self._rx = 0
-            self.stats["transactions"] += 1
+            self.transactions += 1
             try:
                 rr = call()
             except Exception as exc:  # noqa: BLE001 - _failed re-raises what it does not map
@@ -234,24 +243,21 @@ class ModbusLink:
         return rr
 
     def transact(self, device: str, unit: int, where: str, call, *, resend: bool,
-                 fc: int | None = None, attempts: int | None = None):
-        """``once`` plus up to ``retries`` re-sends when ``resend`` (idempotent requests).
+                 fc: int | None = None, attempts: int | None = None, first: Exception | None = None):
+        """``once``, re-sent (retry class ``safe``) up to ``retries`` times when ``resend``
+        (idempotent requests); sent once otherwise.
 
         A device's exception answer is final (the device said no); a timeout, a garbled
         answer or a lost link is re-sent on a fresh attempt (a new connection on TCP).
-        ``attempts`` overrides the count (a caller that already made the first attempt).
+        ``attempts`` overrides the count; ``first``: the error of an attempt the caller
+        already made (counted).
         """
+        if not resend and first is None:
+            return self.once(device, unit, where, call, fc)
         if attempts is None:
-            attempts = 1 + (self.settings.retries if resend else 0)
-        for i in range(attempts):
-            try:
-                return self.once(device, unit, where, call, fc)
-            except (DeviceTimeout, ProtocolError, DeviceDisconnected) as exc:
-                if i + 1 >= attempts:
-                    raise
-                self.stats["retries"] += 1
-                note_retry(self, exc)
-        raise AssertionError("unreachable")  # pragma: no cover
+            attempts = 1 + self.settings.retries
+        return attempt(lambda: self.once(device, unit, where, call, fc), SAFE, attempts=attempts,
+                       owner=self, first=first, ambiguous=_RESENT)
 
     # -- typed requests ----------------------------------------------------------------------
     def read(self, device: str, unit: int, table: str, address: int, count: int,
@@ -261,22 +267,34 @@ class ModbusLink:
         ``where`` (the error location) may be passed precomputed by a poll loop."""
         if where is None:
             where = where_of(unit, table, address, count, what)
-        holding = table == "holding"
-        fc = 3 if holding else 4
-        # The first attempt inline (a poll's hot path: one pymodbus call, two compares);
-        # anything unusual goes to read_failed. devices._poller repeats these lines.
         with self.lock:
-            self._rx = 0
-            self.stats["transactions"] += 1
-            try:
-                rr = (self.client.read_holding_registers if holding
-                      else self.client.read_input_registers)(address, count=count, device_id=unit)
-            except Exception as exc:  # noqa: BLE001 - read_failed re-raises what it does not map
-                return self.read_failed(device, unit, holding, address, count, where, exc=exc)
-            regs = rr.registers if rr.function_code == fc else ()
-            if len(regs) >= count:
-                return regs[:count]
-            return self.read_failed(device, unit, holding, address, count, where, rr=rr)
+            return self.read_block(device, unit, table == "holding", address, count, where)[:count]
+
+    def read_block(self, device: str, unit: int, holding: bool, address: int, count: int,
+                   where: str) -> list[int]:
+        """The fast path of every read (a poll's): ``count`` registers at ``address`` of unit
+        ``unit`` (holding registers, FC03, or input registers, FC04), with at least ``count``
+        words returned, retried as :meth:`read` is. The first attempt is one pymodbus call and
+        two compares; anything unusual goes to :meth:`read_failed`. Call it with ``lock``
+        held (a poll holds it across its reads); ``where`` is the error location, precomputed."""
+        self._rx = 0
+        self.transactions += 1
+        try:
+            rr = (self.client.read_holding_registers if holding
+                  else self.client.read_input_registers)(address, count=count, device_id=unit)
+        except Exception as exc:  # noqa: BLE001 - read_failed re-raises what it does not map
+            return self.read_failed(device, unit, holding, address, count, where, exc=exc)
+        regs = rr.registers if rr.function_code == (3 if holding else 4) else ()
+        if len(regs) >= count:
+            return regs
+        return self.read_failed(device, unit, holding, address, count, where, rr=rr)
+
+    def ensure_mapping(self, device: str, unit: int, config_address: int, mapping: tuple) -> None:
+        """Write a drive's address mapping (the addresses its mapped block reads) unless this
+        connection has written it already (it is forgotten when the connection drops)."""
+        if self._mapped.get(unit) != mapping:
+            self.write(device, unit, config_address, list(mapping), resend=True, what="address mapping")
+            self._mapped[unit] = mapping
 
     def read_failed(self, device: str, unit: int, holding: bool, address: int, count: int,
                     where: str, *, exc: Exception | None = None, rr=None) -> list[int]:
@@ -288,19 +306,16 @@ class ModbusLink:
                 self._failed(device, where, exc)
             self._checked(device, where, rr, fc, count)
             raise AssertionError("unreachable")  # pragma: no cover - _checked raised
-        except (DeviceTimeout, ProtocolError, DeviceDisconnected) as err:
-            retries = self.settings.retries
-            if not retries:
-                raise
-            self.stats["retries"] += 1
-            note_retry(self, err)
+        except _RESENT as err:
+            first = err
+        if not self.settings.retries:
+            raise first
         fn = self.client.read_holding_registers if holding else self.client.read_input_registers
 
         def call():
             return self._checked(device, where, fn(address, count=count, device_id=unit), fc, count)
 
-        return self.transact(device, unit, where, call, resend=True, fc=fc,
-                             attempts=retries).registers[:count]
+        return self.transact(device, unit, where, call, resend=True, fc=fc, first=first).registers[:count]
 
     def write(self, device: str, unit: int, address: int, words: list[int], *, resend: bool,
               what: str = "") -> None:
@@ -320,37 +335,33 @@ class ModbusLink:
                       lambda: self.client.write_coil(address, value, device_id=unit), resend=resend,
                       fc=5)
 
-    # -- batching hooks of drivers.base ------------------------------------------------------
+    # -- batched reads (drivers.base.BatchedReads) --------------------------------------------
+    def poll(self, key: tuple, compile_poll):
+        """Run the compiled poll kept under ``key`` (the devices it reads, compared by
+        identity), compiling it first with ``compile_poll()`` when there is none; under the lock."""
+        with self.lock:
+            poll = self._polls.get(key)
+            if poll is None:
+                if len(self._polls) > 256:
+                    self._polls.clear()
+                poll = self._polls[key] = compile_poll()
+            return poll()
+
     def axis_statuses(self, axes):
         """Status of several axes on this link: one read per unit where the maps allow."""
-        # the poller devices.read_statuses compiled for exactly these axes, called directly
-        poll = self._plans.get((True, *axes))
-        if poll is None:
-            return self._batch.statuses(self, axes)
+        poll = self._polls.get(("status", *axes))
+        if poll is None:        # first time for these axes: their class compiles the plan
+            return type(axes[0]).batch_read(self, axes)
         with self.lock:
             return poll()
 
     def read_encoders(self, encoders):
         """Readings of several encoders on this link: one read per unit where the maps allow."""
-        poll = self._plans.get((False, *encoders))
+        poll = self._polls.get(("position", *encoders))
         if poll is None:
-            return self._batch.positions(self, encoders)
+            return type(encoders[0]).batch_read(self, encoders)
         with self.lock:
             return poll()
-
-
-class BatchReads(NamedTuple):
-    """The batched readers of the devices on a link (``drivers.modbus.devices``): each takes
-    (link, devices) and returns their statuses or positions in as few reads as the maps allow."""
-
-    statuses: Callable
-    positions: Callable
-
-
-def where_of(unit, table, address, count, what):
-    """Error location of a register range: 'unit U, holding 0xAAAA..0xBBBB (what)'."""
-    rng = f"0x{address:04X}" if count == 1 else f"0x{address:04X}..0x{address + count - 1:04X}"
-    return f"unit {unit}, {table} {rng}" + (f" ({what})" if what else "")
 
 
 def _short(exc: Exception) -> str:

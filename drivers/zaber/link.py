@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import threading
 
-from drivers.base import AxisStatus
+from drivers.base import AxisStatus, BatchedReads
 from drivers.errors import ConfigurationError, DeviceFault, DeviceTimeout, ProtocolError
 from drivers.link import NEVER, SAFE, NotExecuted, attempt
 from drivers.serial_io import SerialLink
@@ -17,7 +17,7 @@ from drivers.zaber.protocol import _POS_LIMIT, _POS_MIN, REJECT_HINTS, Reply, lr
 _tuple_new = tuple.__new__
 
 
-class ZaberLink(SerialLink):
+class ZaberLink(SerialLink, BatchedReads):
     """One serial port carrying one or more daisy-chained Zaber devices (a
     :class:`~drivers.serial_io.SerialLink`: shared, counted and traced as every link)."""
 
@@ -137,7 +137,11 @@ class ZaberLink(SerialLink):
         body = f"{device} {axis} {msg_id} {command}".encode("ascii")
         return b"/%s:%02X\n" % (body, lrc(body)) if self.checksum else b"/%s\n" % body
 
-    # -- batching hook for drivers.base.axis_statuses -----------------------------
+    # -- batched reads (drivers.base.BatchedReads) ---------------------------------
+    def read_encoders(self, encoders) -> list:
+        """Zaber devices here have no encoder of their own to batch: each is read in turn."""
+        return [e.read() for e in encoders]
+
     def axis_statuses(self, axes) -> list[AxisStatus]:
         """Status of several axes on this port, one ``get pos`` per device where unambiguous."""
         lock = self.lock

@@ -7,7 +7,7 @@ import itertools
 from contextlib import contextmanager
 
 from drivers.registry import driver_class
-from fakes.canopen_slave import CanopenRig
+from fakes.canopen import CanopenRig
 
 _channels = itertools.count()
 

@@ -9,10 +9,10 @@ import can
 import pytest
 
 from drivers.base import axis_statuses, read_encoders
-from drivers.canopen_drives import CanLink, Cia402Axis, Cia406Encoder
+from drivers.canopen import CanLink, Cia402Axis, Cia406Encoder
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault,
-                            DeviceTimeout, ProtocolError)
-from fakes.canopen_slave import CanopenRig, SlcanPtyBridge
+                            DeviceTimeout, PortUnavailable, ProtocolError)
+from fakes.canopen import CanopenRig, SlcanPtyBridge
 from fakes.clock import SimClock
 from fakes.faults import FaultInjector
 from fakes.plant import Plant, PlantConfig
@@ -50,7 +50,7 @@ def opened(rig, plant):
     yield open_
     for dev in reversed(devices):
         dev.close()
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
 
 
 def _settle(plant, axes, dt=0.01, n=300):
@@ -200,7 +200,7 @@ def test_sdo_abort_is_a_device_fault_naming_the_object(rig, plant):
     with pytest.raises(DeviceFault, match=r"SDO abort 0x06090030 \(Value range") as info:
         Cia402Axis({**rig.bus, "node_id": 1, "homing_method": 99}, name="x", clock=plant.clock)
     assert info.value.where == "node 1 0x6098:00"
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
 
 
 @pytest.mark.parametrize("kind", ["no_answer", "drop"])
@@ -300,9 +300,9 @@ def test_wrong_device_absent_node_and_bad_config(rig, plant):
         Cia402Axis({**rig.bus, "node_id": 1, "speed": 3}, name="z", clock=plant.clock)
     with pytest.raises(ConfigurationError, match="feedback"):
         Cia402Axis({**rig.bus, "node_id": 1, "feedback": "poll"}, name="z", clock=plant.clock)
-    with pytest.raises(DeviceDisconnected, match="cannot open bus"):
+    with pytest.raises(PortUnavailable, match=r"z \[interface/channel\]: cannot open CAN bus no-such-interface:x"):
         Cia402Axis({"interface": "no-such-interface", "channel": "x", "node_id": 1}, name="z")
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
     ax = Cia402Axis({**rig.bus, "node_id": 1}, name="a", clock=plant.clock)
     try:
         with pytest.raises(ConfigurationError, match="bit/s"):
@@ -311,7 +311,7 @@ def test_wrong_device_absent_node_and_bad_config(rig, plant):
             Cia402Axis({**rig.bus, "node_id": 1}, name="c", clock=plant.clock)
     finally:
         ax.close()
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
 
 
 def test_close_stops_then_disables_and_later_calls_fail(rig, plant):
@@ -329,7 +329,7 @@ def test_close_stops_then_disables_and_later_calls_fail(rig, plant):
         ax.status()
     with pytest.raises(DeviceError, match="ns-drive"):
         ax.move_to(0)
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
 
 
 def test_sdo_feedback_position_is_one_upload(rig, opened, plant):
@@ -396,7 +396,7 @@ def test_can_benchmark_rows_and_wire_bound():
         assert keys <= set(r) and r["bus"] == "can" and r["driver_tps"] > 0 and r["raw_tps"] > 0
         assert r["ratio"] == pytest.approx(r["driver_tps"] / r["raw_tps"])
         assert r["achievable_over_bound"] == pytest.approx(r["driver_tps"] / r["wire_bound_tps"])
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
 
 
 def test_lost_emcy_fault_code_is_read_from_0x603f(rig, opened):
@@ -459,4 +459,4 @@ def test_bad_values_and_broken_eds_are_configuration_errors(rig, plant, tmp_path
         assert info.value.where == key
     with pytest.raises(ConfigurationError, match="bad setting"):
         Cia402Axis({**rig.bus, "node_id": 1, "profile_velocity": "max"}, name="x", clock=plant.clock)
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}

@@ -224,3 +224,69 @@ def test_a_raising_tracer_is_removed_and_the_exchange_goes_on(plant):
             assert ax.link.tracers == []
         finally:
             ax.close()
+
+
+def test_modbus_tcp_port_refused_is_port_unavailable():
+    from drivers.modbus import ModbusAxis
+    port = f"tcp://127.0.0.1:{_refused_port()}"
+    with pytest.raises(PortUnavailable) as info:
+        ModbusAxis.from_config({"port": port, "unit": 1, "profile": "leadshine_cs2rs"},
+                               name="axis.ns", clock=SimClock())
+    assert info.value.device == "axis.ns" and info.value.where == "port" and port in str(info.value)
+
+
+def test_modbus_link_traces_each_request_and_answer_adu(plant):
+    from drivers.modbus import ModbusAxis
+    from fakes.modbus_server import ModbusEmulator
+    with ModbusEmulator(plant, {1: ("leadshine-cs2rs", "ns")}) as emu:
+        with ModbusAxis.from_config({"port": emu.address, "unit": 1, "profile": "leadshine_cs2rs"},
+                                    name="ns", clock=plant.clock) as ax:
+            ax.status()                       # the address mapping is written once, before
+            got = _records(ax.link)
+            n, sent, received = ax.link.transactions, ax.link.bytes_sent, ax.link.bytes_received
+            ax.status()
+            tx = [r for r in got if r.direction == "tx"]
+            rx = [r for r in got if r.direction == "rx"]
+            # one FC03 read of the mapped block: MBAP header (7 bytes) + function code 3
+            assert len(tx) == 1 and tx[0].data[6:8] == b"\x01\x03" and len(tx[0].data) == 12
+            assert tx[0].txn == n + 1 and all(r.txn == n + 1 for r in rx)
+            answer = b"".join(r.data for r in rx)
+            assert answer[:2] == tx[0].data[:2] and answer[6:8] == b"\x01\x03"   # same transaction id
+            assert ax.link.bytes_sent - sent == 12 and ax.link.bytes_received - received == len(answer)
+
+
+@pytest.mark.parametrize("bus", [{"interface": "no-such-interface", "channel": "x"},
+                                 {"interface": "slcan", "channel": "/nonexistent/ttyACM9"}])
+def test_can_interface_or_channel_that_fails_is_port_unavailable(bus):
+    from drivers.canopen import CanLink, Cia402Axis
+    with pytest.raises(PortUnavailable) as info:
+        Cia402Axis.from_config({**bus, "node_id": 1}, name="axis.ns", clock=SimClock())
+    assert info.value.device == "axis.ns" and info.value.where == "interface/channel"
+    assert f"{bus['interface']}:{bus['channel']}" in str(info.value)
+    assert CanLink.open_links() == {}
+
+
+def test_can_link_traces_each_frame_sent_and_received(plant):
+    from drivers.canopen import CanLink, Cia406Encoder
+    from fakes.canopen import CanopenRig
+    channel = "link-trace-can"
+    with CanopenRig(plant, channel=channel, drives={}, encoders={"ns": 11}):
+        enc = Cia406Encoder.from_config({"interface": "virtual", "channel": channel, "node_id": 11},
+                                        name="encoder.ns", clock=plant.clock)
+        try:
+            got = _records(enc.link)
+            n, sent = enc.link.transactions, enc.link.bytes_sent
+            enc.read()                  # one SYNC (no data), answered by node 11's TPDO1
+            assert enc.link.transactions == n + 1 and enc.link.bytes_sent == sent
+            tx = [r for r in got if r.direction == "tx"]
+            assert [(r.ident, r.data, r.txn) for r in tx] == [(0x080, b"", n + 1)]
+            rx = [r for r in got if r.direction == "rx" and r.ident == 0x18B]
+            assert len(rx) == 1 and len(rx[0].data) == 4
+            got.clear()
+            enc.upload(0x1000, 0)       # an SDO upload: request 0x60B, answer 0x58B
+            assert [r.ident for r in got if r.direction == "tx"] == [0x600 + 11]
+            (answer,) = [r for r in got if r.direction == "rx" and r.ident == 0x580 + 11]
+            assert answer.data[0] == 0x43 and int.from_bytes(answer.data[4:], "little") & 0xFFFF == 406
+        finally:
+            enc.close()
+        assert CanLink.open_links() == {}

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from drivers.base import axis_statuses, read_encoders
-from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault
-from drivers.modbus import ModbusAxis, ModbusEncoder
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault, PortUnavailable
+from drivers.modbus import ModbusAxis, ModbusEncoder, ModbusLink
 from drivers.modbus.profile import PROFILE_DIR
 from drivers.registry import driver_class
 from fakes.clock import SimClock
@@ -100,12 +100,12 @@ def test_transactions_per_status_follow_the_map(opened, plant):
     ti1, ti2 = opened(ModbusAxis, 3, "arcus_titan"), opened(ModbusAxis, 4, "arcus_titan")
     link = ls1.link
     axis_statuses([ls1, ls2])               # first poll writes each drive's address mapping
-    n = link.stats["transactions"]
+    n = link.transactions
     axis_statuses([ls1, ls2])
-    assert link.stats["transactions"] - n == 2      # mapped block: one read per drive (unit)
-    n = link.stats["transactions"]
+    assert link.transactions - n == 2      # mapped block: one read per drive (unit)
+    n = link.transactions
     axis_statuses([ti1, ti2])
-    assert link.stats["transactions"] - n == 4      # TITAN: register pairs only, 2 per drive
+    assert link.transactions - n == 4      # TITAN: register pairs only, 2 per drive
 
 
 def test_encoders_batched_per_unit(opened, plant):
@@ -117,12 +117,12 @@ def test_encoders_batched_per_unit(opened, plant):
     d1 = opened(ModbusEncoder, 8, "dual_encoder_interface", channel=1)
     b0, b1 = opened(ModbusEncoder, 5, "briter_multiturn"), opened(ModbusEncoder, 6, "briter_multiturn")
     link = d0.link
-    n = link.stats["transactions"]
+    n = link.transactions
     r0, r1 = read_encoders([d0, d1])
-    assert link.stats["transactions"] - n == 1      # both channels in one 4-register read
-    n = link.stats["transactions"]
+    assert link.transactions - n == 1      # both channels in one 4-register read
+    n = link.transactions
     s0, s1 = read_encoders([b0, b1])
-    assert link.stats["transactions"] - n == 2      # two units: one read each
+    assert link.transactions - n == 2      # two units: one read each
     for r, role in ((r0, "ns"), (r1, "ew"), (s0, "ns"), (s1, "ew")):
         assert abs(r.counts - plant.axes[role].encoder_counts()) <= 10
         assert r.t == plant.clock.now()
@@ -205,15 +205,12 @@ def test_rtu_driver_on_a_pty_path(plant):
             assert wait_stopped(a, plant.clock).position == -2_000
 
 
-def test_unreachable_port_is_disconnected_error():
-    a = ModbusAxis.from_config({"port": "/dev/pts/nonexistent", "unit": 1,
+def test_unreachable_port_is_port_unavailable_on_opening():
+    # a serial path that does not exist: said when the device opens, not on its first read
+    with pytest.raises(PortUnavailable, match=r"ghost \[port\]: cannot open /dev/pts/nonexistent") as info:
+        ModbusAxis.from_config({"port": "/dev/pts/nonexistent", "unit": 1,
                                 "profile": "leadshine_cs2rs"}, name="ghost", clock=SimClock())
-    try:
-        with pytest.raises(DeviceDisconnected, match=r"ghost \[unit 1, holding 0x0F10..0x0F12"):
-            a.status()
-    finally:
-        with pytest.raises(DeviceError, match="stop on close failed"):
-            a.close()
+    assert info.value.device == "ghost" and ModbusLink.open_links() == {}
 
 
 def test_rtu_wire_bound_of_the_benchmark():

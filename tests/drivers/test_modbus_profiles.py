@@ -97,13 +97,13 @@ def test_a_lab_profile_by_path(tmp_path):
 def test_read_plans_respect_each_device():
     ls = load_profile("leadshine_cs2rs")
     regs = [ls.registers["position"], ls.registers["status"]]
-    assert [(a, n) for _, a, n, _ in plan_reads(regs, ls)] == [(0x1003, 1), (0x602A, 2)]
+    assert [(s.start, s.count) for s in plan_reads(regs, ls)] == [(0x1003, 1), (0x602A, 2)]
     ti = load_profile("arcus_titan")
     regs = [ti.registers["position"], ti.registers["status"]]
-    assert [(a, n) for _, a, n, _ in plan_reads(regs, ti)] == [(0, 2), (10, 2)]
+    assert [(s.start, s.count) for s in plan_reads(regs, ti)] == [(0, 2), (10, 2)]
     dual = load_profile("dual_encoder_interface")
     regs = [dual.register("position", 1), dual.register("position", 0)]
-    assert [(a, n) for _, a, n, _ in plan_reads(regs, dual)] == [(0, 4)]
+    assert [(s.start, s.count) for s in plan_reads(regs, dual)] == [(0, 4)]
 
 
 def test_word_orders_and_signs():

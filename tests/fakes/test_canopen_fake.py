@@ -13,7 +13,7 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from fakes.canopen_slave import DRIVE_EDS, ENCODER_EDS, CanopenRig, SlcanPtyBridge
+from fakes.canopen import DRIVE_EDS, ENCODER_EDS, CanopenRig, SlcanPtyBridge
 from fakes.clock import SimClock
 from fakes.faults import FaultInjector
 from fakes.plant import Plant, PlantConfig

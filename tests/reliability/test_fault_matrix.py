@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import pytest
 
 import drivers.errors as derr
-from fakes.canopen_slave import SDO_FAULTS
+from fakes.canopen import SDO_FAULTS
 from fakes.elcomat import FAULT_KINDS as ELCOMAT_KINDS
 from fakes.faults import KINDS
 from fakes.modbus_server import RTU_FAULTS, TCP_FAULTS

@@ -435,8 +435,8 @@ FRAME = st.tuples(st.one_of(st.sampled_from(OWN_IDS), st.integers(0, 0x7FF),
 
 @pytest.fixture
 def canopen():
-    from drivers.canopen_drives import CanLink, Cia402Axis, Cia406Encoder
-    from fakes.canopen_slave import CanopenRig
+    from drivers.canopen import CanLink, Cia402Axis, Cia406Encoder
+    from fakes.canopen import CanopenRig
     from fakes.plant import Plant, PlantConfig
 
     threads = {t.name for t in threading.enumerate()}
@@ -454,7 +454,7 @@ def canopen():
     ax.close()
     rig.__exit__(None, None, None)
     plant.close()
-    assert CanLink._links == {}
+    assert CanLink.open_links() == {}
     _check_thread_set(threads)
 
 

@@ -1,0 +1,328 @@
+"""CiA 402-2: a drive in profile position mode (0x6060 = 1) and homing mode (6), driven through
+the device control state machine (controlword 0x6040, statusword 0x6041)."""
+from __future__ import annotations
+
+import logging
+import struct
+from enum import Enum
+
+from canopen.profiles.p402 import State402 as _P402
+
+from drivers.base import Axis, AxisStatus
+from drivers.canopen.node import CIA402_EDS, _CanopenNode
+from drivers.config import cfg_seconds
+from drivers.errors import ConfigurationError, DeviceError, DeviceFault, DeviceTimeout
+
+log = logging.getLogger(__name__)
+
+# CiA 402 controlword commands (bits 0..3, 7) and mode bits
+CW_DISABLE_VOLTAGE, CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE_OP = 0x00, 0x06, 0x07, 0x0F
+CW_QUICK_STOP, CW_FAULT_RESET = 0x02, 0x80
+CW_NEW_SETPOINT, CW_IMMEDIATE, CW_HALT = 0x10, 0x20, 0x100
+SW_TARGET_REACHED, SW_INTERNAL_LIMIT, SW_ACK, SW_HOMING_ERROR = 0x400, 0x800, 0x1000, 0x2000
+MODE_PP, MODE_HOMING = 1, 6
+
+EMCY_NAMES = {0x8611: "stall", 0x8612: "limit"}
+
+
+class State402(str, Enum):
+    """The states of the CiA 402 device control state machine, named as canopen's own
+    ``canopen.profiles.p402.State402`` names them (a str: a state equals its name)."""
+
+    NOT_READY_TO_SWITCH_ON = "NOT READY TO SWITCH ON"
+    SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
+    READY_TO_SWITCH_ON = "READY TO SWITCH ON"
+    SWITCHED_ON = "SWITCHED ON"
+    OPERATION_ENABLED = "OPERATION ENABLED"
+    QUICK_STOP_ACTIVE = "QUICK STOP ACTIVE"
+    FAULT_REACTION_ACTIVE = "FAULT REACTION ACTIVE"
+    FAULT = "FAULT"
+    UNKNOWN = "UNKNOWN"          # a statusword no state's mask matches
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+
+# canopen's tables (canopen.profiles.p402.State402), keyed by State402: the statusword mask and
+# value of each state; the controlword of each transition (CiA 402-2 transitions 2..16; the
+# automatic ones, 0/1/14, have no command); and the next state on the way to OPERATION
+# ENABLED (through SWITCH ON DISABLED from QUICK STOP ACTIVE and FAULT)
+SW_MASK: dict[State402, tuple[int, int]] = {State402(k): v for k, v in _P402.SW_MASK.items()}
+TRANSITIONS: dict[tuple[State402, State402], int] = {
+    (State402(a), State402(b)): cw for (a, b), cw in _P402.TRANSITIONTABLE.items() if a != "START"}
+AUTOMATIC = frozenset({(State402.NOT_READY_TO_SWITCH_ON, State402.SWITCH_ON_DISABLED),
+                       (State402.FAULT_REACTION_ACTIVE, State402.FAULT)})
+NEXT_TOWARD_ENABLED: dict[State402, State402] = {
+    State402(src): State402(dst)
+    for cond, dst in _P402.NEXTSTATE2ANY.items()
+    for src in ((cond,) if isinstance(cond, str) else cond) if src != "START"}
+_MASKS = tuple((state, mask, bits) for state, (mask, bits) in SW_MASK.items())
+
+
+def state_of(sw: int) -> State402:
+    """The CiA 402 state a statusword shows (bits 0..3, 5, 6)."""
+    for state, mask, bits in _MASKS:
+        if sw & mask == bits:
+            return state
+    return State402.UNKNOWN
+
+
+def fault_name(code: int) -> str:
+    """Short fault text for an EMCY / 0x603F error code ("stall", "limit", "emcy 0x....")."""
+    return EMCY_NAMES.get(code, f"emcy 0x{code:04X}")
+
+
+class Cia402Axis(_CanopenNode, Axis):
+    """A CiA 402 drive in profile position mode, positions in the drive's position units.
+
+    Rig keys: ``interface``, ``channel``, ``bitrate`` (the bus; e.g. ``virtual``/``scanbench``,
+    ``socketcan``/``can0``, ``slcan``/``/dev/ttyACM0``), ``node_id`` (required), ``eds``,
+    ``sdo_timeout`` (s, 0.3), ``pdo_timeout`` (s, 0.1), ``retries`` (2), ``feedback``
+    (``sync`` = SYNC + TPDO1, or ``sdo``), ``profile_velocity`` (units/s),
+    ``profile_acceleration`` / ``profile_deceleration`` (units/s²), ``homing_method``
+    (written to 0x6098 when given), ``state_timeout`` (clock s, 1.0), ``stop_timeout``
+    (clock s to wait for standstill on close, 5.0), ``poll_interval`` (clock s, 0.002).
+    """
+
+    PROFILE = 402
+    DEFAULT_EDS = CIA402_EDS
+    KEYS = _CanopenNode.KEYS | {"profile_velocity", "profile_acceleration", "profile_deceleration",
+                                "homing_method", "state_timeout", "stop_timeout", "poll_interval"}
+
+    def __init__(self, cfg: dict, *, name: str = "cia402", clock=None):
+        self._cfg = dict(cfg)
+        self._state_timeout = cfg_seconds(name, cfg, "state_timeout", 1.0)
+        self._stop_timeout = cfg_seconds(name, cfg, "stop_timeout", 5.0)
+        self._poll = cfg_seconds(name, cfg, "poll_interval", 0.002)
+        try:
+            for key in ("profile_velocity", "profile_acceleration", "profile_deceleration", "homing_method"):
+                if key in cfg:
+                    self._cfg[key] = int(cfg[key])
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(name, f"bad setting: {exc}", "config") from None
+        self._mode: int | None = None
+        self._cw = 0
+        self._homing = False
+        self._homed = False
+        super().__init__(cfg, name=name, clock=clock)
+
+    def _mapping(self) -> list[int]:
+        return [0x60410010, 0x60640020]
+
+    def _configure(self) -> None:
+        for key, index in (("profile_velocity", 0x6081), ("profile_acceleration", 0x6083),
+                           ("profile_deceleration", 0x6084)):
+            if key in self._cfg:
+                value = int(self._cfg[key])
+                if value <= 0:
+                    raise ConfigurationError(self.name, f"{key} must be > 0", key)
+                self.download(index, 0, value)
+        if "homing_method" in self._cfg:
+            self.download(0x6098, 0, int(self._cfg["homing_method"]), "<b")
+        self._set_mode(MODE_PP)
+
+    # -- helpers --------------------------------------------------------------------------------
+    def statusword(self) -> int:
+        """Statusword 0x6041 read over SDO now."""
+        return self.upload(0x6041, 0, "<H")
+
+    def _control(self, cw: int) -> None:
+        self.download(0x6040, 0, cw, "<H")
+        self._cw = cw
+
+    def _fault_error(self, sw: int) -> DeviceFault:
+        code = self.last_emcy[0] if self.last_emcy else None
+        if code is None:
+            try:
+                code = self.upload(0x603F, 0, "<H")
+            except DeviceError:
+                code = 0
+        return DeviceFault(self.name, f"drive in FAULT, error code 0x{code:04X} ({fault_name(code)})",
+                           f"node {self.node_id} EMCY 0x{code:04X}")
+
+    def _wait_sw(self, done, what: str, where_index: int = 0x6041) -> int:
+        """Poll the statusword until ``done(sw)``; DeviceTimeout after ``state_timeout`` clock s."""
+        t_end = self.clock.now() + self._state_timeout
+        while True:
+            sw = self.statusword()
+            if done(sw):
+                return sw
+            if state_of(sw) == "FAULT" and what != "fault reset":
+                raise self._fault_error(sw)
+            if self.clock.now() >= t_end:
+                raise DeviceTimeout(self.name, f"{what} not confirmed in {self._state_timeout:g} s "
+                                    f"(statusword 0x{sw:04X}, {state_of(sw)})", self._where(where_index))
+            self.clock.sleep(self._poll)
+
+    def _set_mode(self, mode: int) -> None:
+        if self._mode == mode:
+            return
+        self.download(0x6060, 0, mode, "<b")
+        t_end = self.clock.now() + self._state_timeout
+        while self.upload(0x6061, 0, "<b") != mode:
+            if self.clock.now() >= t_end:
+                raise DeviceTimeout(self.name, f"mode of operation {mode} not confirmed", self._where(0x6061))
+            self.clock.sleep(self._poll)
+        self._mode = mode
+
+    # -- Axis ---------------------------------------------------------------------------------
+    def reset_fault(self) -> None:
+        """Fault reset (rising edge of controlword bit 7): Fault → Switch on disabled."""
+        self._control(CW_DISABLE_VOLTAGE)
+        self._control(CW_FAULT_RESET)
+        self._wait_sw(lambda s: state_of(s) != "FAULT", "fault reset")
+        self._control(CW_DISABLE_VOLTAGE)
+        self.last_emcy = None
+        self._homed = False  # a fault (stall) may have lost the position
+
+    def enable(self) -> None:
+        """Walk the state machine to Operation enabled (resetting a fault first)."""
+        sw = self.statusword()
+        if state_of(sw) == "OPERATION ENABLED":
+            return
+        if state_of(sw) in ("FAULT", "FAULT REACTION ACTIVE"):
+            if state_of(sw) == "FAULT REACTION ACTIVE":
+                sw = self._wait_sw(lambda s: state_of(s) == "FAULT", "fault reaction")
+            self.reset_fault()
+        # walk the transition table (canopen's): the next state toward OPERATION ENABLED and
+        # the controlword that takes the drive there, or wait for an automatic transition
+        for _ in range(len(NEXT_TOWARD_ENABLED) + 2):
+            state = state_of(self.statusword())
+            if state is State402.OPERATION_ENABLED:
+                break
+            nxt = NEXT_TOWARD_ENABLED.get(state)
+            if nxt is None or state in (State402.FAULT, State402.FAULT_REACTION_ACTIVE):
+                raise DeviceFault(self.name, f"cannot enable from state {state}", self._where(0x6041))
+            if (state, nxt) in AUTOMATIC:
+                self._wait_sw(lambda s, t=state: state_of(s) != t, "initialisation")
+                continue
+            self._control(TRANSITIONS[(state, nxt)])
+            what = "disable voltage" if state is State402.QUICK_STOP_ACTIVE else f"transition to {nxt}"
+            self._wait_sw(lambda s, t=nxt: state_of(s) == t, what)
+        else:
+            sw = self.statusword()
+            if state_of(sw) != "OPERATION ENABLED":
+                raise DeviceTimeout(self.name, f"state machine did not reach OPERATION ENABLED "
+                                    f"(statusword 0x{sw:04X}, {state_of(sw)})", self._where(0x6041))
+        self._homing = False
+
+    def disable(self) -> None:
+        """Stop (halt), then Shutdown: power stage off (Ready to switch on)."""
+        sw = self.statusword()
+        if state_of(sw) == "OPERATION ENABLED":
+            self.stop()
+        if state_of(sw) in ("OPERATION ENABLED", "SWITCHED ON", "QUICK STOP ACTIVE"):
+            self._control(CW_SHUTDOWN if state_of(sw) != "QUICK STOP ACTIVE" else CW_DISABLE_VOLTAGE)
+            self._wait_sw(lambda s: state_of(s) in ("READY TO SWITCH ON", "SWITCH ON DISABLED"), "shutdown")
+
+    def _require_enabled(self, what: str) -> None:
+        sw = self.statusword()
+        state = state_of(sw)
+        if state in ("FAULT", "FAULT REACTION ACTIVE"):
+            raise self._fault_error(sw)
+        if state != "OPERATION ENABLED":
+            raise DeviceFault(self.name, f"cannot {what}: drive is {state}, not OPERATION ENABLED",
+                              self._where(0x6040))
+
+    def move_to(self, steps: int) -> None:
+        """Profile position move to ``steps`` (0x607A + new set-point handshake); no wait."""
+        steps = int(steps)
+        if not -2**31 <= steps < 2**31:
+            raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
+        self._require_enabled("move")
+        self._set_mode(MODE_PP)
+        self.download(0x607A, 0, steps, "<i")
+        base = CW_ENABLE_OP | CW_IMMEDIATE
+        if self._cw & CW_NEW_SETPOINT:  # the handshake needs a rising edge
+            self._control(base)
+        self._control(base | CW_NEW_SETPOINT)
+        sw = self._wait_sw(lambda s: s & SW_ACK, "set-point acknowledge", 0x6040)
+        self._control(base)
+        if sw & SW_INTERNAL_LIMIT:
+            raise DeviceFault(self.name, f"target {steps} refused: internal limit active "
+                              "(outside the software position limits 0x607D)", self._where(0x607A))
+
+    def home(self) -> None:
+        """Start homing (0x6060 = 6, method 0x6098, start bit 4); poll ``status()``."""
+        self._require_enabled("home")
+        self._set_mode(MODE_HOMING)
+        self._control(CW_ENABLE_OP)
+        self._control(CW_ENABLE_OP | CW_NEW_SETPOINT)
+        self._homing = True
+        self._homed = False
+
+    def stop(self) -> None:
+        """Halt (controlword bit 8): decelerate at the profile deceleration, stay enabled."""
+        sw = self.statusword()
+        if state_of(sw) != "OPERATION ENABLED":
+            return
+        self._control((self._cw & ~CW_NEW_SETPOINT) | CW_ENABLE_OP | CW_HALT)
+
+    def quick_stop(self) -> None:
+        """Quick stop (controlword 0x0002): stop at the quick stop deceleration."""
+        self._control(CW_QUICK_STOP)
+
+    def _status_from(self, data: bytes) -> AxisStatus:
+        sw, pos = struct.unpack("<Hi", data)
+        return self._status(sw, pos)
+
+    def _status(self, sw: int, pos: int) -> AxisStatus:
+        state = state_of(sw)
+        enabled = state == "OPERATION ENABLED"
+        fault = None
+        if state in ("FAULT", "FAULT REACTION ACTIVE"):
+            code = self.last_emcy[0] if self.last_emcy else None
+            if code is None:  # the EMCY was lost: ask the drive (0x603F error code)
+                try:
+                    code = self.upload(0x603F, 0, "<H")
+                except DeviceError:
+                    code = None
+            fault = fault_name(code) if code else "fault"
+            self._homing = False
+            self._homed = False
+        moving = enabled and not sw & SW_TARGET_REACHED
+        if self._homing and enabled and self._mode == MODE_HOMING and sw & SW_TARGET_REACHED:
+            self._homing = False
+            self._homed = bool(sw & SW_ACK) and not sw & SW_HOMING_ERROR
+            if sw & SW_HOMING_ERROR:
+                fault = "homing error"
+        if state == "QUICK STOP ACTIVE":
+            moving = not sw & SW_TARGET_REACHED
+        return AxisStatus(position=pos, moving=moving, enabled=enabled, homed=self._homed,
+                          fault=fault, t=self.clock.now())
+
+    def status(self) -> AxisStatus:
+        """Statusword and position actual value: one SYNC + TPDO1 (or two SDO uploads)."""
+        if self._feedback == "sync":
+            self._check_open(f"node {self.node_id} TPDO1 0x{self._cob:03X}")
+            got = self.link.sync([self._cob], self._pdo_timeout, self._retries)
+            return self._status_from(got[self._cob])
+        sw = self.statusword()
+        return self._status(sw, self.upload(0x6064, 0, "<i"))
+
+    def position(self) -> int:
+        """Position actual value 0x6064 (one SDO upload with ``feedback = "sdo"``)."""
+        if self._feedback == "sdo":
+            return self.upload(0x6064, 0, "<i")
+        return self.status().position
+
+    def _shutdown(self) -> None:
+        """Close: halt, wait (clock) for standstill, quick stop if still moving, then disable."""
+        try:
+            sw = self.statusword()
+            if state_of(sw) == "OPERATION ENABLED":
+                self.stop()
+                t_end = self.clock.now() + self._stop_timeout
+                while not self.statusword() & SW_TARGET_REACHED:
+                    if self.clock.now() >= t_end:
+                        self.quick_stop()
+                        break
+                    self.clock.sleep(max(self._poll, 0.01))
+            if state_of(self.statusword()) in ("OPERATION ENABLED", "SWITCHED ON", "READY TO SWITCH ON",
+                                               "QUICK STOP ACTIVE"):
+                self._control(CW_DISABLE_VOLTAGE)
+        except DeviceError as exc:
+            log.warning("%s: could not stop the drive on close: %s", self.name, exc)

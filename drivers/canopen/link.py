@@ -1,0 +1,261 @@
+"""CiA 301 on one CAN bus: one python-can bus, one ``canopen.Network`` and its Notifier thread,
+shared by every node on it (:class:`CanLink`, a :class:`~drivers.link.Link`), with SYNC cycles
+and the TPDOs they trigger, frames nobody asked for counted, and the trace hook: every frame
+sent (through the network) and received (a Notifier listener) goes to the link's tracers.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import can
+import canopen
+
+from drivers.base import AxisStatus, BatchedReads, EncoderReading, note_retry
+from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceTimeout, PortUnavailable
+from drivers.link import Link
+
+log = logging.getLogger(__name__)
+
+_NOTHING: frozenset = frozenset()
+
+
+class _FrameCounter(can.Listener):
+    """Counts frames whose identifier no subscriber of the network asked for (never raises)."""
+
+    def __init__(self, link: "CanLink"):
+        self.link = link
+
+    def on_message_received(self, msg: can.Message) -> None:
+        try:
+            link = self.link
+            link.bytes_received += len(msg.data)
+            if link.tracers:
+                link.emit("rx", msg.data, msg.arbitration_id)
+            if msg.is_error_frame:
+                self.link._count("error_frames")
+            elif msg.arbitration_id not in self.link.network.subscribers:
+                self.link._count("unexpected")
+        except Exception:  # noqa: BLE001 - a raising listener would kill the Notifier
+            log.exception("CAN frame counter failed")
+
+    def stop(self) -> None:
+        pass
+
+
+class _TracedNetwork(canopen.Network):
+    """The canopen network of a link: every frame it sends is counted and traced on the way out."""
+
+    def __init__(self, link: "CanLink"):
+        super().__init__()
+        self._link = link
+
+    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+        link = self._link
+        link.bytes_sent += len(data)
+        if link.tracers:
+            link.emit("tx", bytes(data), can_id)
+        super().send_message(can_id, data, remote)
+
+
+@dataclass
+class _Tpdo:
+    cob_id: int
+    length: int
+    device: str
+    where: str
+
+
+class CanLink(Link, BatchedReads):
+    """One CAN bus: one python-can bus, one ``canopen.Network``, shared by its nodes.
+
+    ``stats`` counts what went past: ``sync`` cycles, ``sync_retries``, ``unexpected``
+    identifiers, ``bad_length`` PDOs, ``emcy`` frames, ``sdo_retries``.
+    """
+
+    def __init__(self, interface: str, channel: str, bitrate: int, bus_kwargs: dict,
+                 device: str | None = None):
+        Link.__init__(self, f"CAN {interface}:{channel}")
+        self.bus_key = (interface, str(channel))
+        self.bitrate = bitrate
+        self._closed = False
+        self._stats_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._sync_lock = threading.Lock()
+        self._tpdos: dict[int, _Tpdo] = {}
+        self._got: dict[int, bytes] = {}
+        self._wanted: frozenset[int] = _NOTHING
+        self._batches: dict[tuple, tuple] = {}
+        self.network = _TracedNetwork(self)
+        self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
+        self.network.listeners.append(_FrameCounter(self))
+        try:
+            self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise PortUnavailable(device or self.name, f"cannot open CAN bus {interface}:{channel}: {exc}",
+                                  "interface/channel") from None
+
+    @classmethod
+    def acquire(cls, cfg: dict, device: str) -> "CanLink":
+        """The link for ``cfg``'s interface/channel, opened on first use, one more user
+        (:meth:`drivers.link.Link.shared`); each user calls :meth:`release` once."""
+        try:
+            interface = str(cfg.get("interface", "socketcan"))
+            channel = str(cfg.get("channel", "can0"))
+            bitrate = int(cfg.get("bitrate", 1_000_000))
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(device, f"bad CAN bus settings: {exc}", "interface/channel/bitrate") from None
+        bus_kwargs = dict(cfg.get("bus_options", {}))
+        if interface == "slcan":
+            bus_kwargs.setdefault("sleep_after_open", 0)
+
+        def agree(link):
+            if link.bitrate != bitrate:
+                raise ConfigurationError(device, f"bus {interface}:{channel} is open at {link.bitrate} "
+                                         f"bit/s, not {bitrate}", "bitrate")
+
+        return cls.shared((interface, channel),
+                          lambda: cls(interface, channel, bitrate, bus_kwargs, device), agree)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Stop the Notifier thread and shut the bus down (the last user's release)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.network.disconnect()
+        except Exception as exc:  # noqa: BLE001 - closing must finish
+            log.warning("%s: disconnect: %s", self.name, exc)
+
+    def raise_if_dead(self, device: str, where: str) -> None:
+        """DeviceDisconnected if the receive thread has stopped (the bus failed under it)."""
+        notifier = self.network.notifier
+        exc = notifier.exception if notifier is not None else None
+        if exc is not None:
+            raise DeviceDisconnected(device, f"CAN receive thread stopped: {exc!r}", where) from None
+
+    def _count(self, what: str, n: int = 1) -> None:
+        with self._stats_lock:
+            self.stats[what] += n
+
+    # -- PDOs ---------------------------------------------------------------------------------
+    def register_tpdo(self, cob_id: int, length: int, device: str, where: str) -> None:
+        if cob_id in self._tpdos and self._tpdos[cob_id].device != device:
+            raise ConfigurationError(device, f"TPDO COB-ID 0x{cob_id:03X} already used by "
+                                     f"{self._tpdos[cob_id].device}", where)
+        self._tpdos[cob_id] = _Tpdo(cob_id, length, device, where)
+        self.network.subscribe(cob_id, self._on_pdo)
+
+    def unregister_tpdo(self, cob_id: int) -> None:
+        if self._tpdos.pop(cob_id, None) is not None:
+            try:
+                self.network.unsubscribe(cob_id, self._on_pdo)
+            except (KeyError, ValueError):
+                pass
+
+    def _on_pdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        try:
+            spec = self._tpdos.get(can_id)
+            if spec is None:
+                return
+            if len(data) != spec.length:
+                self._count("bad_length")
+                return
+            with self._cond:
+                self._got[can_id] = bytes(data)
+                if self._wanted and self._wanted.issubset(self._got):
+                    self._cond.notify_all()
+        except Exception:  # noqa: BLE001 - keep the Notifier alive
+            log.exception("PDO handler failed")
+
+    def sync(self, cob_ids, timeout: float, retries: int, wanted: frozenset | None = None) -> dict[int, bytes]:
+        """Send one SYNC and return the PDOs of ``cob_ids`` it triggered (repeated on loss);
+        ``wanted`` is ``frozenset(cob_ids)`` when the caller has it at hand."""
+        with self._sync_lock:
+            if wanted is None:
+                wanted = frozenset(cob_ids)
+            cond = self._cond
+            for attempt in range(retries + 1):
+                with cond:
+                    self._got = {}
+                    self._wanted = wanted
+                self.transactions += 1
+                try:
+                    self.network.sync.transmit()
+                except Exception as exc:
+                    spec = self._tpdos[cob_ids[0]]
+                    self.raise_if_dead(spec.device, "SYNC 0x080")
+                    if isinstance(exc, (can.CanError, RuntimeError, OSError)):
+                        raise DeviceDisconnected(spec.device, f"cannot send SYNC: {exc}", "SYNC 0x080") from exc
+                    raise
+                self._count("sync")
+                # real time: we wait for frames on the wire, not for the device; the PDO
+                # handler notifies once, when the last wanted PDO is in
+                deadline = time.monotonic() + timeout
+                with cond:
+                    while not wanted.issubset(self._got):
+                        left = deadline - time.monotonic()
+                        if left <= 0:
+                            break
+                        cond.wait(left)
+                    # hand this cycle's dict over; PDOs after it land in a fresh one
+                    got, self._got, self._wanted = self._got, {}, _NOTHING
+                if wanted.issubset(got):
+                    return got
+                if attempt < retries:
+                    self._count("sync_retries")
+                    lost = ", ".join(self._tpdos[c].device for c in cob_ids if c not in got)
+                    note_retry(self, f"SYNC 0x080: no PDO from {lost} in {timeout:g} s; SYNC sent again")
+            missing = [self._tpdos[c] for c in cob_ids if c not in got]
+            first = missing[0]
+            raise DeviceTimeout(first.device, f"no PDO after SYNC ({retries + 1} tries, {timeout:g} s "
+                                f"each)", first.where)
+
+    def _batch(self, devices) -> tuple:
+        """(COB-IDs, the same as a frozenset, timeout, retries) of one SYNC cycle for
+        ``devices``, kept per device set (timeouts and COB-IDs are fixed when a node opens)."""
+        key = tuple(devices)
+        b = self._batches.get(key)
+        if b is None:
+            if len(self._batches) > 64:
+                self._batches.clear()
+            cobs = tuple(d._cob for d in devices)
+            b = self._batches[key] = (cobs, frozenset(cobs),
+                                      max(d._pdo_timeout for d in devices),
+                                      min(d._retries for d in devices))
+        return b
+
+    def axis_statuses(self, axes) -> list[AxisStatus]:
+        """Status of every axis in one SYNC cycle (statusword + position from each TPDO1)."""
+        if not isinstance(axes, (list, tuple)):
+            axes = list(axes)
+        for a in axes:
+            if a._closed or a._feedback != "sync":
+                break
+        else:
+            cobs, wanted, timeout, retries = self._batch(axes)
+            got = self.sync(cobs, timeout, retries, wanted)
+            return [a._status_from(got[a._cob]) for a in axes]
+        for a in axes:
+            a._check_open(f"node {a.node_id} TPDO1 0x{a._cob:03X}")
+        return [a.status() for a in axes]
+
+    def read_encoders(self, encoders) -> list[EncoderReading]:
+        """Every encoder's position value in one SYNC cycle (0x6004 from each TPDO1)."""
+        encoders = list(encoders)
+        for e in encoders:
+            if e._closed:
+                e._check_open(f"node {e.node_id} TPDO1 0x{e._cob:03X}")
+            if e.last_emcy is not None:
+                e._check_emcy()  # an alarm the batched path must not skip
+        if any(e._feedback != "sync" for e in encoders):
+            return [e.read() for e in encoders]
+        cobs, wanted, timeout, retries = self._batch(encoders)
+        got = self.sync(cobs, timeout, retries, wanted)
+        return [e._reading_from(got[e._cob]) for e in encoders]

@@ -1,0 +1,146 @@
+"""Every CANopen slave of the simulated rig on one bus, and the slcan PTY bridge that carries a
+bus across processes."""
+from __future__ import annotations
+
+import errno
+import os
+import select
+import threading
+import tty
+
+import can
+import canopen
+
+from fakes.canopen.cia402 import Cia402Slave
+from fakes.canopen.cia406 import Cia406Slave
+from fakes.canopen.node import _Slave
+from fakes.faults import FaultInjector
+
+
+class CanopenRig:
+    """Every CANopen slave of the simulated rig on one bus (one ``canopen.Network``).
+
+    ``drives`` and ``encoders`` map plant roles ("ns", "ew") to node ids; ``faults`` maps a
+    node id to its FaultInjector. Give ``bus`` (any ``can.BusABC``, closed by :meth:`close`)
+    or ``interface``/``channel`` (e.g. ``virtual``/``scanbench``).
+    """
+
+    def __init__(self, plant, *, bus: can.BusABC | None = None, interface: str = "virtual",
+                 channel: str = "scanbench", bitrate: int = 1_000_000,
+                 drives: dict[str, int] | None = None, encoders: dict[str, int] | None = None,
+                 faults: dict[int, FaultInjector] | None = None, **bus_kwargs):
+        self.plant = plant
+        drives = {"ns": 1, "ew": 2} if drives is None else drives
+        encoders = {"ns": 11, "ew": 12} if encoders is None else encoders
+        faults = faults or {}
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
+        self.slaves: dict[int, _Slave] = {}
+        try:
+            for role, node_id in drives.items():
+                self.slaves[node_id] = Cia402Slave(self.network, node_id, plant, role, faults.get(node_id))
+            for role, node_id in encoders.items():
+                self.slaves[node_id] = Cia406Slave(self.network, node_id, plant, role, faults.get(node_id))
+            if bus is None:
+                self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
+            else:
+                self.network.connect()
+            for slave in self.slaves.values():
+                slave.boot()
+        except BaseException:
+            self.close()
+            raise
+        self.drives = {role: self.slaves[n] for role, n in drives.items()}
+        self.encoders = {role: self.slaves[n] for role, n in encoders.items()}
+
+    def __getitem__(self, node_id: int) -> _Slave:
+        return self.slaves[node_id]
+
+    def close(self) -> None:
+        """Stop every slave, the Notifier thread and the bus."""
+        for slave in self.slaves.values():
+            slave.close()
+        net = self.network
+        if net.bus is not None or net.notifier is not None:
+            if net.notifier is not None:
+                net.notifier.stop(net.NOTIFIER_SHUTDOWN_TIMEOUT)
+                net.notifier = None
+            if net.bus is not None:
+                net.bus.shutdown()
+                net.bus = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class SlcanPtyBridge:
+    """Two PTYs joined back to back (like a null-modem cable), for python-can's ``slcan``.
+
+    Each side opens ``can.Bus(interface="slcan", channel=path, sleep_after_open=0)`` on its
+    own path (``a`` for the emulator, ``b`` for the driver); the bridge copies bytes between
+    the PTY masters in one thread. The slcan adapter commands each side sends on open
+    (``C``, ``S8``, ``O``) reach the other side as lines python-can's slcan reader ignores.
+    """
+
+    def __init__(self):
+        self._fds: list[int] = []
+        try:
+            self._ma, sa = os.openpty()
+            self._fds += [self._ma, sa]
+            self._mb, sb = os.openpty()
+            self._fds += [self._mb, sb]
+            for fd in (sa, sb):
+                tty.setraw(fd)  # no echo, no line discipline before a client configures it
+            self.a, self.b = os.ttyname(sa), os.ttyname(sb)
+            self._stop_r, self._stop_w = os.pipe()
+            self._fds += [self._stop_r, self._stop_w]
+        except BaseException:
+            self._close_fds()
+            raise
+        self._thread = threading.Thread(target=self._run, name="slcan-pty-bridge", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        peer = {self._ma: self._mb, self._mb: self._ma}
+        while True:
+            try:
+                ready, _, _ = select.select([self._ma, self._mb, self._stop_r], [], [], 1.0)
+            except (OSError, ValueError):
+                return
+            if self._stop_r in ready:
+                return
+            for fd in ready:
+                try:
+                    chunk = os.read(fd, 4096)
+                except OSError as exc:
+                    if exc.errno in (errno.EIO, errno.EAGAIN):
+                        continue
+                    return
+                if chunk:
+                    try:
+                        os.write(peer[fd], chunk)
+                    except OSError:
+                        pass
+
+    def _close_fds(self) -> None:
+        for fd in self._fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._fds = []
+
+    def close(self) -> None:
+        if self._fds:
+            os.write(self._stop_w, b"x")
+            self._thread.join(timeout=5.0)
+            self._close_fds()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
