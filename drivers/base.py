@@ -216,10 +216,10 @@ def drain_retries(devices) -> list[str]:
 def link_requests(devices) -> dict[str, int | None]:
     """Requests sent so far on each link the ``devices`` use: ``{link name: count}``.
 
-    The count is the link's own ``transactions``, taken where each request is written (a
-    request and its replies being one bus transaction, a retry another): a Zaber or Modbus
-    link, an ELCOMAT. A device whose link keeps no such count is listed with None. Each
-    link once, however many devices share it."""
+    The count is the link's own ``transactions`` (:class:`drivers.link.Link`), taken where
+    each request is written (a request and its replies being one bus transaction, a retry
+    another; on CAN an SDO request or a SYNC cycle). A device whose link keeps no such count
+    is listed with None. Each link once, however many devices share it."""
     out: dict[str, int | None] = {}
     seen: set[int] = set()
     for dev in devices:

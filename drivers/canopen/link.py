@@ -76,8 +76,8 @@ class CanLink(Link, BatchedReads):
     """
 
     def __init__(self, interface: str, channel: str, bitrate: int, bus_kwargs: dict,
-                 device: str | None = None):
-        Link.__init__(self, f"CAN {interface}:{channel}")
+                 device: str | None = None, clock=None):
+        Link.__init__(self, f"CAN {interface}:{channel}", clock)
         self.bus_key = (interface, str(channel))
         self.bitrate = bitrate
         self._closed = False
@@ -98,7 +98,7 @@ class CanLink(Link, BatchedReads):
                                   "interface/channel") from None
 
     @classmethod
-    def acquire(cls, cfg: dict, device: str) -> "CanLink":
+    def acquire(cls, cfg: dict, device: str, clock=None) -> "CanLink":
         """The link for ``cfg``'s interface/channel, opened on first use, one more user
         (:meth:`drivers.link.Link.shared`); each user calls :meth:`release` once."""
         try:
@@ -117,7 +117,7 @@ class CanLink(Link, BatchedReads):
                                          f"bit/s, not {bitrate}", "bitrate")
 
         return cls.shared((interface, channel),
-                          lambda: cls(interface, channel, bitrate, bus_kwargs, device), agree)
+                          lambda: cls(interface, channel, bitrate, bus_kwargs, device, clock), agree)
 
     @property
     def closed(self) -> bool:

@@ -116,7 +116,7 @@ class _ModbusDevice:
         profile = load_profile(cfg["profile"])
         channel = cfg_int(name, cfg, "channel", 0, 0, 15)
         cls._fits(profile, channel, name)       # every key checked before the port is opened
-        link = ModbusLink.shared(settings, device=name)
+        link = ModbusLink.shared(settings, device=name, clock=clock)
         try:
             return cls(link, unit, profile, name=name, clock=clock, channel=channel)
         except BaseException:

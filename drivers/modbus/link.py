@@ -68,8 +68,8 @@ class ModbusLink(Link, BatchedReads):
     counted and traced as every :class:`~drivers.link.Link` (the trace hook sees each ADU
     pymodbus writes and the bytes it reads)."""
 
-    def __init__(self, settings: LinkSettings, device: str | None = None):
-        Link.__init__(self, settings.port)
+    def __init__(self, settings: LinkSettings, device: str | None = None, clock=None):
+        Link.__init__(self, settings.port, clock)
         self.settings = settings
         self.port = settings.port
         self.lock = threading.RLock()
@@ -103,15 +103,16 @@ class ModbusLink(Link, BatchedReads):
 
     # -- sharing -------------------------------------------------------------------------
     @classmethod
-    def shared(cls, settings: LinkSettings, device: str | None = None) -> "ModbusLink":
+    def shared(cls, settings: LinkSettings, device: str | None = None, clock=None) -> "ModbusLink":
         """The link for ``settings.port`` (opened on first use), one more user; call
-        ``release()`` when done. ``device`` names the rig's device in errors."""
+        ``release()`` when done. ``device`` names the rig's device in errors; ``clock`` (the
+        rig's) times trace records."""
         def agree(link):
             if link.settings != settings:
                 raise ConfigurationError(settings.port, f"port already open with {link.settings}, "
                                          f"not {settings}", "port")
 
-        return super().shared(settings.port, lambda: cls(settings, device), agree)
+        return super().shared(settings.port, lambda: cls(settings, device, clock), agree)
 
     @property
     def closed(self) -> bool:

@@ -130,15 +130,16 @@ class ZaberAxis(Axis):
         if self._closed:        # _req, inlined (the polling path)
             raise DeviceDisconnected(self.name, "axis closed", "get pos")
         link = self.link
-        lock = link.lock        # link.request(..., retry=True), its first attempt inlined
+        lock = link.lock        # link.request(..., retry=True), its first attempt inlined (public:
+                                # send_once, request_again)
         lock.acquire()          # (not "with": see ZaberLink.axis_statuses)
         try:
             try:
-                reply = link._exchange(self.device, self.axis, "get pos", self.name)
+                reply = link.send_once(self.device, self.axis, "get pos", self.name)
             except (DeviceTimeout, ProtocolError) as exc:
-                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, None, exc)
+                reply = link.request_again(self.device, self.axis, "get pos", True, self.name, None, exc)
             if not reply.ok:
-                reply = link._request_again(self.device, self.axis, "get pos", True, self.name, reply, None)
+                reply = link.request_again(self.device, self.axis, "get pos", True, self.name, reply, None)
         finally:
             lock.release()
         t = self.clock.now()

@@ -66,23 +66,24 @@ class ZaberLink(SerialLink, BatchedReads):
         who = who or f"{self.name} {device}/{axis}"
         with self.lock:
             try:                # the first attempt, on its own: the polling path is this line
-                reply = self._exchange(device, axis, command, who)
+                reply = self.send_once(device, axis, command, who)
             except (DeviceTimeout, ProtocolError) as exc:
                 reply, first = None, exc
             if reply is not None and reply.ok:
                 return reply
-            return self._request_again(device, axis, command, retry, who, reply, first if reply is None else None)
+            return self.request_again(device, axis, command, retry, who, reply, first if reply is None else None)
 
-    def _request_again(self, device: int, axis: int, command: str, retry: bool, who: str,
-                       reply: Reply | None, error: Exception | None) -> Reply:
-        """The rest of :meth:`request` once its first attempt returned ``reply`` (not OK) or
-        raised ``error`` (lock held): each outcome judged, and the request sent again while
-        its retry class allows (:func:`drivers.link.attempt`)."""
+    def request_again(self, device: int, axis: int, command: str, retry: bool, who: str,
+                      reply: Reply | None, error: Exception | None) -> Reply:
+        """The rest of :meth:`request` once its first attempt (:meth:`send_once`) returned
+        ``reply`` (not OK) or raised ``error`` (call with ``lock`` held): each outcome judged,
+        and the request sent again while its retry class allows (:func:`drivers.link.attempt`).
+        A polling path that inlines :meth:`request`'s first attempt calls this for the rest."""
         if error is None:
             error = self._refused(reply, who, command)      # raises unless RJ AGAIN
 
         def send() -> Reply:
-            r = self._exchange(device, axis, command, who)
+            r = self.send_once(device, axis, command, who)
             if r.ok:
                 return r
             raise self._refused(r, who, command)
@@ -99,7 +100,10 @@ class ZaberLink(SerialLink, BatchedReads):
             return NotExecuted(who, f"rejected {reply.data}: {hint}", command)
         raise DeviceFault(who, f"rejected {reply.data}: {hint}", command)
 
-    def _exchange(self, device: int, axis: int, command: str, who: str) -> Reply:
+    def send_once(self, device: int, axis: int, command: str, who: str) -> Reply:
+        """One attempt of a request (call with ``lock`` held): the frame with the next message
+        id, and the reply that matches it (device, axis, message id), whatever it says.
+        DeviceTimeout / ProtocolError / DeviceDisconnected when there is none."""
         msg_id = self._next_id
         self._next_id = (msg_id + 1) % 100
         frames = self._requests.get((device, axis, command))
@@ -157,11 +161,11 @@ class ZaberLink(SerialLink, BatchedReads):
                     if who is None:
                         who = self._who[device] = f"{self.name} {device}"
                     try:                    # request()'s first attempt, inlined (the polling path)
-                        reply = self._exchange(device, 0, "get pos", who)
+                        reply = self.send_once(device, 0, "get pos", who)
                     except (DeviceTimeout, ProtocolError) as exc:
-                        reply = self._request_again(device, 0, "get pos", True, who, None, exc)
+                        reply = self.request_again(device, 0, "get pos", True, who, None, exc)
                     if not reply.ok:
-                        reply = self._request_again(device, 0, "get pos", True, who, reply, None)
+                        reply = self.request_again(device, 0, "get pos", True, who, reply, None)
                     t = self.clock.now()
                     _, _, _, _, busy, flag, data = reply
                     values = data.split()

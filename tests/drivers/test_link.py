@@ -235,24 +235,34 @@ def test_modbus_tcp_port_refused_is_port_unavailable():
     assert info.value.device == "axis.ns" and info.value.where == "port" and port in str(info.value)
 
 
-def test_modbus_link_traces_each_request_and_answer_adu(plant):
+@pytest.mark.parametrize("transport", ["tcp", "rtu"])
+def test_modbus_link_traces_each_request_and_answer_adu(plant, transport):
+    from pymodbus.framer import FramerRTU
+
     from drivers.modbus import ModbusAxis
     from fakes.modbus_server import ModbusEmulator
-    with ModbusEmulator(plant, {1: ("leadshine-cs2rs", "ns")}) as emu:
+    with ModbusEmulator(plant, {1: ("leadshine-cs2rs", "ns")}, transport=transport) as emu:
         with ModbusAxis.from_config({"port": emu.address, "unit": 1, "profile": "leadshine_cs2rs"},
                                     name="ns", clock=plant.clock) as ax:
             ax.status()                       # the address mapping is written once, before
             got = _records(ax.link)
             n, sent, received = ax.link.transactions, ax.link.bytes_sent, ax.link.bytes_received
-            ax.status()
+            ax.status()                       # one FC03 read of the 3-word mapped block
             tx = [r for r in got if r.direction == "tx"]
             rx = [r for r in got if r.direction == "rx"]
-            # one FC03 read of the mapped block: MBAP header (7 bytes) + function code 3
-            assert len(tx) == 1 and tx[0].data[6:8] == b"\x01\x03" and len(tx[0].data) == 12
-            assert tx[0].txn == n + 1 and all(r.txn == n + 1 for r in rx)
             answer = b"".join(r.data for r in rx)
-            assert answer[:2] == tx[0].data[:2] and answer[6:8] == b"\x01\x03"   # same transaction id
-            assert ax.link.bytes_sent - sent == 12 and ax.link.bytes_received - received == len(answer)
+            assert len(tx) == 1 and tx[0].txn == n + 1 and all(r.txn == n + 1 for r in rx)
+            assert all(r.t == plant.clock.now() for r in got)      # the rig's (simulated) clock
+            req = tx[0].data
+            if transport == "tcp":            # MBAP (7 bytes: the answer repeats its id) + PDU
+                assert len(req) == 12 and req[6:8] == b"\x01\x03" and req[10:12] == b"\x00\x03"
+                assert len(answer) == 7 + 2 + 6 and answer[:2] == req[:2] and answer[6:9] == b"\x01\x03\x06"
+            else:                             # unit, PDU, CRC (checked with pymodbus's own)
+                assert len(req) == 8 and req[:2] == b"\x01\x03" and req[4:6] == b"\x00\x03"
+                assert FramerRTU.compute_CRC(req[:-2]) == int.from_bytes(req[-2:], "big")
+                assert len(answer) == 3 + 6 + 2 and answer[:3] == b"\x01\x03\x06"
+                assert FramerRTU.compute_CRC(answer[:-2]) == int.from_bytes(answer[-2:], "big")
+            assert ax.link.bytes_sent - sent == len(req) and ax.link.bytes_received - received == len(answer)
 
 
 @pytest.mark.parametrize("bus", [{"interface": "no-such-interface", "channel": "x"},
@@ -282,6 +292,7 @@ def test_can_link_traces_each_frame_sent_and_received(plant):
             assert [(r.ident, r.data, r.txn) for r in tx] == [(0x080, b"", n + 1)]
             rx = [r for r in got if r.direction == "rx" and r.ident == 0x18B]
             assert len(rx) == 1 and len(rx[0].data) == 4
+            assert all(r.t == plant.clock.now() and r.link == "CAN virtual:link-trace-can" for r in got)
             got.clear()
             enc.upload(0x1000, 0)       # an SDO upload: request 0x60B, answer 0x58B
             assert [r.ident for r in got if r.direction == "tx"] == [0x600 + 11]
