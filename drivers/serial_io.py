@@ -35,6 +35,7 @@ from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceTimeout
 from drivers.link import Link
 
 SLACK_S = 0.005
+_monotonic = time.monotonic     # the polling path's clock for I/O deadlines, looked up once
 
 
 def slack_s(timeout: float) -> float:
@@ -125,7 +126,7 @@ class SerialLink(Link):
             except (serial.SerialException, OSError) as exc:
                 self._dead = f"port lost on write: {exc}"
                 raise DeviceDisconnected(who, self._dead, where) from None
-            deadline = self._deadline = time.monotonic() + self.timeout   # I/O: real time by nature
+            deadline = self._deadline = _monotonic() + self.timeout   # I/O: real time by nature
         else:
             deadline = self._deadline
         buf = self._buf
@@ -133,7 +134,7 @@ class SerialLink(Link):
         if i < 0:
             slack = self._slack
             while i < 0:
-                remaining = deadline - time.monotonic()
+                remaining = deadline - _monotonic()
                 if remaining <= 0:
                     raise DeviceTimeout(who, f"{nothing} within {self.timeout:g} s", where)
                 try:
@@ -147,12 +148,11 @@ class SerialLink(Link):
                 except (serial.SerialException, OSError) as exc:
                     self._dead = f"port lost: {exc}"
                     raise DeviceDisconnected(who, self._dead, where) from None
-                if chunk:
-                    self.bytes_received += len(chunk)
-                    if self.tracers:
-                        self.emit("rx", chunk)
-                    buf += chunk
-                    i = buf.find(end)
+                self.bytes_received += len(chunk)
+                if self.tracers and chunk:
+                    self.emit("rx", chunk)
+                buf += chunk
+                i = buf.find(end)
         line = bytes(buf[:i])
         del buf[:i + len(end)]
         return line

@@ -1,4 +1,5 @@
-"""CANopen drivers, one module per profile: a CiA 402 drive in profile position mode and a CiA 406 absolute encoder.
+"""CANopen drivers, one module per profile: a CiA 402 drive in profile position mode and a
+CiA 406 absolute encoder.
 
 Written against CiA 301 (SDO, PDO, SYNC, NMT, EMCY), CiA 402-2 (device control state machine,
 profile position mode 0x6060 = 1, homing mode 0x6060 = 6) and CiA 406 (position value 0x6004),
@@ -28,9 +29,9 @@ identifiers nobody asked for, and PDOs of the wrong length, are ignored and coun
 the device between polls goes through the driver's clock.
 
 Object dictionary: the RemoteNode's OD comes from ``cfg["eds"]`` when a lab gives its
-device's EDS, else from the copies shipped in ``devicedata/eds/`` (one copy, read by the fakes too). The driver addresses every
-object by index with explicit encoding, so any EDS of a CiA 402 / 406 device will do.
-
+device's EDS, else from the ones shipped in ``devicedata/eds/`` (one copy, which the fakes
+read too). The driver addresses every object by index with explicit encoding, so any EDS of a
+CiA 402 / 406 device will do.
 
 Modules: :mod:`drivers.canopen.link` (CiA 301 on one bus: the network, SYNC, PDOs, the trace
 hook), :mod:`drivers.canopen.node` (what every node shares: SDO with typed errors, NMT, TPDO1

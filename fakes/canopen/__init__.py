@@ -1,8 +1,9 @@
-"""CANopen slaves of the simulated rig, one module per profile: CiA 402 stepper drives and CiA 406 encoders.
+"""CANopen slaves of the simulated rig, one module per profile: CiA 402 stepper drives and
+CiA 406 encoders.
 
-Each slave is a :class:`canopen.LocalNode` built from an EDS of ``devicedata/eds/`` (the one copy, shared with the drivers) and
-answers on a python-can bus the way a device maker's firmware would, written from the CiA
-documents (not from any driver):
+Each slave is a :class:`canopen.LocalNode` built from an EDS of ``devicedata/eds/`` (the one
+copy, shared with the drivers) and answers on a python-can bus the way a device maker's
+firmware would, written from the CiA documents (not from any driver):
 
 * CiA 301: SDO server (the node's own), NMT slave (boot-up, PRE-OPERATIONAL, OPERATIONAL,
   STOPPED, reset), SYNC consumer: every TPDO with transmission type 1..240 is sent on every

@@ -460,3 +460,23 @@ def test_bad_values_and_broken_eds_are_configuration_errors(rig, plant, tmp_path
     with pytest.raises(ConfigurationError, match="bad setting"):
         Cia402Axis({**rig.bus, "node_id": 1, "profile_velocity": "max"}, name="x", clock=plant.clock)
     assert CanLink.open_links() == {}
+
+
+def test_state402_reads_every_statusword_and_walks_canopens_transition_table():
+    from canopen.profiles.p402 import State402 as P402
+
+    from drivers.canopen.cia402 import NEXT_TOWARD_ENABLED, SW_MASK, TRANSITIONS, State402, state_of
+    assert {s.value for s in SW_MASK} == set(P402.SW_MASK)          # canopen's states, by name
+    for state, (mask, bits) in SW_MASK.items():
+        assert state_of(bits) is state and state_of(bits | (~mask & 0xFFFF)) is state
+        assert f"{state}" == str(state) == state.value
+    assert state_of(0x4F & 0x0A) is State402.UNKNOWN                  # 0x0A: no state's bits
+    # the path enable() walks from SWITCH ON DISABLED, with the controlwords CiA 402-2 gives
+    path, state = [], State402.SWITCH_ON_DISABLED
+    while state is not State402.OPERATION_ENABLED:
+        nxt = NEXT_TOWARD_ENABLED[state]
+        path.append(TRANSITIONS[(state, nxt)])
+        state = nxt
+    assert path == [0x06, 0x07, 0x0F]                                  # shutdown, switch on, enable
+    assert NEXT_TOWARD_ENABLED[State402.QUICK_STOP_ACTIVE] is State402.SWITCH_ON_DISABLED
+    assert TRANSITIONS[(State402.FAULT, State402.SWITCH_ON_DISABLED)] == 0x80   # fault reset
