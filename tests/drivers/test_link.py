@@ -102,6 +102,20 @@ def test_settings_that_disagree_are_refused_and_count_no_user():
     assert a.closed
 
 
+def test_one_serial_port_is_open_for_one_kind_of_device_at_a_time():
+    from drivers.autocollimator import ElcomatSensor
+    from drivers.zaber import ZaberAxis, ZaberLink
+    ax = ZaberAxis.from_config({"port": "loop://", "timeout": 0.05, "retries": 0}, name="axis.ns",
+                               clock=SimClock())      # no device: close()'s stop times out fast
+    try:
+        with pytest.raises(ConfigurationError, match=r"loop:// is already open for another kind of device"):
+            ElcomatSensor.from_config({"port": "loop://"}, name="truth", clock=SimClock())
+        assert ax.link.users == 1 and list(ZaberLink.open_links()) == ["loop://"]
+    finally:
+        ax.close()
+    assert ZaberLink.open_links() == {} and ax.link.closed
+
+
 # -- the retry classes --------------------------------------------------------------------------
 class _Owner:
     def __init__(self):
