@@ -95,7 +95,8 @@ class ModbusLink(Link, BatchedReads):
         except (OSError, serial.SerialException, ModbusException) as exc:
             ok, why = False, str(exc)
         else:
-            why = "connection refused or no such device"
+            why = ("connection refused or host unreachable" if tcp else
+                   "no such serial device, or it cannot be opened")
         if not ok:
             self.client.close()
             raise PortUnavailable(device or settings.port, f"cannot open {settings.port}: {why}",
