@@ -37,7 +37,7 @@ import math
 import time
 
 from fakes.faults import FaultInjector
-from fakes.zaber import PtyPort
+from fakes.pty import PtyPort
 
 ARCSEC = math.pi / 648000.0
 FAULT_KINDS = ("latency", "no_answer", "garble", "exception", "disconnect")

@@ -12,7 +12,7 @@ def test_import_contracts_hold():
     exe = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or "lint-imports"
     out = subprocess.run([exe, str(ROOT / "pyproject.toml")], cwd=ROOT,
                          capture_output=True, text=True)
-    assert "Contracts: 5 kept, 0 broken." in out.stdout, out.stdout + out.stderr
+    assert "Contracts: 7 kept, 0 broken." in out.stdout, out.stdout + out.stderr
     assert out.returncode == 0
 
 
