@@ -222,15 +222,14 @@ class ElcomatSensor(TruthSensor):
 
 class ElcomatLink(SerialLink):
     """The serial port of one ELCOMAT (a :class:`~drivers.serial_io.SerialLink`: opened,
-    shared, counted and traced as every link). The instrument answers whoever asks, so a
-    second sensor on the same port shares it."""
+    counted and traced as every link). One sensor per port: the format has no request ids,
+    so two sensors asking on one line could take each other's answers."""
 
     @classmethod
     def shared(cls, port: str, *, device: str, baudrate: int, timeout: float, clock=None) -> "ElcomatLink":
         def agree(link):
-            if (link.baudrate, link.timeout) != (baudrate, float(timeout)):
-                raise ConfigurationError(device, f"port {port} is open at {link.baudrate} baud, "
-                                         f"timeout {link.timeout:g} s", "port")
+            raise ConfigurationError(device, f"port {port} is already open for another truth "
+                                     "sensor (one ELCOMAT per port)", "port")
 
         return super().shared(port, lambda: cls(port, name=f"elcomat@{port}", device=device,
                                                 baudrate=baudrate, timeout=timeout, clock=clock),

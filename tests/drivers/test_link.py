@@ -315,3 +315,17 @@ def test_can_link_traces_each_frame_sent_and_received(plant):
         finally:
             enc.close()
         assert CanLink.open_links() == {}
+
+
+def test_one_elcomat_per_port(plant):
+    from drivers.autocollimator import ElcomatLink, ElcomatSensor
+    from fakes.elcomat import ElcomatEmulator
+    with ElcomatEmulator(plant).start() as emu:
+        s = ElcomatSensor.from_config({"port": emu.address}, name="truth", clock=plant.clock)
+        try:
+            with pytest.raises(ConfigurationError, match=r"truth2 \[port\]: .* already open for another truth sensor"):
+                ElcomatSensor.from_config({"port": emu.address}, name="truth2", clock=plant.clock)
+            assert s.link.users == 1 and s.read().t == plant.clock.now()
+        finally:
+            s.close()
+        assert ElcomatLink.open_links() == {}
