@@ -1,7 +1,7 @@
 """Scalar paths of the model: one pose, one line of sight, one Earth point, in plain Python
 floats (``math``), for per-frame use where numpy's per-call cost (a few µs per ufunc on
 2-element arrays) is most of the work. The engine's per-frame comparison
-(:func:`bench.compare.compare_frame`) runs on these.
+(:func:`bench.analysis.compare.compare_frame`) runs on these.
 
 Same numerics as the array path: every function repeats, operation for operation and in the
 same order, what its array counterpart does per element (``Mirror.forward`` ->
@@ -86,7 +86,7 @@ def _make_kernel(K):
     """``los(cb, sb, ca, sa)`` for the normal coefficients ``K`` (nested lists, K[k][i][j]):
     ``Mirror._normal_chunk`` term by term, zero terms left out as that function skips them,
     each operation in the array path's order (so the results are the same bits), then ``_sx``
-    and the -2 n_x products of ``_compute_los``. The terms are prepared once per Mirror."""
+    and the -2 n_x products of :func:`bench.model.forward.compute_los`. The terms are prepared once per Mirror."""
     plan = []
     for k in range(3):
         terms = []

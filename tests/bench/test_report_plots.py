@@ -13,8 +13,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_report import SPLIT, _box_run  # noqa: E402
 
-from bench.report import collect, figure_histogram, figure_time, figure_trace
-from bench.runlog import RunLog
+from bench.report import collect
+from bench.report.plots import figure_histogram, figure_time, figure_trace
+from bench.store.runlog import RunLog
 
 plt = pytest.importorskip("matplotlib.pyplot")
 
@@ -67,8 +68,8 @@ def test_time_plot_limits_resume_marks_and_failing_frames(resumed):
     (mark,) = _by_gid(ax, "resume")
     assert list(mark.get_xdata()) == pytest.approx([t9, t9], rel=1e-12)
     assert "resumed" in cap
-    from bench.report import _html
-    assert "15 of 15 logged; resumed before frame 0/9<" in _html(
+    from bench.report.page import page_html
+    assert "15 of 15 logged; resumed before frame 0/9<" in page_html(
         {"run": data.run | {"start_utc": "s", "stop_utc": "t"}, "summary": data.summary,
          "verdict": data.verdict.to_dict()}, data, {}, {})
     # the frames over max_urad are ringed, at their judged error
@@ -154,7 +155,7 @@ def test_trace_magnifies_errors_at_its_stated_scale_and_draws_the_box(resumed):
 def test_trace_of_a_full_disk_scene_draws_the_earth_limb(resumed):
     import dataclasses
 
-    from bench.config import load_scene
+    from bench.scene.config import load_scene
     data = dataclasses.replace(resumed, scene=load_scene(Path(__file__).parents[2] / "scenes" / "full_disk.toml"))
     fig, cap = figure_trace(plt, data)
     (limb,) = _by_gid(fig.axes[0], "outline:earth")

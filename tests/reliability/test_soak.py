@@ -22,9 +22,12 @@ from collections import Counter
 
 import pytest
 
-import bench.rig as bench_rig
-from bench.engine import EngineOptions, run_scene
-from bench.runlog import RunLog
+import bench.run.rig as bench_rig
+from bench.cli.exits import exit_code
+from bench.model.roles import DEVICE_ROLES as ROLES
+from bench.run.engine import EngineOptions
+from bench.run.session import run_scene
+from bench.store.runlog import RunLog
 from reliability_harness import rig_text
 
 FRAMES = 10_000
@@ -61,8 +64,6 @@ action = "abort"
 [criteria]
 max_urad = 1000.0
 """
-
-ROLES = ("axis.ns", "axis.ew", "encoder.ns", "encoder.ew", "truth")
 
 
 def soak_rig() -> str:
@@ -130,7 +131,7 @@ def test_soak_10000_frames_with_one_percent_faults(tmp_path, monkeypatch, record
                     options=EngineOptions(predict_margin=1.0, handle_signals=False))
     monkeypatch.undo()
 
-    assert (res.status, res.exit_code, res.frames_logged) == ("completed", 0, FRAMES), res.line()
+    assert (res.status, exit_code(res), res.frames_logged) == ("completed", 0, FRAMES), res.line()
     with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
         assert log.frame_count(res.run_id) == FRAMES
         assert len(log.done_keys(res.run_id)) == FRAMES          # each frame exactly once
