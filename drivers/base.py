@@ -138,6 +138,19 @@ class BatchedReads(abc.ABC):
         """The reading of each of ``encoders`` (all on this link)."""
 
 
+_BATCHED: dict[type, bool] = {}   # link class -> is it a BatchedReads (isinstance on an ABC
+                                  # costs a third of a microsecond: once per class, not per poll)
+
+
+def _batches(link) -> bool:
+    """True if ``link`` is a :class:`BatchedReads` (its class asked once)."""
+    cls = type(link)
+    ok = _BATCHED.get(cls)
+    if ok is None:
+        ok = _BATCHED[cls] = issubclass(cls, BatchedReads)
+    return ok
+
+
 def _shared_link(devices):
     """The link every one of ``devices`` has (``device.link``), if it is a BatchedReads; else None."""
     try:                # attribute reads rather than getattr() calls: this is each frame's poll
@@ -147,7 +160,7 @@ def _shared_link(devices):
                 return None
     except AttributeError:
         return None
-    return link if isinstance(link, BatchedReads) else None
+    return link if _batches(link) else None
 
 
 def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
@@ -173,7 +186,7 @@ def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
                     break
         except AttributeError:
             link = None
-        if link is not None and isinstance(link, BatchedReads):
+        if link is not None and (_BATCHED.get(type(link)) or _batches(link)):
             out = link.axis_statuses(axes)
             return out if type(out) is list else list(out)   # a new list: as it is
     return [a.status() for a in axes]

@@ -103,7 +103,7 @@ class SerialLink(Link):
     def exchange(self, data: bytes | None, end: bytes, who: str, where: str | None,
                  nothing: str) -> bytes:
         """Write the request ``data`` (one transaction), then return the next line ended by
-        ``end`` (without it), read by the reading rule within the link's timeout. With ``data``
+        ``end`` (one byte; the line without it), read by the reading rule within the link's timeout. With ``data``
         None, nothing is written and the next line is read before the deadline of the last
         request (a reply that was not the one awaited: the next may be).
 
@@ -154,5 +154,5 @@ class SerialLink(Link):
                 buf += chunk
                 i = buf.find(end)
         line = bytes(buf[:i])
-        del buf[:i + len(end)]
+        del buf[:i + 1]         # the line and its end (one byte)
         return line
