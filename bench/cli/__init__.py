@@ -54,7 +54,7 @@ from drivers.errors import ConfigurationError, DeviceError  # noqa: E402
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 # command name -> module under bench.cli that registers it
-COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate"]
+COMMAND_MODULES = ["model", "plan", "scan", "report", "sweep", "sim", "calibrate", "schema"]
 
 
 class _Parser(argparse.ArgumentParser):
