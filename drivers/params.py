@@ -22,7 +22,7 @@ from pydantic import BeforeValidator, Field, model_validator
 from drivers.schema import Bounds, Strict, fail, show
 
 # defaults of the drivers (drivers/modbus/link.py, zaber.py, autocollimator.py,
-# canopen_drives.py); a test keeps them equal to the drivers' own
+# drivers/canopen/); a test keeps them equal to the drivers' own
 MODBUS_BAUDRATE = 115200
 MODBUS_TIMEOUT_S = 0.3
 MODBUS_RETRIES = 2
@@ -107,7 +107,7 @@ class ModbusParams(_Params):
 
 class CanopenParams(_Params):
     """``cia406`` (and the common part of ``cia402``): a node on a CAN bus through python-can
-    (drivers/canopen_drives.py)."""
+    (drivers/canopen/node.py, cia402.py)."""
 
     interface: str = Field("socketcan", description="python-can interface (virtual, "
                                                     "socketcan, slcan, ...)")

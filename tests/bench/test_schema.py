@@ -296,7 +296,8 @@ def test_profiles_are_strict(tmp_path, old, new, message):
 def test_each_params_model_has_the_keys_its_driver_takes():
     """The rig file's params models and the drivers' own key lists agree (the drivers still
     check them at open; see drivers/params.py)."""
-    from drivers import autocollimator, canopen_drives, zaber
+    from drivers import autocollimator, zaber
+    from drivers.canopen import Cia402Axis, Cia406Encoder
     from drivers.modbus import devices, link
     from drivers.params import MODBUS_BAUDRATE, MODBUS_RETRIES, MODBUS_TIMEOUT_S, PARAMS
     from drivers.registry import DRIVERS
@@ -304,8 +305,8 @@ def test_each_params_model_has_the_keys_its_driver_takes():
     assert set(PARAMS) == set(DRIVERS)
     keys = lambda name: set(PARAMS[name].model_fields)  # noqa: E731
     assert keys("modbus-drive") == keys("modbus-encoder") == devices.CONFIG_KEYS - {"driver", "role"}
-    assert keys("cia406") == canopen_drives.Cia406Encoder.KEYS - {"driver"}
-    assert keys("cia402") == canopen_drives.Cia402Axis.KEYS - {"driver"}
+    assert keys("cia406") == Cia406Encoder.KEYS - {"driver"}
+    assert keys("cia402") == Cia402Axis.KEYS - {"driver"}
     src = {"zaber-ascii": zaber.ZaberAxis.from_config, "elcomat": autocollimator.ElcomatSensor.from_config}
     import inspect
 
@@ -320,15 +321,16 @@ def test_each_params_model_has_the_keys_its_driver_takes():
 def test_the_fault_table_is_the_emulators_own():
     from bench.run.rig import PROTOCOLS
     from bench.scene.rig_schema import DRIVER_PROTOCOLS, FAULT_KINDS, PROTOCOL_FAULTS, fault_kinds
-    from fakes import canopen_slave, elcomat, faults, modbus_server, sim, zaber
+    from fakes import canopen as fake_canopen
+    from fakes import elcomat, faults, modbus_server, sim, zaber
 
     assert FAULT_KINDS == faults.KINDS
     assert PROTOCOL_FAULTS == {"modbus-tcp": modbus_server.TCP_FAULTS,
                                "modbus-rtu": modbus_server.RTU_FAULTS,
                                "zaber-ascii": zaber.FAULT_KINDS,
-                               "canopen": canopen_slave.SDO_FAULTS,
+                               "canopen": fake_canopen.SDO_FAULTS,
                                "elcomat": elcomat.FAULT_KINDS}
-    assert canopen_slave.SYNC_FAULTS == canopen_slave.SDO_FAULTS
+    assert fake_canopen.SYNC_FAULTS == fake_canopen.SDO_FAULTS
     assert DRIVER_PROTOCOLS == sim.DRIVER_PROTOCOLS
     assert {d: p.replace("-{bus}", "") for d, p in DRIVER_PROTOCOLS.items()} == PROTOCOLS
     assert "stall" in fault_kinds("modbus-drive") and "stall" not in fault_kinds("modbus-encoder")
