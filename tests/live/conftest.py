@@ -19,13 +19,24 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-DATA = Path(__file__).resolve().parent / "data"
-REAL_RIG = DATA / "sim-real.toml"   # the simulated rig on the wall clock: a slow full disk
+DEFAULT_RIG = ROOT / "bench" / "scene" / "default_rig.toml"
 FULL_DISK = ROOT / "scenes" / "full_disk.toml"
 CHROMIUM = os.environ.get("BENCH_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync"]
+
+
+def real_rig(folder: Path) -> Path:
+    """The default simulated rig on the wall clock (``clock = "real"``, named ``sim-real``), written
+    into ``folder``: the simulated plant in real time, so that a full disk takes tens of seconds
+    and a browser can pause and stop it. Made from the one default rig, not a copy of it."""
+    text = DEFAULT_RIG.read_text()
+    assert '\nname = "sim"' in text and '\nclock = "sim"' in text
+    p = folder / "sim-real.toml"
+    p.write_text(text.replace('\nname = "sim"', '\nname = "sim-real"', 1)
+                 .replace('\nclock = "sim"', '\nclock = "real"', 1))
+    return p
 
 
 def long_full_disk(folder: Path) -> Path:

@@ -1,5 +1,5 @@
 """The live view in a real browser (headless Chromium): a simulated full-disk scan on the wall
-clock (tests/live/data/sim-real.toml, three passes: about a minute, stopped from the page long
+clock (the default rig with clock = "real", tests/live/conftest.py real_rig; three passes: about a minute, stopped from the page long
 before), watched, paused, resumed and stopped from the
 page; a log served by ``bench serve`` with a finished run and one in progress in another
 process. Screenshots are kept under the test's tmp dir (``screenshots/``)."""
@@ -12,7 +12,7 @@ import urllib.request
 
 import pytest
 
-from tests.live.conftest import REAL_RIG, ROOT, frames_logged, long_full_disk, wait_for
+from tests.live.conftest import ROOT, frames_logged, long_full_disk, real_rig, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -60,7 +60,7 @@ def _post(url, body, token=None):
 def test_a_served_scan_is_watched_paused_resumed_and_stopped_from_the_page(serve, browser_page, tmp_path):
     out = tmp_path / "runs"
     db = out / "runlog.sqlite"
-    s = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(REAL_RIG), "--out", str(out),
+    s = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(real_rig(tmp_path)), "--out", str(out),
               "--serve")
     assert s.url.startswith("http://127.0.0.1:")
 
@@ -138,7 +138,7 @@ def test_bench_serve_lists_runs_shows_a_finished_one_and_controls_another_proces
     first = serve("scan", str(ROOT / "scenes" / "point.toml"), "--out", str(out), "--serve")
     assert first.wait() == 0
     s = serve("serve", "--log", str(db))
-    live = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(REAL_RIG), "--out", str(out),
+    live = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(real_rig(tmp_path)), "--out", str(out),
                  "--serve")
     wait_for(lambda: frames_logged(db, 2) >= 2, 30, what="the second run's frames")
 

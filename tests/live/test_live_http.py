@@ -205,12 +205,12 @@ def test_the_stream_starts_with_the_whole_view(log_served):
 
 
 def test_a_run_whose_process_died_is_shown_stale_and_not_controlled(serve, tmp_path):
-    from tests.live.conftest import FULL_DISK, REAL_RIG, frames_logged
+    from tests.live.conftest import FULL_DISK, frames_logged, real_rig
 
     out = tmp_path / "runs"
     db = out / "runlog.sqlite"
     scan = subprocess.Popen([sys.executable, "-m", "bench.cli", "scan", str(FULL_DISK), "--rig",
-                             str(REAL_RIG), "--out", str(out)], cwd=ROOT,
+                             str(real_rig(tmp_path)), "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         wait_for(lambda: db.exists() and frames_logged(db) >= 1, 30, what="a frame logged")
@@ -227,10 +227,10 @@ def test_a_run_whose_process_died_is_shown_stale_and_not_controlled(serve, tmp_p
 
 
 def test_sigterm_stops_a_served_scan_pushes_the_end_and_closes_the_server(serve, tmp_path):
-    from tests.live.conftest import REAL_RIG, long_full_disk
+    from tests.live.conftest import long_full_disk, real_rig
 
     out = tmp_path / "runs"
-    s = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(REAL_RIG), "--out", str(out),
+    s = serve("scan", str(long_full_disk(tmp_path)), "--rig", str(real_rig(tmp_path)), "--out", str(out),
               "--serve")
     wait_for(lambda: len(json.loads(_get(s.url, "/api/run/0/snapshot")[2])["frames"]) >= 1, 30,
              what="a frame")
