@@ -41,7 +41,8 @@ import re
 from drivers.base import TruthReading, TruthSensor
 from drivers.clock import REAL_CLOCK
 from drivers.config import cfg_bool, cfg_choice, cfg_int, cfg_number, cfg_seconds
-from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout, ProtocolError
+from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault, DeviceTimeout,
+                            ProtocolError)
 from drivers.link import SAFE, attempt
 from drivers.serial_io import SerialLink
 
@@ -168,7 +169,7 @@ class ElcomatSensor(TruthSensor):
             self._invalid(status)
         return x, y, status
 
-    def _read_retried(self, first: Exception) -> tuple[float, float, str]:
+    def _read_retried(self, first: DeviceError) -> tuple[float, float, str]:
         """The rest of a reading whose first attempt raised ``first`` (counted as attempt 0):
         the retries."""
         return self._query_retried(self.command, self._parse_reading, self._where, first=first)
@@ -231,6 +232,6 @@ class ElcomatLink(SerialLink):
             raise ConfigurationError(device, f"port {port} is already open for another truth "
                                      "sensor (one ELCOMAT per port)", "port")
 
-        return super().shared(port, lambda: cls(port, name=f"elcomat@{port}", device=device,
+        return super().shared_by_key(port, lambda: cls(port, name=f"elcomat@{port}", device=device,
                                                 baudrate=baudrate, timeout=timeout, clock=clock),
                               agree)

@@ -16,7 +16,7 @@ where.
 from __future__ import annotations
 
 
-class _Located:
+class _Located(Exception):
     """``device``, ``where`` and ``message`` of an error, and its text ``device [where]: message``."""
 
     def __init__(self, device: str, message: str, where: str | None = None):

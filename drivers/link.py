@@ -6,7 +6,7 @@ and everything on it is addressed through it. The four kinds (:mod:`drivers.seri
 serial links for Zaber and ELCOMAT, :class:`drivers.modbus.link.ModbusLink`,
 :class:`drivers.canopen.link.CanLink`) derive from :class:`Link`, which gives them:
 
-* **Sharing.** :meth:`Link.shared` returns the open link of a key (a port, a
+* **Sharing.** :meth:`Link.shared_by_key` returns the open link of a key (a port, a
   ``(interface, channel)``), opening it on first use, and counts one more user; each user
   calls :meth:`Link.release` once and the last one closes the transport. One lock,
   :data:`Link.registry_lock`, guards every registry and every count, so an open, a share
@@ -90,7 +90,7 @@ class Link:
     def __init__(self, name: str, clock=None):
         self.name = name
         self.clock = clock if clock is not None else REAL_CLOCK
-        self.key = None
+        self.key: tuple[str, object] | None = None
         self.users = 0
         self.transactions = 0
         self.bytes_sent = 0
@@ -100,7 +100,7 @@ class Link:
 
     # -- sharing ---------------------------------------------------------------------------
     @classmethod
-    def shared(cls, key, open_link: Callable[[], "Link"], agree: Callable[["Link"], None] | None = None):
+    def shared_by_key(cls, key, open_link: Callable[[], "Link"], agree: Callable[["Link"], None] | None = None):
         """The open link of ``key`` among links of this class, or ``open_link()`` on first use;
         one more user either way. ``agree(link)`` checks an already open link against the
         caller's settings (raising ConfigurationError when they differ)."""
@@ -177,8 +177,8 @@ class Link:
 
 
 def attempt(send: Callable, retry: str, *, attempts: int, owner, what: str = "",
-            verify: Callable[[], bool] | None = None, first: Exception | None = None,
-            ambiguous: tuple = AMBIGUOUS):
+            verify: Callable[[], bool] | None = None, first: DeviceError | None = None,
+            ambiguous: tuple[type[DeviceError], ...] = AMBIGUOUS):
     """``send()`` under the retry class ``retry`` (``safe``/``verify``/``never``).
 
     ``attempts``: attempts allowed in all (1 + the link's retries); a ``never`` step makes one

@@ -98,9 +98,9 @@ class CanLink(Link, BatchedReads):
                                   "interface/channel") from None
 
     @classmethod
-    def acquire(cls, cfg: dict, device: str, clock=None) -> "CanLink":
+    def shared(cls, cfg: dict, device: str, clock=None) -> "CanLink":
         """The link for ``cfg``'s interface/channel, opened on first use, one more user
-        (:meth:`drivers.link.Link.shared`); each user calls :meth:`release` once."""
+        (:meth:`drivers.link.Link.shared_by_key`); each user calls :meth:`release` once."""
         try:
             interface = str(cfg.get("interface", "socketcan"))
             channel = str(cfg.get("channel", "can0"))
@@ -116,7 +116,7 @@ class CanLink(Link, BatchedReads):
                 raise ConfigurationError(device, f"bus {interface}:{channel} is open at {link.bitrate} "
                                          f"bit/s, not {bitrate}", "bitrate")
 
-        return cls.shared((interface, channel),
+        return cls.shared_by_key((interface, channel),
                           lambda: cls(interface, channel, bitrate, bus_kwargs, device, clock), agree)
 
     @property

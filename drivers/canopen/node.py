@@ -63,7 +63,7 @@ class _CanopenNode:
         self.last_emcy: tuple[int, int] | None = None
         self._closed = False
         self._lock = threading.RLock()
-        self.link = CanLink.acquire(cfg, name, self.clock)
+        self.link = CanLink.shared(cfg, name, self.clock)
         try:
             try:
                 self.node = canopen.RemoteNode(self.node_id, str(eds))

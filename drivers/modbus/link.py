@@ -24,7 +24,7 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 from pymodbus.framer import FramerType
 
 from drivers.base import BatchedReads
-from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
+from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault, DeviceTimeout,
                             PortUnavailable, ProtocolError)
 from drivers.link import SAFE, Link, attempt
 from drivers.modbus.plan import where_of
@@ -113,7 +113,7 @@ class ModbusLink(Link, BatchedReads):
                 raise ConfigurationError(settings.port, f"port already open with {link.settings}, "
                                          f"not {settings}", "port")
 
-        return super().shared(settings.port, lambda: cls(settings, device, clock), agree)
+        return super().shared_by_key(settings.port, lambda: cls(settings, device, clock), agree)
 
     @property
     def closed(self) -> bool:
@@ -245,7 +245,7 @@ class ModbusLink(Link, BatchedReads):
         return rr
 
     def transact(self, device: str, unit: int, where: str, call, *, resend: bool,
-                 fc: int | None = None, attempts: int | None = None, first: Exception | None = None):
+                 fc: int | None = None, attempts: int | None = None, first: DeviceError | None = None):
         """``once``, re-sent (retry class ``safe``) up to ``retries`` times when ``resend``
         (idempotent requests); sent once otherwise.
 

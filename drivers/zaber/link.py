@@ -9,7 +9,7 @@ from __future__ import annotations
 import threading
 
 from drivers.base import AxisStatus, BatchedReads
-from drivers.errors import ConfigurationError, DeviceFault, DeviceTimeout, ProtocolError
+from drivers.errors import ConfigurationError, DeviceError, DeviceFault, DeviceTimeout, ProtocolError
 from drivers.link import NEVER, SAFE, NotExecuted, attempt
 from drivers.serial_io import SerialLink
 from drivers.zaber.protocol import _POS_LIMIT, _POS_MIN, REJECT_HINTS, Reply, lrc, parse_reply
@@ -49,7 +49,7 @@ class ZaberLink(SerialLink, BatchedReads):
                     raise ConfigurationError(who, f"{key}={kw[key]!r} differs from "
                                              f"{getattr(link, key)!r} of the other axes on {url}", key)
 
-        return super().shared(url, lambda: cls(url, device=device, **kw), agree)
+        return super().shared_by_key(url, lambda: cls(url, device=device, **kw), agree)
 
     def close(self) -> None:
         """Close the port now."""
@@ -74,12 +74,13 @@ class ZaberLink(SerialLink, BatchedReads):
             return self.request_again(device, axis, command, retry, who, reply, first if reply is None else None)
 
     def request_again(self, device: int, axis: int, command: str, retry: bool, who: str,
-                      reply: Reply | None, error: Exception | None) -> Reply:
+                      reply: Reply | None, error: DeviceError | None) -> Reply:
         """The rest of :meth:`request` once its first attempt (:meth:`send_once`) returned
         ``reply`` (not OK) or raised ``error`` (call with ``lock`` held): each outcome judged,
         and the request sent again while its retry class allows (:func:`drivers.link.attempt`).
         A polling path that inlines :meth:`request`'s first attempt calls this for the rest."""
         if error is None:
+            assert reply is not None, "request_again: a reply or an error"   # its callers pass one
             error = self._refused(reply, who, command)      # raises unless RJ AGAIN
 
         def send() -> Reply:

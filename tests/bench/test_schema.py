@@ -216,7 +216,7 @@ PORT = "/dev/serial/by-id/usb-FTDI_USB-RS485_A10K3XYZ-if00-port0"
 ])
 def test_devices_sharing_a_port_or_bus_must_agree_at_load(tmp_path, text, old, new, message):
     """What the drivers find only when the second device opens (ModbusLink.shared, ZaberLink,
-    CanLink.acquire, a node id twice on a bus) is found when the rig is loaded."""
+    CanLink.shared, a node id twice on a bus) is found when the rig is loaded."""
     assert old in text
     if message is None:
         assert load_rig(_write(tmp_path, text.replace(old, new, 1), "r.toml")).axes

@@ -78,25 +78,25 @@ class _Dummy(Link):
 
 
 def test_shared_counts_users_and_the_last_release_closes():
-    a = _Dummy.shared("k", lambda: _Dummy("k"))
-    b = _Dummy.shared("k", lambda: _Dummy("k"))
+    a = _Dummy.shared_by_key("k", lambda: _Dummy("k"))
+    b = _Dummy.shared_by_key("k", lambda: _Dummy("k"))
     assert a is b and a.users == 2 and _Dummy.open_links() == {"k": a}
     a.release()
     assert not a.closed and _Dummy.open_links() == {"k": a}
     b.release()
     assert a.closed and _Dummy.open_links() == {}
-    c = _Dummy.shared("k", lambda: _Dummy("k"))      # opened anew after the last release
+    c = _Dummy.shared_by_key("k", lambda: _Dummy("k"))      # opened anew after the last release
     assert c is not a and c.users == 1
     c.release()
 
 
 def test_settings_that_disagree_are_refused_and_count_no_user():
-    a = _Dummy.shared("k2", lambda: _Dummy("k2"))
+    a = _Dummy.shared_by_key("k2", lambda: _Dummy("k2"))
 
     def agree(link):
         raise ConfigurationError("b", "differs", "timeout")
     with pytest.raises(ConfigurationError, match="differs"):
-        _Dummy.shared("k2", lambda: _Dummy("k2"), agree)
+        _Dummy.shared_by_key("k2", lambda: _Dummy("k2"), agree)
     assert a.users == 1
     a.release()
     assert a.closed
