@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import abc
 import collections
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Protocol, Sequence, cast
 
 RETRY_NOTES_MAX = 1000  # notes kept per link between two drains (older ones are counted only)
 
@@ -138,6 +138,13 @@ class BatchedReads(abc.ABC):
         """The reading of each of ``encoders`` (all on this link)."""
 
 
+class _OnALink(Protocol):
+    """A device on a shared link (``device.link``), duck-typed: Axis and Encoder do not declare
+    one, and one without it raises AttributeError where its ``.link`` is read."""
+
+    link: Any       # any link kind (Zaber, Modbus, CANopen, a fake's); BatchedReads or not
+
+
 _BATCHED: dict[type, bool] = {}   # link class -> is it a BatchedReads (isinstance on an ABC
                                   # costs a third of a microsecond: once per class, not per poll)
 
@@ -151,7 +158,7 @@ def _batches(link) -> bool:
     return ok
 
 
-def _shared_link(devices):
+def _shared_link(devices: Sequence[_OnALink]) -> Any:
     """The link every one of ``devices`` has (``device.link``), if it is a BatchedReads; else None."""
     try:                # attribute reads rather than getattr() calls: this is each frame's poll
         link = devices[0].link
@@ -167,7 +174,7 @@ def read_encoders(encoders: Sequence[Encoder]) -> list[EncoderReading]:
     """Read several encoders, in one transaction where their link can batch them
     (:class:`BatchedReads`); otherwise each is read in turn."""
     if encoders:
-        link = _shared_link(encoders)
+        link = _shared_link(cast("Sequence[_OnALink]", encoders))   # None if they lack one
         if link is not None:
             out = link.read_encoders(encoders)
             return out if type(out) is list else list(out)
@@ -178,9 +185,10 @@ def axis_statuses(axes: Sequence[Axis]) -> list[AxisStatus]:
     """Read several axes' status, in one transaction where their link can batch them
     (:class:`BatchedReads`); otherwise each is read in turn."""
     if axes:
+        linked = cast("Sequence[_OnALink]", axes)   # or AttributeError, caught below
         try:            # _shared_link, inlined: this is each frame's poll
-            link = axes[0].link
-            for a in axes:
+            link = linked[0].link
+            for a in linked:
                 if a.link is not link:
                     link = None
                     break
