@@ -73,10 +73,10 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
             msg_id = None
             flag_ok, status, flag = tokens[2], tokens[3], tokens[4]
             data = b" ".join(tokens[5:])
-        data = data.decode("ascii")
+        reply_data = data.decode("ascii")
     except (UnicodeDecodeError, ValueError, IndexError):
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where) from None
-    if flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or not data:
+    if flag_ok not in (b"OK", b"RJ") or status not in (b"BUSY", b"IDLE") or not reply_data:
         raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
     text = _FLAG_TEXT.get(flag)     # a flag seen before has passed the check below
     if text is None:
@@ -84,7 +84,7 @@ def parse_reply(line: bytes, device_name: str = "zaber", where: str | None = Non
             raise ProtocolError(device_name, f"malformed reply {line[:60]!r}", where)
         text = _FLAG_TEXT[flag] = flag.decode("ascii")   # "--" or two capitals: <= 677 entries
     # Reply(...) without the generated __new__'s Python frame: the same tuple subclass
-    return _tuple_new(Reply, (device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, data))
+    return _tuple_new(Reply, (device, axis, msg_id, flag_ok == b"OK", status == b"BUSY", text, reply_data))
 
 
 _FLAG_TEXT: dict[bytes, str] = {}     # reply flags as text, decoded once each
