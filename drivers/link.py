@@ -164,7 +164,7 @@ class Link:
     def remove_tracer(self, tracer) -> None:
         self.tracers = [t for t in self.tracers if t != tracer]   # == : bound methods are new objects
 
-    def emit(self, direction: str, data: bytes, ident: int | None = None) -> None:
+    def emit(self, direction: str, data: bytes | bytearray, ident: int | None = None) -> None:
         """Hand one record to every tracer. Callers test ``if self.tracers:`` first."""
         rec = TraceRecord(self.name, direction, bytes(data), self.clock.now(), time.time(),
                           self.transactions, ident)

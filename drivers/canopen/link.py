@@ -90,7 +90,9 @@ class CanLink(Link, BatchedReads):
         self._batches: dict[tuple, tuple] = {}
         self.network = _TracedNetwork(self)
         self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
-        self.network.listeners.append(_FrameCounter(self))
+        # canopen infers Network.listeners as list[MessageListener] (from its initial value);
+        # can.Notifier, which it is handed to, takes any can.Listener
+        self.network.listeners.append(_FrameCounter(self))  # type: ignore[arg-type]
         try:
             self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
