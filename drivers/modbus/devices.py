@@ -303,8 +303,10 @@ def _poller(link: ModbusLink, devices, axes: bool):
     steps = tuple((r, tuple((d.slot, d.hi, d.lo, d.top) for d in r.decoders)) for r in reads)
     devices = tuple(devices)
     n = len(keys) * len(devices)
-    # per device: (position scale or None for 1, status masks moving/enabled/fault/homed)
-    per = tuple((None if d._unit_scale else d._scale, d._bits if axes else None) for d in devices)
+    # per device: its position scale (None for 1) and, of axes, its status masks
+    # (moving, enabled, fault, homed)
+    scales = tuple(None if d._unit_scale else d._scale for d in devices)
+    bits = tuple(d._bits for d in devices) if axes else ()
     read_block, ensure_mapping = link.read_block, link.ensure_mapping
 
     def poll() -> list:
@@ -319,15 +321,16 @@ def _poller(link: ModbusLink, devices, axes: bool):
             for slot, hi, lo, top in decoders:
                 raw = words[hi] if lo is None else (words[hi] << 16) | words[lo]
                 values[slot] = raw - (top << 1) if top and raw >= top else raw
-        out = []
-        clock = t = None
+        out: list[EncoderReading | AxisStatus] = []
+        clock: object = None
+        t = 0.0                                # read with the first device's clock (all have one)
         if not axes:
-            for d, v, (scale, _) in zip(devices, values, per):
+            for d, v, scale in zip(devices, values, scales):
                 if d.clock is not clock:       # one clock reading per poll (the same answer)
                     clock, t = d.clock, d.clock.now()
                 out.append(EncoderReading(v if scale is None else round(v * scale), t))
             return out
-        for j, (d, (scale, (moving, enabled, fault_bit, homed))) in enumerate(zip(devices, per)):
+        for j, (d, scale, (moving, enabled, fault_bit, homed)) in enumerate(zip(devices, scales, bits)):
             pos, word = values[2 * j], values[2 * j + 1]
             fault = None
             if word & fault_bit:

@@ -16,6 +16,7 @@ import select
 import struct
 import threading
 from dataclasses import dataclass
+from typing import Callable
 
 import serial
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
@@ -77,9 +78,10 @@ class ModbusLink(Link, BatchedReads):
         self._rx_prev = b""
         self._closed = False
         self._mapped: dict[int, tuple[int, ...]] = {}
-        self._polls: dict[tuple, object] = {}
+        self._polls: dict[tuple, Callable[[], list]] = {}   # compiled polls: one result per device
         tcp = parse_tcp(settings.port)
         self.transport = "tcp" if tcp else "rtu"
+        self.client: ModbusTcpClient | ModbusSerialClient
         if tcp:
             self.client = ModbusTcpClient(tcp[0], port=tcp[1], timeout=settings.timeout, retries=0,
                                           trace_packet=self._on_packet)
@@ -286,7 +288,7 @@ class ModbusLink(Link, BatchedReads):
                   else self.client.read_input_registers)(address, count=count, device_id=unit)
         except Exception as exc:  # noqa: BLE001 - read_failed re-raises what it does not map
             return self.read_failed(device, unit, holding, address, count, where, exc=exc)
-        regs = rr.registers if rr.function_code == (3 if holding else 4) else ()
+        regs = rr.registers if rr.function_code == (3 if holding else 4) else []
         if len(regs) >= count:
             return regs
         return self.read_failed(device, unit, holding, address, count, where, rr=rr)
