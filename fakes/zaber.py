@@ -139,7 +139,7 @@ class ZaberEmulator(PtyPort):
         except UnicodeDecodeError:
             return
         tokens = text.split()
-        nums = []
+        nums: list[int] = []
         while tokens and len(nums) < 3 and tokens[0].isdigit():
             nums.append(int(tokens.pop(0)))
         address = nums[0] if nums else 0

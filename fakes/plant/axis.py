@@ -4,16 +4,28 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any, ContextManager, Protocol
 
 from fakes.plant.config import BLOCKING_FAULTS, AxisConfig
 from fakes.plant.profile import _Segment, _sign, trapezoid
 from fakes.resonance import Resonator
 
 
+class _PlantHost(Protocol):
+    """What an axis takes from its plant (:class:`fakes.plant.Plant`, which imports this
+    module): the lock every axis shares and the clock."""
+
+    @property
+    def lock(self) -> ContextManager[Any]: ...
+
+    @property
+    def clock(self) -> Any: ...     # a SimClock, WallClock or the caller's clock object
+
+
 class AxisPlant:
     """One axis of the plant. Read the module docstring for units, faults and time."""
 
-    def __init__(self, name: str, config: AxisConfig, plant: "Plant", zero_rad: float,
+    def __init__(self, name: str, config: AxisConfig, plant: _PlantHost, zero_rad: float,
                  encoder_zero_rad: float, seed):
         self.name = name
         self.config = config
@@ -232,6 +244,7 @@ class AxisPlant:
                 return False
             steps = int(steps)
             cfg = self.config
+            assert cfg.soft_min_steps is not None and cfg.soft_max_steps is not None  # __post_init__
             if not cfg.soft_min_steps <= steps <= cfg.soft_max_steps:
                 self._fault = "soft_limit"
                 return False
