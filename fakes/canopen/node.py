@@ -6,7 +6,7 @@ import logging
 import pathlib
 import struct
 import threading
-from typing import Callable
+from typing import Callable, cast
 
 import canopen
 from canopen.sdo import SdoAbortedError
@@ -86,7 +86,8 @@ class _Slave:
         # route the node's own SDO server through the fault gate
         network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
         self._gate = _TxGate(network)
-        self.node.sdo.network = self._gate
+        # the gate stands in for the Network (send_message its own, the rest forwarded)
+        self.node.sdo.network = cast(canopen.Network, self._gate)
         network.subscribe(self.node.sdo.rx_cobid, self._guard(self._on_sdo, None))
         network.subscribe(0, self._guard(self._on_nmt, None))
         network.subscribe(0x80, self._guard(self._on_sync, None))
