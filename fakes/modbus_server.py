@@ -122,6 +122,7 @@ class _Handler(ServerRequestHandler):
         if not decision:
             return pdu
         if "stall" in decision:
+            assert model is not None        # "stall" is allowed only for a drive's model
             for role in model.roles:
                 self.emu.plant.axes[role].inject_stall()
         if "disconnect" in decision:
@@ -204,7 +205,8 @@ class _PtyTransport(SerialTransport):
         asyncio.Transport.__init__(self)
         self.async_loop = loop
         self.intern_protocol = protocol
-        self.sync_serial = port
+        # pymodbus declares sync_serial a serial.Serial; the PTY master has what it calls
+        self.sync_serial = port  # type: ignore[assignment]
         self.intern_write_buffer = []
         self.poll_task = None
         self._poll_wait_time = 0.0005
@@ -260,7 +262,7 @@ class ModbusEmulator:
         self._error: BaseException | None = None
         self._master: _MasterPort | None = None
         self._slave_fd = -1
-        self._server = None
+        self._server: _TcpServer | _RtuServer | None = None
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> str:
@@ -279,6 +281,7 @@ class ModbusEmulator:
             err = self._error
             self.close()
             raise RuntimeError(f"modbus emulator did not start: {err}")
+        assert self.address is not None     # _main sets it before it sets _ready
         return self.address
 
     def close(self) -> None:
@@ -346,6 +349,7 @@ class ModbusEmulator:
         context = ModbusServerContext(
             devices={u: PlantDeviceContext(self, u, m) for u, m in self.models.items()},
             single=False)
+        server: _TcpServer | _RtuServer
         if self.transport == "tcp":
             server = _TcpServer(self, context, framer=FramerType.SOCKET,
                                 address=(HOST, self.port))
@@ -357,7 +361,8 @@ class ModbusEmulator:
         self._server = server
         await server.serve_forever(background=True)
         if self.transport == "tcp":
-            port = server.transport.sockets[0].getsockname()[1]
+            # a listening pymodbus server's transport is the asyncio.Server (typed BaseTransport)
+            port = server.transport.sockets[0].getsockname()[1]  # type: ignore[attr-defined]
             self.address = f"tcp://{HOST}:{port}"
         else:
             self.address = os.ttyname(self._slave_fd)
