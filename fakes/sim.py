@@ -100,6 +100,7 @@ class SimulatedBench:
                              f"got {can_transport!r}")
         self.can_transport = can_transport
         self.seed = seed
+        self.clock: SimClock | WallClock     # or the caller's object with their now()/sleep()
         if clock == "sim":
             self.clock = SimClock()
         elif clock == "real":
