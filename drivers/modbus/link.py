@@ -16,6 +16,7 @@ import select
 import struct
 import threading
 from dataclasses import dataclass
+from typing import Callable
 
 import serial
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
@@ -24,7 +25,7 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 from pymodbus.framer import FramerType
 
 from drivers.base import BatchedReads
-from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
+from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault, DeviceTimeout,
                             PortUnavailable, ProtocolError)
 from drivers.link import SAFE, Link, attempt
 from drivers.modbus.plan import where_of
@@ -77,9 +78,10 @@ class ModbusLink(Link, BatchedReads):
         self._rx_prev = b""
         self._closed = False
         self._mapped: dict[int, tuple[int, ...]] = {}
-        self._polls: dict[tuple, object] = {}
+        self._polls: dict[tuple, Callable[[], list]] = {}   # compiled polls: one result per device
         tcp = parse_tcp(settings.port)
         self.transport = "tcp" if tcp else "rtu"
+        self.client: ModbusTcpClient | ModbusSerialClient
         if tcp:
             self.client = ModbusTcpClient(tcp[0], port=tcp[1], timeout=settings.timeout, retries=0,
                                           trace_packet=self._on_packet)
@@ -113,7 +115,7 @@ class ModbusLink(Link, BatchedReads):
                 raise ConfigurationError(settings.port, f"port already open with {link.settings}, "
                                          f"not {settings}", "port")
 
-        return super().shared(settings.port, lambda: cls(settings, device, clock), agree)
+        return super().shared_by_key(settings.port, lambda: cls(settings, device, clock), agree)
 
     @property
     def closed(self) -> bool:
@@ -245,7 +247,7 @@ class ModbusLink(Link, BatchedReads):
         return rr
 
     def transact(self, device: str, unit: int, where: str, call, *, resend: bool,
-                 fc: int | None = None, attempts: int | None = None, first: Exception | None = None):
+                 fc: int | None = None, attempts: int | None = None, first: DeviceError | None = None):
         """``once``, re-sent (retry class ``safe``) up to ``retries`` times when ``resend``
         (idempotent requests); sent once otherwise.
 
@@ -286,7 +288,7 @@ class ModbusLink(Link, BatchedReads):
                   else self.client.read_input_registers)(address, count=count, device_id=unit)
         except Exception as exc:  # noqa: BLE001 - read_failed re-raises what it does not map
             return self.read_failed(device, unit, holding, address, count, where, exc=exc)
-        regs = rr.registers if rr.function_code == (3 if holding else 4) else ()
+        regs = rr.registers if rr.function_code == (3 if holding else 4) else []
         if len(regs) >= count:
             return regs
         return self.read_failed(device, unit, holding, address, count, where, rr=rr)
