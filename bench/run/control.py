@@ -38,28 +38,26 @@ class Control:
         self._lock = threading.Lock()
         self.stop_reason: str | None = None  # set once, by the first stop
         self._held_by: str | None = None     # the door of a pause other than the file's
-        self.changed = threading.Event()     # set on every request (wakes a paused engine)
 
     # -- the doors --------------------------------------------------------------------------
     def stop(self, reason: str) -> None:
-        """Stop the run (the first reason is kept). Safe in a signal handler: no lock."""
+        """Stop the run (the first reason is kept). Safe in a signal handler: no lock is
+        taken (a second Ctrl-C inside the first one's handler must not deadlock), one
+        attribute is set; the engine polls it."""
         if self.stop_reason is None:
             self.stop_reason = reason
-        self.changed.set()
 
     def pause(self, door: str) -> None:
         """Hold the run after the frame in flight, until :meth:`resume` from any door."""
         with self._lock:
             if self._held_by is None:
                 self._held_by = door
-        self.changed.set()
 
     def resume(self, door: str) -> str | None:
         """Release a pause. Returns None when the run may go on, else why it stays paused (a
         PAUSE file present: level-triggered, only removing the file releases it)."""
         with self._lock:
             self._held_by = None
-        self.changed.set()
         if self.file_paused():
             return f"{self.pause_file} is present: the run stays paused until it is removed"
         return None
