@@ -80,7 +80,7 @@ def plan_view(run: Mapping) -> dict:
     from bench.report.data import rig_of_run, scene_of_run
 
     scene, why = scene_of_run(dict(run))
-    out: dict = {"frames": [], "outlines": [], "left_out": None, "left_out_why": {},
+    out: dict = {"frames": [], "outlines": [], "left_out": None, "left_out_at": [], "left_out_why": {},
                  "criteria": {}, "scene_name": None, "region": None, "error": why}
     if scene is None:
         return out
@@ -104,6 +104,7 @@ def plan_view(run: Mapping) -> dict:
     out["frames"] = [[f.repeat, f.index, f.kind, round(f.ew * _DEG, 5), round(f.ns * _DEG, 5)]
                      for f in plan.frames]
     out["left_out"] = int(plan.left_out)
+    out["left_out_at"] = [[round(e * _DEG, 5), round(n * _DEG, 5)] for e, n in plan.left_out_at]
     out["left_out_why"] = {str(k): int(v) for k, v in dict(plan.left_out_why).items()}
     outlines = []
     if scene.region.kind == "full_disk":

@@ -159,5 +159,7 @@ def plan_grid(scene: Scene, rig_cfg: RigConfig, region, step_ew: float, step_ns:
     return {"ew": ew, "ns": ns, "rows": rows, "beta": beta, "alpha": alpha, "polys": polys,
             "rotation": rot, "candidates": len(g_ew),
             "unreachable": np.column_stack([g_ew[~ok], g_ns[~ok]]),
+            # every candidate left out (unreachable or off the region), (ew, ns) rad
+            "left_out_at": np.column_stack([g_ew[~touch], g_ns[~touch]]),
             "why": Counter({k: v for k, v in why.items() if v}),
             "uncovered": float(region.difference(union).area)}

@@ -87,6 +87,8 @@ class Plan:
     mounting: object = None                     # the rig's 3x3 mounting (None: the default)
     rig: RigConfig | None = None                # the rig planned on (its dynamics time the plan)
     pacing: Pacing | None = None                # Pacing of the estimate (None: the engine's)
+    # where the candidates left out were, (ew, ns) rad, one pair per left-out candidate
+    left_out_at: tuple = ()
 
     @functools.cached_property
     def estimate(self) -> Estimate:
@@ -325,6 +327,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         covered = shapely.contains_xy(polys, ew, ns)
         coverage = Coverage(0.0, float(np.sum(~covered)), 0.0, 1, 0.0, 0.0)
         candidates, left_out, why = len(ew), 0, Counter[str]()
+        left_out_at: tuple = ()
     else:
         _refuse_from_bounds(scene, rig_cfg, region, home)
         region_area = region.area
@@ -355,6 +358,7 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         coverage = Coverage(region_area, uncovered, tol, iteration, step_ew, step_ns)
         candidates = g["candidates"]
         left_out = sum(why.values())
+        left_out_at = tuple((float(e), float(n)) for e, n in g["left_out_at"])
 
     looks = _order_looks(_space_looks(scene, directions, home, mounting), rig_cfg, home,
                          (beta[0], alpha[0]) if len(ew) else home)
@@ -385,7 +389,8 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
                                 int(rows[i]), bool(settle), float(rot[i])))
             fps.append(polys[i])
     return Plan(scene, rig_cfg.name, frames, candidates, left_out, dict(why), coverage,
-                region, fps, mounting, rig_cfg, None if options is None else Pacing.of(options))
+                region, fps, mounting, rig_cfg, None if options is None else Pacing.of(options),
+                left_out_at)
 
 
 def _order_looks(looks, rig: RigConfig, home, first):

@@ -155,3 +155,27 @@ def test_a_real_run_with_a_stuck_sender_is_not_slowed_and_the_view_recovers_from
     assert ch.state.dropped == d.dropped
     assert len(ch.state.frames) == res.frames_planned == 98
     assert ch.state.run is not None and ch.state.run["id"] == res.run_id
+
+
+def test_the_map_gets_where_the_planner_left_candidates_out():
+    """The full disk's plan leaves out the candidates that see only space: the live view's plan
+    places each one (off the Earth disk), beside the planned frames."""
+    from pathlib import Path
+
+    from bench.live.state import plan_view
+    from bench.model import earth
+    from bench.scene.config import DEFAULT_RIG_NAME, input_text, load_rig, load_scene
+    from bench.scene.planner import make_plan
+
+    root = Path(__file__).resolve().parents[2]
+    scene_path = root / "scenes" / "full_disk.toml"
+    plan = make_plan(load_scene(scene_path), load_rig(None))
+    assert plan.left_out == len(plan.left_out_at) > 0
+    view = plan_view({"scene_path": str(scene_path), "scene_text": input_text(scene_path),
+                      "rig_path": DEFAULT_RIG_NAME, "rig_text": ""})
+    assert view["left_out"] == len(view["left_out_at"]) == plan.left_out, view.get("error")
+    limb_deg = math.degrees(math.asin(earth.WGS84_A / earth.GEO_RADIUS))
+    planned = {(round(f[3], 5), round(f[4], 5)) for f in view["frames"]}
+    for ew, ns in view["left_out_at"]:
+        assert (ew, ns) not in planned
+        assert math.hypot(ew, ns) > limb_deg * 0.9  # out by the limb, not inside the disk

@@ -141,6 +141,12 @@ function drawMap() {
     traces.push({ x: o.xy.map((p) => p[0]), y: o.xy.map((p) => p[1]), mode: "lines", name: o.name,
                   line: { color: "#29a3c4", dash: "dash", width: 1 }, hoverinfo: "skip" });
   }
+  const out = plan.left_out_at || [];
+  if (out.length) {  // candidates the planner left out (off the region, or unreachable)
+    traces.push({ x: out.map((p) => p[0]), y: out.map((p) => p[1]), mode: "markers",
+                  name: "left out by the planner", marker: { symbol: "square-open", size: 6, color: "#bbb" },
+                  hovertemplate: "left out %{x:.3f}°, %{y:.3f}°<extra></extra>" });
+  }
   const todo = plan.frames.filter((p) => !done.has(`${p[0]}/${p[1]}`));
   const ended = !!S.finished;
   traces.push({ x: todo.map((p) => p[3]), y: todo.map((p) => p[4]), mode: "markers",
