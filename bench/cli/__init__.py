@@ -30,8 +30,13 @@ def _remember(signum, _frame):
 # that reset it may not, so the command says so itself (and for the whole of main()).
 _XFSZ = getattr(signal, "SIGXFSZ", None)
 
+_program = False  # install_early_handlers() ran: this process is the `bench` program
+
+
 def install_early_handlers() -> None:
     """Remember stop signals until main() runs, and ignore SIGXFSZ (the program being run)."""
+    global _program
+    _program = True
     for s in _EARLY_SIGNALS:
         signal.signal(s, _remember)
     if _XFSZ is not None:
@@ -124,6 +129,20 @@ def _file_size_limit_is_a_storage_fault():
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit code. In the program (not when a test or a script calls it),
+    the stop signals are ignored once the command is over: the interpreter's shutdown resets
+    Python's handlers to the default action, and a stop signal in that window would kill a
+    finished command with -15 (or dump core for SIGQUIT) instead of letting it exit with its
+    code; there is nothing left to stop."""
+    try:
+        return _main(argv)
+    finally:
+        if _program:
+            for s in _EARLY_SIGNALS:
+                signal.signal(s, signal.SIG_IGN)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -85,3 +85,22 @@ def test_scan_with_stdout_and_stderr_on_dev_full_completes(tmp_path):
         con.close()
     assert warn and "progress display lost" in warn[0][0], warn
     assert p.returncode in (0, 1)  # the verdict's code: the scan's result, not a crash
+
+
+def test_a_finished_command_ignores_stop_signals_while_the_interpreter_shuts_down():
+    """The interpreter's shutdown resets Python's signal handlers to the default action: a
+    stop signal in that window killed a completed scan with -3 (SIGQUIT, seen in CI). Once the
+    command is over, the program ignores them (nothing is left to stop); a test or a script
+    calling main() keeps its own handlers."""
+    code = ("import signal, sys; import bench.cli as c; c.install_early_handlers(); "
+            "r = c.main(['model', 'forward', '--mirror', 'planar', '--beta', '1', '--alpha', '2']); "
+            "print(r, [signal.getsignal(s) is signal.SIG_IGN for s in c._EARLY_SIGNALS])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "0 [True, True, True, True]", out.stdout
+    from bench import cli
+
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["model", "forward", "--mirror", "planar", "--beta", "1", "--alpha", "2"]) == 0
+    assert signal.getsignal(signal.SIGTERM) is before  # in-process: left as it was
