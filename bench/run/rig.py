@@ -13,18 +13,9 @@ from typing import Any
 
 from bench.model.roles import AXIS_ROLES as ROLES
 from bench.scene.config import RigConfig
+from bench.scene.rig_schema import DRIVER_PROTOCOLS
 from drivers.clock import Clock
 from bench.errors import InputError
-
-# driver name -> protocol the simulated bench serves it with (fakes speak protocols, not drivers)
-PROTOCOLS = {
-    "modbus-drive": "modbus",
-    "modbus-encoder": "modbus",
-    "zaber-ascii": "zaber-ascii",
-    "cia402": "canopen",
-    "cia406": "canopen",
-    "elcomat": "elcomat",
-}
 
 
 def device_table(rig_cfg: RigConfig) -> list[tuple[str, str, str, Any]]:
@@ -41,8 +32,7 @@ def device_table(rig_cfg: RigConfig) -> list[tuple[str, str, str, Any]]:
 
 def protocol_of(driver: str, bus: str = "tcp") -> str:
     """The simulated bench's protocol name for a driver (Modbus over TCP or RTU by ``bus``)."""
-    proto = PROTOCOLS[driver]
-    return f"modbus-{bus}" if proto == "modbus" else proto
+    return DRIVER_PROTOCOLS[driver].format(bus=bus)
 
 
 def sim_devices(rig_cfg: RigConfig) -> list[dict]:

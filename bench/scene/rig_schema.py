@@ -44,8 +44,8 @@ PROTOCOL_FAULTS = {
     "canopen": ("latency", "no_answer", "drop", "garble", "emcy", "disconnect", "stall"),
     "elcomat": ("latency", "no_answer", "garble", "exception", "disconnect"),
 }
-# driver -> the simulated bench's protocol ("{bus}": the rig's bus); bench.run.rig.PROTOCOLS
-# and fakes.sim.DRIVER_PROTOCOLS say the same (a test keeps them equal)
+# driver -> the simulated bench's protocol ("{bus}": the rig's bus), bench's one copy
+# (bench.run.rig reads it); fakes.sim.DRIVER_PROTOCOLS says the same (a test keeps them equal)
 DRIVER_PROTOCOLS = {"modbus-drive": "modbus-{bus}", "modbus-encoder": "modbus-{bus}",
                     "zaber-ascii": "zaber-ascii", "cia402": "canopen", "cia406": "canopen",
                     "elcomat": "elcomat"}

@@ -319,7 +319,6 @@ def test_each_params_model_has_the_keys_its_driver_takes():
 
 
 def test_the_fault_table_is_the_emulators_own():
-    from bench.run.rig import PROTOCOLS
     from bench.scene.rig_schema import DRIVER_PROTOCOLS, FAULT_KINDS, PROTOCOL_FAULTS, fault_kinds
     from fakes import canopen as fake_canopen
     from fakes import elcomat, faults, modbus_server, sim, zaber
@@ -332,7 +331,6 @@ def test_the_fault_table_is_the_emulators_own():
                                "elcomat": elcomat.FAULT_KINDS}
     assert fake_canopen.SYNC_FAULTS == fake_canopen.SDO_FAULTS
     assert DRIVER_PROTOCOLS == sim.DRIVER_PROTOCOLS
-    assert {d: p.replace("-{bus}", "") for d, p in DRIVER_PROTOCOLS.items()} == PROTOCOLS
     assert "stall" in fault_kinds("modbus-drive") and "stall" not in fault_kinds("modbus-encoder")
 
 
