@@ -97,6 +97,9 @@ class _Slave:
         self.node = StrictLocalNode(node_id, str(eds), self._heartbeat_changed)
         self.disconnected = False
         self.sync_count = 0
+        self.sync_sampled_t: float | None = None   # clock time the last SYNC's TPDOs were sampled
+        self._latched: list[tuple[int, bytes]] | None = None   # those TPDOs, to be sent
+        self._sync_latched = False        # the rig latched this SYNC already (latch_sync)
         self.emcy_sent: list[int] = []
         self._wall = RealClock()
         self._pending_rpdo: dict[int, bytes] = {}
@@ -294,7 +297,25 @@ class _Slave:
 
     # -- SYNC → TPDOs ----------------------------------------------------------------------
     def _on_sync(self, can_id, data, timestamp):
+        """A SYNC: send the synchronous TPDOs sampled at its receipt (:meth:`latch_sync`; the
+        rig latches every node before any sends, so all sample at the same instant)."""
         with self.lock:
+            if not self._sync_latched:      # a node on a network without the rig's latch
+                self.latch_sync(data)
+            self._sync_latched = False
+            frames, self._latched = self._latched, None
+            for cob, payload in frames or ():
+                self.network.send_message(cob, payload)
+
+    def latch_sync(self, data) -> None:
+        """What a SYNC does at the instant it is received, before any node answers it: the
+        buffered RPDOs applied, the fault decided, and the data of the synchronous TPDOs
+        sampled (CiA 301 §7.2.2.2: synchronous TPDOs carry what was sampled at the SYNC, so
+        every node on one SYNC samples at the same time; ``sync_sampled_t``); :meth:`_on_sync`
+        sends them. The rig calls it for every node first (:class:`fakes.canopen.CanopenRig`)."""
+        with self.lock:
+            self._sync_latched = True
+            self._latched = None
             if self.disconnected or self.nmt_state not in ("PRE-OPERATIONAL", "OPERATIONAL"):
                 return
             if len(data) != 0:
@@ -316,8 +337,11 @@ class _Slave:
             if "latency" in d:
                 self._wall.sleep(d.latency_s)
             self.refresh()
+            self.sync_sampled_t = self.clock.now()
+            frames: list[tuple[int, bytes]] = []
             for n in range(4):
-                self._send_tpdo(n, d)
+                frames += self._sync_tpdo(n, d)
+            self._latched = frames
 
     def _tpdo_config(self, n: int) -> tuple[int, int, list[tuple[int, int, int]]] | None:
         # cached: read from the dictionary again only after a write to 0x18xx/0x1Axx or a reset
@@ -356,22 +380,21 @@ class _Slave:
         if tpdo is not None:
             tpdo.transmit()
 
-    def _send_tpdo(self, n: int, d) -> None:
+    def _sync_tpdo(self, n: int, d) -> list[tuple[int, bytes]]:
+        """The frames TPDO n+1 sends on this SYNC, (COB-ID, data) each, sampled now."""
         cfg = self._tpdo_config(n) if (0x1800 + n) in self.node.object_dictionary else None
         if cfg is None:
-            return
+            return []
         cob, ttype, _ = cfg
         if not 1 <= ttype <= 240 or self.sync_count % ttype:
-            return
+            return []
         tpdo = self._build_tpdo(n)
-        payload = tpdo.data
+        payload = bytes(tpdo.data)
         if "drop" in d or "no_answer" in d:
-            return
+            return []
         if "garble" in d:
-            self.network.send_message(UNUSED_COB_ID, self.faults.garble(bytes(payload).ljust(8, b"\0")))
-            self.network.send_message(cob, bytes(payload[:-1]))
-            return
-        tpdo.transmit()
+            return [(UNUSED_COB_ID, self.faults.garble(payload.ljust(8, b"\0"))), (cob, payload[:-1])]
+        return [(tpdo.cob_id, payload)]
 
     # -- RPDOs ----------------------------------------------------------------------------
     def _on_rpdo(self, can_id, data, timestamp):

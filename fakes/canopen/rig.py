@@ -3,6 +3,7 @@ bus across processes."""
 from __future__ import annotations
 
 import errno
+import logging
 import os
 import select
 import threading
@@ -15,6 +16,8 @@ from fakes.canopen.cia402 import Cia402Slave
 from fakes.canopen.cia406 import Cia406Slave
 from fakes.canopen.node import _Slave
 from fakes.faults import FaultInjector
+
+log = logging.getLogger("fakes.canopen")
 
 
 class CanopenRig:
@@ -49,6 +52,9 @@ class CanopenRig:
             bus.shutdown()   # the rig owns the bus it was given, even when it refuses to start
         self.network = WireNetwork(bus, self.clock, bitrate, latency_s, requests.__contains__)
         self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
+        # before any slave's own SYNC handler: every node samples its synchronous TPDOs at the
+        # SYNC's receipt, before the first of them is sent (CiA 301 §7.2.2.2; _Slave.latch_sync)
+        self.network.subscribe(0x80, self._latch_sync)
         try:
             own = eds or {}
             for role, node_id in drives.items():
@@ -70,6 +76,13 @@ class CanopenRig:
             raise
         self.drives = {role: self.slaves[n] for role, n in drives.items()}
         self.encoders = {role: self.slaves[n] for role, n in encoders.items()}
+
+    def _latch_sync(self, can_id, data, timestamp) -> None:
+        for slave in list(self.slaves.values()):
+            try:
+                slave.latch_sync(data)
+            except Exception:  # noqa: BLE001 - a raising listener would kill the Notifier
+                log.exception("CANopen rig: node %s: SYNC latch failed", slave.node_id)
 
     def __getitem__(self, node_id: int) -> _Slave:
         return self.slaves[node_id]

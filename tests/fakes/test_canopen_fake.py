@@ -165,6 +165,28 @@ def test_sync_sends_tpdos_only_when_operational(client, plant):
     assert len(client.frames.get(cob, [])) - before == 2
 
 
+def test_every_node_samples_its_synchronous_tpdos_at_the_sync_receipt(client, rig, plant):
+    from timebase.wire import can_frame_s
+    client.drive.nmt.state = "OPERATIONAL"
+    client.encoder.nmt.state = "OPERATIONAL"
+    plant.axes["ns"].enable()
+    plant.axes["ns"].move_to(90_000)
+    plant.clock.sleep(0.3)                      # cruising: the encoder moves ~0.4 counts a µs
+    client.sync_cycle(0x18B)                    # the last frame of a cycle in: the bus is idle
+    sampled: list[float] = []
+    enc = rig.encoders["ns"]
+    value = enc.position_value
+    enc.position_value = lambda: (sampled.append(plant.clock.now()), value())[1]
+    t0 = plant.clock.now()
+    client.sync_cycle(0x18B)
+    # the drive's TPDO goes out first, yet the encoder sampled when the SYNC had arrived
+    # (sent at t0, its frame's wire time later), as the drive did
+    at = t0 + can_frame_s(0x80, b"", 1_000_000)
+    assert len(sampled) == 1 and sampled[0] == pytest.approx(at, abs=1e-9)
+    assert rig.drives["ns"].sync_sampled_t == enc.sync_sampled_t == sampled[0]
+    assert plant.clock.now() - at > 150e-6      # both TPDOs after it: arrival is no sampling time
+
+
 def test_nmt_stopped_silences_sdo_and_reset_restores_defaults(client, rig):
     d = client.drive
     d.sdo[0x6081].raw = 777
