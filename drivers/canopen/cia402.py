@@ -86,6 +86,11 @@ class Cia402Axis(_CanopenNode, Axis):
     ``profile_acceleration`` / ``profile_deceleration`` (units/s²), ``homing_method``
     (written to 0x6098 when given), ``state_timeout`` (clock s, 1.0), ``stop_timeout``
     (clock s to wait for standstill on close, 5.0), ``poll_interval`` (clock s, 0.002).
+
+    A status's ``t`` is the rig-clock time the drive sampled it: by SYNC, when the drive
+    received the SYNC (its send time, the link's ``latency_s`` and the SYNC frame's wire
+    time: every drive on one SYNC shares it); by SDO, when the drive read the position actual
+    value (the upload's answer less its frame's wire time), as for ``Cia406Encoder``.
     """
 
     PROFILE = 402
@@ -361,11 +366,12 @@ class Cia402Axis(_CanopenNode, Axis):
         """Quick stop (controlword 0x0002): stop at the quick stop deceleration."""
         self._control(CW_QUICK_STOP)
 
-    def _status_from(self, data: bytes) -> AxisStatus:
+    def _status_from(self, data: bytes, t: float) -> AxisStatus:
+        """The status of a TPDO1's data (statusword, position), sampled at ``t``."""
         sw, pos = struct.unpack("<Hi", data)
-        return self._status(sw, pos)
+        return self._status(sw, pos, t)
 
-    def _status(self, sw: int, pos: int) -> AxisStatus:
+    def _status(self, sw: int, pos: int, t: float) -> AxisStatus:
         self._last_sw = sw
         state = state_of(sw)
         enabled = state == "OPERATION ENABLED"
@@ -393,16 +399,17 @@ class Cia402Axis(_CanopenNode, Axis):
         if state == "QUICK STOP ACTIVE":
             moving = not sw & SW_TARGET_REACHED
         return AxisStatus(position=pos, moving=moving, enabled=enabled, homed=self._homed,
-                          fault=fault, t=self.clock.now())
+                          fault=fault, t=t)
 
     def status(self) -> AxisStatus:
         """Statusword and position actual value: one SYNC + TPDO1 (or two SDO uploads)."""
         if self._feedback == "sync":
             self._check_open(f"node {self.node_id} TPDO1 0x{self._cob:03X}")
-            got = self.link.sync([self._cob], self._pdo_timeout, self._retries)
-            return self._status_from(got[self._cob])
+            got, t = self.link.sync_stamped([self._cob], self._pdo_timeout, self._retries)
+            return self._status_from(got[self._cob], t)
         sw = self.statusword()
-        return self._status(sw, self.upload(0x6064, 0, "<i"))
+        pos, t = self.upload_stamped(0x6064, 0, "<i")
+        return self._status(sw, pos, t)
 
     def position(self) -> int:
         """Position actual value 0x6064 (one SDO upload with ``feedback = "sdo"``)."""

@@ -15,6 +15,13 @@ class Cia406Encoder(_CanopenNode, Encoder):
     ``sdo_timeout``, ``pdo_timeout``, ``retries``, ``feedback`` (``sync`` or ``sdo``).
     The position value 0x6004 (UNSIGNED32) wraps at the total measuring range 0x6002
     (0 = 2**32); values in its upper half are reported as negative counts.
+
+    A reading's ``t`` is the rig-clock time the encoder sampled the position, not when the
+    answer arrived. With ``feedback = "sync"`` the encoder latches its synchronous TPDO on
+    receiving the SYNC (CiA 301 §7.2.2.2), so ``t`` is the SYNC's send time plus the link's
+    ``latency_s`` and the SYNC frame's wire time (:attr:`CanLink.sync_to_sample_s`), the same
+    for every node on that SYNC; with ``"sdo"`` it is when the upload's answer arrived less
+    that answer frame's wire time (:meth:`upload_stamped`). Wire times: ``timebase.wire``.
     """
 
     PROFILE = 406
@@ -38,8 +45,9 @@ class Cia406Encoder(_CanopenNode, Encoder):
         v = raw % self._range
         return v - self._range if v >= self._range // 2 else v
 
-    def _reading_from(self, data: bytes) -> EncoderReading:
-        return EncoderReading(counts=self._counts(struct.unpack("<I", data)[0]), t=self.clock.now())
+    def _reading_from(self, data: bytes, t: float) -> EncoderReading:
+        """The reading of a TPDO1's data, sampled at ``t`` (the SYNC's receipt)."""
+        return EncoderReading(counts=self._counts(struct.unpack("<I", data)[0]), t=t)
 
     def _check_emcy(self) -> None:
         """DeviceFault if the encoder sent an EMCY since the last reading (once per EMCY)."""
@@ -53,6 +61,7 @@ class Cia406Encoder(_CanopenNode, Encoder):
         self._check_open(self._where(0x6004))
         self._check_emcy()
         if self._feedback == "sync":
-            got = self.link.sync([self._cob], self._pdo_timeout, self._retries)
-            return self._reading_from(got[self._cob])
-        return EncoderReading(counts=self._counts(self.upload(0x6004, 0)), t=self.clock.now())
+            got, t = self.link.sync_stamped([self._cob], self._pdo_timeout, self._retries)
+            return self._reading_from(got[self._cob], t)
+        raw, t = self.upload_stamped(0x6004, 0)
+        return EncoderReading(counts=self._counts(raw), t=t)

@@ -124,6 +124,10 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         self._batches: dict[tuple, tuple] = {}
         self._frame_cost: dict[tuple, float] = {}   # (id, data, rtr) -> wire time (s)
         self.network = _TracedNetwork(self)
+        # from a SYNC's send to its receipt, when every synchronous TPDO samples (CiA 301
+        # §7.2.2.2): the link's latency (the adapter's, before the frame is on the bus) and
+        # the SYNC frame's wire time (timebase.wire)
+        self.sync_to_sample_s = self.latency_s + can_frame_s(self.network.sync.cob_id, b"", bitrate)
         self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
         # canopen infers Network.listeners as list[MessageListener] (from its initial value);
         # can.Notifier, which it is handed to, takes any can.Listener
@@ -236,18 +240,26 @@ class CanLink(Link, BatchedReads, BatchedMoves):
     def sync(self, cob_ids, timeout: float, retries: int, wanted: frozenset | None = None) -> dict[int, bytes]:
         """Send one SYNC and return the PDOs of ``cob_ids`` it triggered (repeated on loss);
         ``wanted`` is ``frozenset(cob_ids)`` when the caller has it at hand."""
+        return self.sync_stamped(cob_ids, timeout, retries, wanted)[0]
+
+    def sync_stamped(self, cob_ids, timeout: float, retries: int,
+                     wanted: frozenset | None = None) -> tuple[dict[int, bytes], float]:
+        """:meth:`sync`, and the rig-clock time the PDOs' data was sampled: the answered
+        SYNC's send time plus :attr:`sync_to_sample_s` (a synchronous TPDO carries what its
+        node sampled on receiving the SYNC, so every node on one SYNC shares that time)."""
         with self._sync_lock:
             if wanted is None:
                 wanted = frozenset(cob_ids)
             cond = self._cond
-            sent: list[int] = []
+            sent: list[float] = []
+            now = self.clock.now
 
             def cycle() -> dict[int, bytes]:
                 """One SYNC and the wanted PDOs it triggered; a missing PDO is a DeviceTimeout
                 (ambiguous: sent again under the retry class ``safe``, a SYNC being a query)."""
                 if sent:
                     self._count("sync_retries")
-                sent.append(1)
+                sent.append(now())          # this SYNC's send time (the answered one stamps)
                 with cond:
                     self._got = {}
                     self._wanted = wanted
@@ -283,8 +295,9 @@ class CanLink(Link, BatchedReads, BatchedMoves):
                 raise DeviceTimeout(first.device, f"no PDO after SYNC ({retries + 1} tries, "
                                     f"{timeout:g} s each)", first.where)
 
-            return attempt(cycle, SAFE, attempts=retries + 1, owner=self, what="SYNC",
-                           ambiguous=(DeviceTimeout,))
+            got = attempt(cycle, SAFE, attempts=retries + 1, owner=self, what="SYNC",
+                          ambiguous=(DeviceTimeout,))
+            return got, sent[-1] + self.sync_to_sample_s
 
     def _batch(self, devices) -> tuple:
         """(COB-IDs, the same as a frozenset, timeout, retries) of one SYNC cycle for
@@ -309,8 +322,8 @@ class CanLink(Link, BatchedReads, BatchedMoves):
                 break
         else:
             cobs, wanted, timeout, retries = self._batch(axes)
-            got = self.sync(cobs, timeout, retries, wanted)
-            return [a._status_from(got[a._cob]) for a in axes]
+            got, t = self.sync_stamped(cobs, timeout, retries, wanted)
+            return [a._status_from(got[a._cob], t) for a in axes]
         for a in axes:
             a._check_open(f"node {a.node_id} TPDO1 0x{a._cob:03X}")
         return [a.status() for a in axes]
@@ -332,8 +345,8 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             a._start_setpoint(t)
         cobs, wanted, timeout, retries = self._batch(axes)
         for _ in range(1 + max(a._retries for a in axes)):
-            got = self.sync(cobs, timeout, retries, wanted)
-            sts = [a._status_from(got[a._cob]) for a in axes]
+            got, t = self.sync_stamped(cobs, timeout, retries, wanted)
+            sts = [a._status_from(got[a._cob], t) for a in axes]
             for a, st in zip(axes, sts):
                 if st.fault:
                     a._raise_move_fault(st.fault)
@@ -351,5 +364,5 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         if any(e._feedback != "sync" for e in encoders):
             return [e.read() for e in encoders]
         cobs, wanted, timeout, retries = self._batch(encoders)
-        got = self.sync(cobs, timeout, retries, wanted)
-        return [e._reading_from(got[e._cob]) for e in encoders]
+        got, t = self.sync_stamped(cobs, timeout, retries, wanted)
+        return [e._reading_from(got[e._cob], t) for e in encoders]

@@ -17,6 +17,7 @@ from drivers.params import CanopenParams, params_of
 from drivers.canopen.link import CanLink
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             ProtocolError)
+from timebase.wire import can_frame_s
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +137,21 @@ class _CanopenNode:
         if len(data) < size:
             raise ProtocolError(self.name, f"{len(data)} bytes, expected {size}", self._where(index, sub))
         return struct.unpack(fmt, data[:size])[0]
+
+    def upload_stamped(self, index: int, sub: int = 0, fmt: str = "<I") -> tuple[int, float]:
+        """:meth:`upload`, and the rig-clock time the node read the object: the node answers
+        an SDO upload with the value it has when it handles the request, so that is when the
+        answer arrived less the answer frame's wire time (the expedited response, CiA 301
+        §7.2.4.3.6: command byte, index, sub-index, 4 data bytes; timebase.wire)."""
+        data = self._sdo(self.node.sdo.upload, index, sub)
+        t = self.clock.now()
+        size = struct.calcsize(fmt)
+        if len(data) < size:
+            raise ProtocolError(self.name, f"{len(data)} bytes, expected {size}", self._where(index, sub))
+        if len(data) <= 4:
+            answer = bytes((0x43 | (4 - len(data)) << 2, index & 0xFF, index >> 8, sub)) + data.ljust(4, b"\0")
+            t -= can_frame_s(0x580 + self.node_id, answer, self.link.bitrate)
+        return struct.unpack(fmt, data[:size])[0], t
 
     def download(self, index: int, sub: int, value: int, fmt: str = "<I") -> None:
         """Write one object over SDO (confirmed), encoded with struct format ``fmt``."""

@@ -14,6 +14,12 @@ Retry classes of command steps (the profile's ``retry`` key), and why:
           accepted only if the axis was at rest before and moves now. Otherwise the error
           is raised and the caller decides.
 A device's exception response is never retried: it answered, and said no.
+
+Time stamps: an EncoderReading's (and an AxisStatus's) ``t`` is the rig-clock time the
+device read its position register, not when the answer arrived: the answer's arrival less
+what follows the device's read on this link (:meth:`ModbusLink.sample_to_answer_s`: on TCP
+half the link's ``latency_s``; on RTU the answer frame's wire time and then ``latency_s``).
+In a batch each unit's read has its own time.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from drivers.modbus.profile import Profile, Register, load_profile
 from drivers.params import ModbusParams, params_of
 
 _AMBIGUOUS = (DeviceTimeout, ProtocolError)   # a trigger's unknown outcomes (not a lost link)
+_tuple_new = tuple.__new__                    # the polls' records, as drivers.base builds them
 
 
 # -- words <-> values ---------------------------------------------------------------------
@@ -283,50 +290,55 @@ def _poller(link: ModbusLink, devices, axes: bool):
     The plan depends only on the devices (units, channels, profiles), so it is compiled once
     per device set and kept on the link (:meth:`ModbusLink.poll`): a poll then costs what
     pymodbus costs, plus a few compares (each read is the link's :meth:`ModbusLink.read_block`).
+
+    Each result's ``t`` is when its device read the position: the arrival of the answer
+    carrying it, less :meth:`ModbusLink.sample_to_answer_s` (one clock reading per read, so
+    each unit of a batch has its own time: its request goes out after the previous answer).
     """
     keys = ("position", "status") if axes else ("position",)
     reads = compile_plan(devices, _status_regs if axes else _position_regs, keys,
                          first="status" if axes else None)   # status word, then position
-    steps = tuple((r, tuple((d.slot, d.hi, d.lo, d.top) for d in r.decoders)) for r in reads)
+    nk = len(keys)
+    # per read: its decoders, the time from the device's sampling to the answer, and the
+    # devices whose position it carries (slot = device index * nk + key index; position is key 0)
+    steps = tuple((r, tuple((d.slot, d.hi, d.lo, d.top) for d in r.decoders),
+                   link.sample_to_answer_s(r.count),
+                   tuple(d.slot // nk for d in r.decoders if d.slot % nk == 0)) for r in reads)
     devices = tuple(devices)
-    n = len(keys) * len(devices)
+    n = nk * len(devices)
     # per device: its position scale (None for 1) and, of axes, its status masks
     # (moving, enabled, fault, homed)
     scales = tuple(None if d._unit_scale else d._scale for d in devices)
     bits = tuple(d._bits for d in devices) if axes else ()
     read_block, ensure_mapping = link.read_block, link.ensure_mapping
+    now = devices[0].clock.now          # the rig's clock (every device of a link has it)
 
     def poll() -> list:
         for d in devices:
             if d._closed:
                 d._check_open("read")
         values = [0] * n
-        for r, decoders in steps:
+        times = [0.0] * len(devices)
+        for r, decoders, after_s, owners in steps:
             if r.mapping is not None:
                 ensure_mapping(r.device, r.unit, r.config_address, r.mapping)
             words = read_block(r.device, r.unit, r.holding, r.start, r.count, r.where)
+            t = now() - after_s
+            for i in owners:
+                times[i] = t
             for slot, hi, lo, top in decoders:
                 raw = words[hi] if lo is None else (words[hi] << 16) | words[lo]
                 values[slot] = raw - (top << 1) if top and raw >= top else raw
-        out: list[EncoderReading | AxisStatus] = []
-        clock: object = None
-        t = 0.0                                # read with the first device's clock (all have one)
-        if not axes:
-            for d, v, scale in zip(devices, values, scales):
-                if d.clock is not clock:       # one clock reading per poll (the same answer)
-                    clock, t = d.clock, d.clock.now()
-                out.append(EncoderReading(v if scale is None else round(v * scale), t))
-            return out
+        if not axes:        # EncoderReading(counts, t), built without its __new__'s frame
+            return [_tuple_new(EncoderReading, (v if scale is None else round(v * scale), t))
+                    for v, scale, t in zip(values, scales, times)]
+        out: list[AxisStatus] = []
         for j, (d, scale, (moving, enabled, fault_bit, homed)) in enumerate(zip(devices, scales, bits)):
             pos, word = values[2 * j], values[2 * j + 1]
-            fault = None
-            if word & fault_bit:
-                fault = _alarm(link, d)
-                clock = None                   # an extra read: take the time again
-            if d.clock is not clock:           # one clock reading per poll (the same answer)
-                clock, t = d.clock, d.clock.now()
-            out.append(AxisStatus(pos if scale is None else round(pos * scale), bool(word & moving),
-                                  bool(word & enabled), bool(word & homed), fault, t))
+            fault = _alarm(link, d) if word & fault_bit else None
+            out.append(_tuple_new(AxisStatus, (pos if scale is None else round(pos * scale),   # make_status
+                                               bool(word & moving), bool(word & enabled),
+                                               bool(word & homed), fault, times[j])))
         return out
 
     return poll

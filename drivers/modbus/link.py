@@ -30,7 +30,7 @@ from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError,
 from drivers.link import SAFE, Link, attempt
 from drivers.modbus.plan import where_of
 from drivers.params import modbus_latency_s
-from timebase.wire import RTU_BITS_PER_BYTE, rtu_gap_s
+from timebase.wire import RTU_BITS_PER_BYTE, rtu_frame_s, rtu_gap_s
 
 DEFAULT_BAUDRATE = 115200
 DEFAULT_TIMEOUT = 0.3
@@ -309,6 +309,18 @@ class ModbusLink(Link, BatchedReads):
         if len(regs) >= count:
             return regs
         return self.read_failed(device, unit, holding, address, count, where, rr=rr)
+
+    def sample_to_answer_s(self, count: int) -> float:
+        """Rig-clock time from a device reading its registers to its answer to a read of
+        ``count`` registers arriving here: the instant a reading was taken is the answer's
+        arrival less this. On TCP the answer's half of the round-trip ``latency_s`` (a request
+        and its answer cross the same stack, half before the device acts and half after); on
+        RTU the answer frame (address, function code, byte count, the registers, CRC:
+        ``5 + 2 * count`` bytes, and its t3.5, ``timebase.wire.rtu_frame_s``), then the
+        link's ``latency_s`` (an adapter's latency timer holds the answer, after the device)."""
+        if self.transport == "tcp":
+            return self.latency_s / 2
+        return rtu_frame_s(5 + 2 * count, self.settings.baudrate) + self.latency_s
 
     def ensure_mapping(self, device: str, unit: int, config_address: int, mapping: tuple) -> None:
         """Write a drive's address mapping (the addresses its mapped block reads) unless this

@@ -92,7 +92,8 @@ def test_both_axes_and_both_encoders_cost_one_sync_each(rig, opened, plant):
     assert ns.link.stats["sync"] == syncs + 1
     for r, reading in zip(("ns", "ew"), readings):
         expect = plant.axes[r].encoder_angle() * plant.axes[r].config.encoder_counts_per_rad
-        assert abs(reading.counts - expect) < 8 and reading.t == plant.clock.now()
+        # stamped when both encoders sampled, at the SYNC's receipt, before their TPDOs came
+        assert abs(reading.counts - expect) < 8 and reading.t == readings[0].t < plant.clock.now()
     assert readings[1].counts < 0  # a negative angle reads as negative counts
 
 
