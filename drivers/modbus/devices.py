@@ -149,7 +149,9 @@ class _ModbusDevice:
 
 
 class ModbusAxis(_ModbusDevice, Axis):
-    """A stepper drive on a Modbus unit, described by a drive profile (registry "modbus-drive")."""
+    """A stepper drive on a Modbus unit, described by a drive profile (registry "modbus-drive").
+
+    A status's ``t`` is when the drive read its position register (module docstring)."""
 
     kind = "drive"
     DRIVER = "modbus-drive"      # its params model (drivers.params)
@@ -243,7 +245,8 @@ class ModbusAxis(_ModbusDevice, Axis):
 
 class ModbusEncoder(_ModbusDevice, Encoder):
     """An absolute encoder (or one channel of an encoder interface) on a Modbus unit
-    (registry "modbus-encoder")."""
+    (registry "modbus-encoder"). A reading's ``t`` is when the device read its position
+    register, not when the answer arrived (module docstring)."""
 
     kind = "encoder"
     DRIVER = "modbus-encoder"
