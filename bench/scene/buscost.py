@@ -5,9 +5,9 @@ charge and the drivers count) plus the link's ``latency_s`` param once per trans
 
 The transactions are the ones the engine makes (:mod:`bench.run.motion`) through the drivers'
 batched paths (:mod:`drivers.base`): per move leg, each axis's move command (CANopen: the
-set-point RPDOs, then one SYNC confirming them) and one status poll once the profile should
-have ended; per settle, the encoder reads (one batch per sample); per frame, one truth
-reading. Frames are sized as the drivers write them and the devices answer:
+set-point RPDOs of both drives, back to back, which have no answer) and one status poll
+once the profile should have ended; per settle, the encoder reads (one batch per sample);
+per frame, one truth reading. Frames are sized as the drivers write them and the devices answer:
 
 * Modbus RTU: FC03/04 read 8 bytes out, 5 + 2n back; FC06 8/8; FC16 9 + 2n out, 8 back;
   FC05 8/8; each frame after its t3.5 (:func:`timebase.wire.rtu_frame_s`). Modbus TCP: the
@@ -68,12 +68,13 @@ class BusCost:
     # -- the engine's transactions ----------------------------------------------------------
     def move_commands(self, targets) -> list[float]:
         """Seconds of each axis's move command, in the engine's order (ns, ew); for CANopen
-        one entry: the set-point RPDOs of both drives and the SYNC confirming them."""
+        one entry: the set-point RPDOs of both drives, sent back to back (the link's latency
+        once: the driver's move returns when the last has left the wire)."""
         axes = [self.rig.axes[r] for r in ("ns", "ew")]
         if all(a.driver == "cia402" for a in axes):
             frames = [(0x200 + int(_p(a, "node_id", 1)), struct.pack("<iH", int(t), 0x3F))
                       for a, t in zip(axes, targets) for _ in range(2)]
-            return [self._can(axes[0], frames) + self.sync_s()]
+            return [self._can(axes[0], frames)]
         out = []
         for a, t in zip(axes, targets):
             if a.driver == "zaber-ascii":

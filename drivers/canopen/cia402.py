@@ -265,7 +265,7 @@ class Cia402Axis(_CanopenNode, Axis):
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         if self._feedback == "sync":
             self._check_open(self._where(0x607A))
-            self.link.move_axes([self], [steps])   # RPDO1, then one SYNC shows it taken
+            self.link.move_axes([self], [steps])   # RPDO1; the next status shows it taken
             return
         self._require_enabled("move")
         self._set_mode(MODE_PP)
@@ -281,10 +281,10 @@ class Cia402Axis(_CanopenNode, Axis):
                               "(outside the software position limits 0x607D)", self._where(0x607A))
 
     def _start_setpoint(self, steps: int) -> None:
-        """Send a move's set-point by RPDO1 (``feedback = "sync"``; :meth:`CanLink.move_axes`
-        confirms it). Checked first against the state the last statusword showed (the bench
-        polls before every move; read over SDO when none was seen yet): a fault since then
-        shows in the confirming TPDO1."""
+        """Send a move's set-point by RPDO1 (``feedback = "sync"``, from
+        :meth:`CanLink.move_axes`; the next status confirms it). Checked first against the
+        state the last statusword showed (the bench polls before every move; read over SDO
+        when none was seen yet): a fault since then shows in the next status."""
         steps = int(steps)
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
@@ -293,13 +293,6 @@ class Cia402Axis(_CanopenNode, Axis):
         self._set_mode(MODE_PP)
         self._resent = 0
         self._send_setpoint(steps)
-
-    def _raise_move_fault(self, fault: str) -> None:
-        """The DeviceFault of a set-point whose confirming status shows ``fault``."""
-        sw = self._last_sw or 0
-        if state_of(sw) in ("FAULT", "FAULT REACTION ACTIVE"):
-            raise self._fault_error(sw)
-        raise DeviceFault(self.name, fault, self._where(0x607A))
 
     def _send_setpoint(self, steps: int) -> None:
         """The set-point by RPDO1: bit 4 low first if it is still high from the last one (the

@@ -51,7 +51,11 @@ class _FrameCounter(can.Listener):
 
 
 class _TracedNetwork(canopen.Network):
-    """The canopen network of a link: every frame it sends is counted and traced on the way out."""
+    """The canopen network of a link: every frame it sends is counted and traced on the way
+    out, stamped with the rig clock's time (``can.Message.timestamp``: what a receiver on a
+    virtual bus opened with ``preserve_timestamps`` sees as its send time; real interfaces
+    ignore a sent frame's timestamp) and put on the link's wire timeline
+    (:meth:`CanLink.wire_free_at`)."""
 
     def __init__(self, link: "CanLink"):
         super().__init__()
@@ -59,11 +63,21 @@ class _TracedNetwork(canopen.Network):
 
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
         link = self._link
+        data = bytes(data)
         link.bytes_sent += len(data)
-        link.count_frame(can_id, data, remote)
+        cost = link.count_frame(can_id, data, remote)
         if link.tracers:
-            link.emit("tx", bytes(data), can_id)
-        super().send_message(can_id, data, remote)
+            link.emit("tx", data, can_id)
+        if not self.bus:
+            raise RuntimeError("Not connected to CAN bus")
+        now = link.clock.now()
+        # as canopen's Network.send_message, with the send time on the rig's clock
+        msg = can.Message(timestamp=now, is_extended_id=can_id > 0x7FF, arbitration_id=can_id,
+                          data=data, is_remote_frame=remote)
+        with self.send_lock:
+            link.on_wire(now, cost)
+            self.bus.send(msg)
+        self.check()
 
 
 class CanTraceWriter:
@@ -123,6 +137,7 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         self._wanted: frozenset[int] = _NOTHING
         self._batches: dict[tuple, tuple] = {}
         self._frame_cost: dict[tuple, float] = {}   # (id, data, rtr) -> wire time (s)
+        self._wire_free = float("-inf")    # rig clock: when the last frame sent is off the wire
         self.network = _TracedNetwork(self)
         self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
         # canopen infers Network.listeners as list[MessageListener] (from its initial value);
@@ -144,6 +159,8 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         bus_kwargs = dict(params.bus_options)
         if interface == "slcan":
             bus_kwargs.setdefault("sleep_after_open", 0)
+        elif interface == "virtual":    # the frames carry their send time on the rig's clock
+            bus_kwargs.setdefault("preserve_timestamps", True)
 
         def agree(link):
             if link.bitrate != bitrate:
@@ -173,9 +190,9 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             log.warning("%s: disconnect: %s", self.name, exc)
         self.stop_trace()
 
-    def count_frame(self, ident: int, data, rtr: bool = False) -> None:
+    def count_frame(self, ident: int, data, rtr: bool = False) -> float:
         """Add one frame's wire time (timebase.wire.can_frame_s, its actual stuff bits; kept
-        per identifier and data, as a poll sends the same frames over and over)."""
+        per identifier and data, as a poll sends the same frames over and over); returns it."""
         key = (ident, bytes(data), rtr)
         cost = self._frame_cost.get(key)
         if cost is None:
@@ -188,6 +205,24 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             self._frame_cost[key] = cost
         with self._stats_lock:      # sent on the caller's thread, received on the Notifier's
             self.frame_s += cost
+        return cost
+
+    def on_wire(self, sent: float, cost: float) -> None:
+        """A frame sent at ``sent`` (rig clock) taking ``cost`` s on the wire: it goes out after
+        ``latency_s`` and after the frame before it (frames sent back to back queue)."""
+        with self._stats_lock:
+            self._wire_free = max(sent + self.latency_s, self._wire_free) + cost
+
+    def wire_free_at(self) -> float:
+        """When (rig clock) the last frame this link sent has left the wire."""
+        return self._wire_free
+
+    def wait_wire(self) -> None:
+        """Wait on the rig's clock until the frames this link sent are off the wire: what
+        nobody answers (an RPDO) has reached its node when this returns."""
+        left = self._wire_free - self.clock.now()
+        if left > 0:
+            self.clock.sleep(left)
 
     def trace_writer(self, path: str, device: str):
         return CanTraceWriter(path, self.name)
@@ -316,11 +351,12 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         return [a.status() for a in axes]
 
     def move_axes(self, axes, targets) -> None:
-        """Each drive's set-point by RPDO1, then one SYNC: its TPDO1s show each drive's set-point
-        acknowledge (statusword bit 12), so every move is known taken, and taken before the
-        caller's clock moves on (an RPDO has no answer of its own). A set-point not taken is
-        sent again by the next status (class ``verify``); a refusal is a DeviceFault here, as
-        the SDO handshake raised it."""
+        """Each drive's set-point by RPDO1 (target and controlword in one frame; event-driven,
+        transmission type 255: it acts on receipt), and back when the last of them has left
+        the wire on the rig's clock (:meth:`wait_wire`), so each drive has its set-point when
+        the caller times the move from here. An RPDO has no answer: the next status (the
+        caller's arrival poll) shows each set-point acknowledged (statusword bit 12), sends one
+        not taken again (class ``verify``) and reports a refusal as the axis's fault."""
         axes = list(axes)
         for a in axes:
             a._check_open(a._where(0x607A))
@@ -330,15 +366,7 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             return
         for a, t in zip(axes, targets):
             a._start_setpoint(t)
-        cobs, wanted, timeout, retries = self._batch(axes)
-        for _ in range(1 + max(a._retries for a in axes)):
-            got = self.sync(cobs, timeout, retries, wanted)
-            sts = [a._status_from(got[a._cob]) for a in axes]
-            for a, st in zip(axes, sts):
-                if st.fault:
-                    a._raise_move_fault(st.fault)
-            if all(a._pending is None for a in axes):
-                return
+        self.wait_wire()
 
     def read_encoders(self, encoders) -> list[EncoderReading]:
         """Every encoder's position value in one SYNC cycle (0x6004 from each TPDO1)."""

@@ -9,6 +9,18 @@ charged once per transaction: on each request a master sends to the rig (NMT com
 an SDO request or an RPDO to an emulated node), never on the answers (SDO responses, the
 TPDOs a SYNC triggers) nor on what a node produces by itself (heartbeats, event-timer TPDOs,
 EMCY). The rig is one ``canopen.Network`` for all its nodes, so a frame is charged once.
+
+An RPDO (the default COB-IDs 0x200..0x500 + node id of the rig's nodes) has no answer, so
+nobody waits for it and the rig does not move the clock for it: it is put on the bus's
+timeline instead, sent at the rig-clock time the frame carries (``msg.timestamp``: the
+drivers stamp what they send with the rig's clock, and python-can's virtual bus keeps it
+with ``preserve_timestamps``) plus ``latency_s``, after the frame before it has left the
+wire, and it reaches the nodes when its wire time has passed: that time is the timestamp the
+nodes' handlers get, and the drives act at it (``Plant.at``) however late or early this
+thread runs. A stamp later than the rig's clock cannot be a send time on it (python-can's
+virtual bus stamps the wall clock unless told otherwise; slcan has no stamps): such a frame
+is taken as sent when it is received. A frame the rig is charged for waits, first, until the
+bus's timeline is free (a request sent right behind RPDOs queues behind them).
 """
 from __future__ import annotations
 
@@ -34,12 +46,19 @@ DEFAULT_LATENCY_S = 0.0
 class WireNetwork(canopen.Network):
     """A ``canopen.Network`` that charges each frame's wire time on ``clock``.
 
-    ``is_request(can_id)`` says whether a received frame starts a transaction (its latency).
+    ``is_request(can_id)`` says whether a received frame starts a transaction (its latency);
+    ``is_unanswered(can_id)`` whether it is one nobody waits for (an RPDO: put on the bus's
+    timeline at its send time, not charged; see the module docstring). ``busy_until`` is the
+    rig-clock time the last such frame leaves the wire.
     """
+
+    stamps_arrival = True   # the nodes' handlers get each frame's arrival time on the rig clock
+
 
     def __init__(self, bus: can.BusABC | None, clock, bitrate: float = DEFAULT_BITRATE,
                  latency_s: float = DEFAULT_LATENCY_S,
-                 is_request: Callable[[int], bool] = lambda can_id: False):
+                 is_request: Callable[[int], bool] = lambda can_id: False,
+                 is_unanswered: Callable[[int], bool] = lambda can_id: False):
         super().__init__(bus)
         if not bitrate > 0:
             raise ValueError(f"CANopen rig: bitrate must be > 0 bit/s, got {bitrate!r}")
@@ -49,16 +68,38 @@ class WireNetwork(canopen.Network):
         self.bitrate = float(bitrate)
         self.latency_s = float(latency_s)
         self.is_request = is_request
+        self.is_unanswered = is_unanswered
         self.frames_charged = 0
+        self.busy_until = float("-inf")
+        self._timeline = threading.Lock()
         # before canopen's own listener: charge first
         self.listeners.insert(0, cast(Any, _Charger(self)))
 
-    def charge(self, can_id: int, data: bytes, remote: bool = False, request: bool = False) -> None:
-        dt = can_frame_s(can_id, bytes(data), self.bitrate, rtr=remote)
-        if request:
-            dt += self.latency_s
-        self.clock.sleep(dt)
-        self.frames_charged += 1
+    def charge(self, can_id: int, data: bytes, remote: bool = False, request: bool = False) -> float:
+        """Move the clock on by the frame's wire time (and, first, ``latency_s`` for a
+        request); a frame that would start while the bus's timeline is still busy starts when
+        it is free. Returns the time it finished on the wire."""
+        w = can_frame_s(can_id, bytes(data), self.bitrate, rtr=remote)
+        lead = self.latency_s if request else 0.0
+        with self._timeline:
+            behind = self.busy_until - self.clock.now()
+            self.clock.sleep(w + behind if behind > lead else w + lead)
+            self.frames_charged += 1
+            return self.clock.now()
+
+    def schedule(self, can_id: int, data: bytes, sent: float) -> float:
+        """Put a frame nobody waits for on the bus's timeline: sent at ``sent`` (rig clock,
+        or now when ``sent`` is not a time on it), out after ``latency_s`` and after the frame
+        before it; returns when it finished on the wire. The clock is not moved."""
+        w = can_frame_s(can_id, bytes(data), self.bitrate)
+        with self._timeline:
+            now = self.clock.now()
+            if not sent <= now:          # later than now, or NaN: not a send time on this clock
+                sent = now
+            start = max(sent + self.latency_s, self.busy_until)
+            self.busy_until = end = start + w
+            self.frames_charged += 1
+            return end
 
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
         data = bytes(data)
@@ -69,7 +110,8 @@ class WireNetwork(canopen.Network):
 
 class _Charger(can.Listener):
     """Charges every frame the rig's bus receives (remote frames too; error frames are not
-    frames of the protocol and extended identifiers are not CANopen's)."""
+    frames of the protocol and extended identifiers are not CANopen's), or puts it on the
+    bus's timeline (an RPDO), and stamps it with the time it arrived on the rig's clock."""
 
     def __init__(self, network: WireNetwork):
         self.network = network
@@ -79,8 +121,12 @@ class _Charger(can.Listener):
             return
         try:
             net = self.network
-            net.charge(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame,
-                       request=not msg.is_remote_frame and net.is_request(msg.arbitration_id))
+            ident = msg.arbitration_id
+            if not msg.is_remote_frame and net.is_unanswered(ident):
+                msg.timestamp = net.schedule(ident, bytes(msg.data), msg.timestamp)
+            else:
+                msg.timestamp = net.charge(ident, bytes(msg.data), msg.is_remote_frame,
+                                           request=not msg.is_remote_frame and net.is_request(ident))
         except Exception:  # noqa: BLE001 - a raising listener would kill the Notifier
             log.exception("CANopen rig: charging wire time failed")
 

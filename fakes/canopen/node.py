@@ -375,6 +375,10 @@ class _Slave:
 
     # -- RPDOs ----------------------------------------------------------------------------
     def _on_rpdo(self, can_id, data, timestamp):
+        """An RPDO of transmission type 254/255 acts on receipt, one of 0..240 at the next SYNC
+        (CiA 301 §7.5.2.35, transmission type). On the rig's network ``timestamp`` is the time the
+        frame reached the node on the rig's clock (:mod:`fakes.canopen.bus`): it acts then,
+        whenever this thread gets to it."""
         with self.lock:
             if self.disconnected or self.nmt_state != "OPERATIONAL":
                 return
@@ -385,7 +389,11 @@ class _Slave:
                 if cob & 0x80000000 or cob & 0x7FF != can_id:
                     continue
                 if self.get_int(0x1400 + n, 2) >= 254:
-                    self._apply_rpdo(can_id, bytes(data))
+                    if getattr(self.network, "stamps_arrival", False):
+                        with self.plant.at(timestamp):
+                            self._apply_rpdo(can_id, bytes(data))
+                    else:
+                        self._apply_rpdo(can_id, bytes(data))
                 else:
                     self._pending_rpdo[can_id] = bytes(data)
 

@@ -24,7 +24,8 @@ class CanopenRig:
     node id to its FaultInjector. Give ``bus`` (any ``can.BusABC``, closed by :meth:`close`)
     or ``interface``/``channel`` (e.g. ``virtual``/``scanbench``). Every frame costs its wire
     time at ``bitrate`` on ``clock`` (the plant's unless given), each transaction the link's
-    ``latency_s`` once (:mod:`fakes.canopen.bus`); heartbeats and event-timer TPDOs are
+    ``latency_s`` once; an RPDO acts when it has reached its node on the bus's timeline, from
+    the send time it carries (:mod:`fakes.canopen.bus`); heartbeats and event-timer TPDOs are
     produced on that clock by one thread, joined by :meth:`close`. ``eds`` maps a node id to
     an EDS of its own (default: the profile's file in ``devicedata/eds``).
     """
@@ -41,13 +42,14 @@ class CanopenRig:
         encoders = {"ns": 11, "ew": 12} if encoders is None else encoders
         faults = faults or {}
         ids = set(drives.values()) | set(encoders.values())
-        requests = {0x000, 0x080} | {base + n for n in ids
-                                     for base in (0x200, 0x300, 0x400, 0x500, 0x600)}
+        rpdos = {base + n for n in ids for base in (0x200, 0x300, 0x400, 0x500)}
+        requests = {0x000, 0x080} | rpdos | {0x600 + n for n in ids}
         self.producer: Producer | None = None
         self.slaves: dict[int, _Slave] = {}
         if bus is not None and not (bitrate > 0 and latency_s >= 0):
             bus.shutdown()   # the rig owns the bus it was given, even when it refuses to start
-        self.network = WireNetwork(bus, self.clock, bitrate, latency_s, requests.__contains__)
+        self.network = WireNetwork(bus, self.clock, bitrate, latency_s, requests.__contains__,
+                                   rpdos.__contains__)
         self.network.NOTIFIER_CYCLE = 0.05  # bounds how long close() waits for the Notifier
         try:
             own = eds or {}

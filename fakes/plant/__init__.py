@@ -15,6 +15,10 @@ Time: the physics is a pure function of the commands and of time. Every accessor
 advances the state to ``clock.now()`` (under ``plant.lock``), integrating exactly across each
 profile breakpoint, so the result does not depend on how often anyone looks. With a
 :class:`~timebase.clock.SimClock` time only moves when someone sleeps on the clock.
+``with plant.at(t):`` makes a command act at the rig-clock time ``t`` instead of now (an
+emulator applying a frame at the time it reached the device, which the rig's clock may have
+passed or not yet reached): every axis is advanced to ``t`` (never back: an axis already
+looked at after ``t`` acts at its own time) and holds that state until the clock passes it.
 
 Faults latch in ``ax.fault``: ``"stall"`` (inject_stall, or lost position), ``"limit"`` (hard
 limit reached; the axis quick-stops), ``"disabled"`` (a move or home commanded while disabled;
@@ -31,6 +35,8 @@ import copy
 import math
 import random
 import threading
+from contextlib import contextmanager
+from typing import Iterator
 
 from bench.model import Mirror
 from timebase.clock import SimClock
@@ -61,9 +67,21 @@ class Plant:
             outer_tilt=h.outer_axis_tilt, inner_tilt=h.inner_axis_tilt, normal_tilt=h.normal_tilt)
         self._truth_rng = random.Random(f"truth:{seed}")
         self.closed = False
+        self.at_time: float | None = None   # inside at(t): t (the axes' time), else None
 
     def now(self) -> float:
         return self.clock.now()
+
+    @contextmanager
+    def at(self, t: float) -> Iterator[None]:
+        """Hold the plant's lock and run the block at rig-clock time ``t`` (see the module
+        docstring): what the block commands starts at ``t``, earlier or later than now."""
+        with self.lock:
+            prev, self.at_time = self.at_time, float(t)
+            try:
+                yield
+            finally:
+                self.at_time = prev
 
     def truth(self, noise: bool = True) -> tuple[float, float]:
         """Optical scan angles (ew, ns) in rad of the true line of sight, with sensor noise."""

@@ -21,6 +21,9 @@ class _PlantHost(Protocol):
     @property
     def clock(self) -> Any: ...     # a SimClock, RealClock or the caller's clock object
 
+    @property
+    def at_time(self) -> float | None: ...   # set by Plant.at() (under the lock), else None
+
 
 class AxisPlant:
     """One axis of the plant. Read the module docstring for units, faults and time."""
@@ -56,7 +59,9 @@ class AxisPlant:
 
     # ---- time ---------------------------------------------------------------------------
     def _advance(self) -> None:
-        t_now = self._clock.now()
+        # the plant's time: the clock's, or inside Plant.at(t) (which holds the lock) t
+        t_at = self._plant.at_time
+        t_now = self._clock.now() if t_at is None else t_at
         spr = self.config.steps_per_rad
         half_b = 0.5 * self.config.backlash_rad
         while self._t < t_now:

@@ -57,8 +57,8 @@ def test_can_sync_carries_every_nodes_tpdo_and_rpdo_set_points_are_frames():
     bits = (47 + 0) + 2 * (47 + 48) + 2 * (47 + 32)
     assert bits * 1e-6 <= sync <= 1.2 * bits * 1e-6
     assert cost.status_poll((0, 0)) == sync == cost.encoder_read()
-    (move,) = cost.move_commands((100, -100))       # one batch: 4 RPDOs and the SYNC
-    assert sync + 4 * (47 + 48) * 1e-6 <= move <= sync + 1.2 * 4 * (47 + 48) * 1e-6
+    (move,) = cost.move_commands((100, -100))       # one batch: 4 RPDOs, no answer, no SYNC
+    assert 4 * (47 + 48) * 1e-6 <= move <= 1.2 * 4 * (47 + 48) * 1e-6
 
 
 def test_the_estimate_adds_the_bus_and_the_plan_reports_it():

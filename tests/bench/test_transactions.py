@@ -16,11 +16,9 @@ TARGET = 8.0
 
 
 @pytest.mark.parametrize("rig", ["sim", "sim-serial", "sim-can"])
-def test_full_disk_transactions_per_frame(rig, tmp_path, monkeypatch, request):
-    if rig == "sim-can":
-        # four RPDOs, the confirming SYNC, the arrival SYNC, the encoders' SYNC and the truth
-        # reading make 8 a frame before enabling and homing (README, scan_bench --rigs)
-        request.applymarker(pytest.mark.xfail(strict=True, reason="CANopen: 8.55 a frame"))
+def test_full_disk_transactions_per_frame(rig, tmp_path, monkeypatch):
+    # sim-can: four RPDOs (no answer, no confirming SYNC), the arrival SYNC, the encoders'
+    # SYNC and the truth reading make 7 a frame before enabling and homing
     polls = []
     real = motion.axis_statuses
     monkeypatch.setattr(motion, "axis_statuses", lambda axes: polls.append(1) or real(axes))
@@ -33,5 +31,4 @@ def test_full_disk_transactions_per_frame(rig, tmp_path, monkeypatch, request):
     # homing polled at home_poll_s, then one poll per move: at most a few dozen beyond 98
     assert 98 <= len(polls) <= 98 + 30, len(polls)
     per_frame = t.bus_transactions / t.frames
-    assert per_frame <= (8.6 if rig == "sim-can" else TARGET) + 1e-9, t.link_requests
     assert per_frame <= TARGET, t.link_requests

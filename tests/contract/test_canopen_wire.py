@@ -147,3 +147,89 @@ def test_the_simulated_bench_reads_bitrate_and_latency_from_the_devices():
     assert "\n" not in str(info.value) and "encoder.ns: 250000" in str(info.value)
     with pytest.raises(ValueError, match="latency_s"):
         SimulatedBench([{**devices[0], "latency_s": -1}]).start()
+
+
+def _enabled_drives(m, rig, plant, nodes=(1, 2)):
+    """Both drives OPERATIONAL and OPERATION ENABLED in profile position mode, over SDO from
+    canopen's own client, each with a target in 0x607A (RPDO1 maps the controlword alone)."""
+    m.net.nmt.state = "OPERATIONAL"
+    for _ in range(200):
+        if all(rig[n].nmt_state == "OPERATIONAL" for n in nodes):
+            break
+        threading.Event().wait(0.005)
+    for n in nodes:
+        sdo = m.nodes[n].sdo
+        sdo.download(0x6060, 0, struct.pack("<b", 1))
+        for cw in (0x06, 0x07, 0x0F):
+            sdo.download(0x6040, 0, struct.pack("<H", cw))
+        sdo.download(0x607A, 0, struct.pack("<i", 5_000 * n))
+        assert rig[n].state == "OPERATION ENABLED"
+
+
+def _applied(rig, nodes, cw=0x3F):
+    for _ in range(400):
+        if all(rig[n].cw_log[-1:] == [cw] for n in nodes):
+            return True
+        threading.Event().wait(0.005)
+    return False
+
+
+def _move_start(plant, role):
+    return plant.axes[role]._plan[0].t0       # the plant's profile: when the move began
+
+
+@pytest.mark.parametrize("handled", ["late", "early"])
+def test_an_rpdo_acts_when_it_has_reached_its_node_however_late_the_rig_handles_it(make, plant, handled):
+    """An RPDO has no answer: the rig does not move the clock for it; it is sent at the
+    rig-clock time it carries, after latency_s, behind the frame before it (latency once for
+    frames sent back to back), and the drive acts when its wire time has passed, whether the
+    rig's thread gets to it after the clock has moved on (late) or before (early)."""
+    import can
+
+    rig, m = make(latency_s=0.001)
+    clock = plant.clock
+    _enabled_drives(m, rig, plant)
+    tx = can.Bus(interface="virtual", channel=m.net.bus.channel_id,
+                 preserve_timestamps=True)
+    try:
+        data = struct.pack("<H", 0x3F)           # new set-point, immediately, enabled
+        t0 = clock.now()
+        if handled == "late":
+            plant.lock.acquire()                 # the rig's thread waits at the plant
+        try:
+            for cob in (0x201, 0x202):
+                tx.send(can.Message(timestamp=t0, arbitration_id=cob, data=data, is_extended_id=False))
+            if handled == "late":
+                clock.sleep(0.05)                # the master's clock moves on meanwhile
+        finally:
+            if handled == "late":
+                plant.lock.release()
+        assert _applied(rig, (1, 2))
+        w1, w2 = (can_frame_s(cob, data, 1_000_000) for cob in (0x201, 0x202))
+        assert _move_start(plant, "ns") == pytest.approx(t0 + 0.001 + w1, abs=1e-12)
+        assert _move_start(plant, "ew") == pytest.approx(t0 + 0.001 + w1 + w2, abs=1e-12)
+        assert clock.now() - t0 == (0.05 if handled == "late" else 0.0)   # not charged
+        # a request right behind them waits until they are off the wire
+        t1 = clock.now()
+        value = m.nodes[1].sdo.upload(0x1000, 0)
+        req, resp = bytes([0x40, 0, 0x10, 0, 0, 0, 0, 0]), bytes([0x43, 0, 0x10, 0]) + value
+        end = max(t1 + 0.001, t0 + 0.001 + w1 + w2) + can_frame_s(0x601, req, 1_000_000) \
+            + can_frame_s(0x581, resp, 1_000_000)
+        assert clock.now() == pytest.approx(end, abs=1e-12)
+    finally:
+        tx.shutdown()
+
+
+def test_an_rpdo_stamped_off_the_rigs_clock_is_taken_as_sent_when_received(make, plant):
+    """python-can's virtual bus stamps a frame with the wall clock unless told to keep the
+    sender's stamp: a time the rig's clock has not reached is no send time on it, and the
+    frame is taken as sent when the rig receives it (the clock standing still here)."""
+    rig, m = make()
+    clock = plant.clock
+    _enabled_drives(m, rig, plant, nodes=(1,))
+    t0 = clock.now()
+    m.net.send_message(0x201, struct.pack("<H", 0x3F))   # stamped time.time() on the way
+    assert _applied(rig, (1,))
+    w = can_frame_s(0x201, struct.pack("<H", 0x3F), 1_000_000)
+    assert _move_start(plant, "ns") == pytest.approx(t0 + w, abs=1e-12)
+    assert clock.now() == t0

@@ -107,15 +107,17 @@ def test_enable_walks_the_state_machine_and_move_handshakes(rig, opened, plant):
     sent = ax.link.transactions
     ax.move_to(4_000)
     # by RPDO1 (target, controlword): new set-point + immediate, left high until the next
-    # set-point; one SYNC shows it acknowledged (statusword bit 12)
-    assert rig[1].cw_log[n:] == [0x3F]
-    assert ax.link.transactions - sent == 2
+    # set-point; no answer, no SYNC: the next status shows it acknowledged (statusword bit 12)
+    assert ax.link.transactions - sent == 1
+    assert ax.status().moving and ax._pending is None     # taken: bit 12 seen
+    assert rig[1].cw_log[n:] == [0x3F]      # (the SYNC went behind the RPDO on one bus)
     assert rig[1].get_int(0x607A) == 4_000
     assert plant.axes["ns"].config.max_speed == 20_000
     sent = ax.link.transactions
     ax.move_to(2_000)
+    assert ax.link.transactions - sent == 2
+    ax.status()
     assert rig[1].cw_log[-2:] == [0x2F, 0x3F]  # bit 4 low, then the new set-point's edge
-    assert ax.link.transactions - sent == 3
     st = _settle(plant, [ax])
     assert st[0].position == 2_000
     ax.enable()  # already enabled: nothing written
@@ -128,9 +130,11 @@ def test_move_refused_when_disabled_and_outside_limits(rig, opened, plant):
         ax.move_to(100)
     ax.enable()
     hi = plant.axes["ns"].config.soft_max_steps
-    with pytest.raises(DeviceFault, match="internal limit") as info:
-        ax.move_to(hi + 10)
-    assert info.value.where == "node 1 0x607A:00"
+    ax.move_to(hi + 10)         # an RPDO has no answer: the next status shows the refusal
+    st = ax.status()
+    assert st.fault == (f"target {hi + 10} refused: internal limit active (outside the "
+                        "software position limits 0x607D)") and not st.moving
+    assert plant.axes["ns"].target != hi + 10
     with pytest.raises(ConfigurationError, match="INTEGER32"):
         ax.move_to(2**31)
 
@@ -190,10 +194,11 @@ def test_emcy_fault_names_its_code(rig, opened):
     ax.enable()
     rig[1].faults.emcy_code = 0x2310
     rig[1].faults.arm("emcy")
+    ax.move_to(10)                          # an RPDO: no SYNC, no SDO, the fault not drawn yet
+    assert ax.status().fault == "emcy 0x2310"     # armed on the SYNC: Fault and its EMCY
     with pytest.raises(DeviceFault, match=r"error code 0x2310") as info:
-        ax.move_to(10)
+        ax.move_to(20)                      # refused from the statusword last seen
     assert info.value.device == "Cia402Axis-1"
-    assert ax.status().fault == "emcy 0x2310"
     enc = opened(Cia406Encoder, 11)
     rig[11].faults.emcy_code = 0xFF01
     rig[11].faults.arm("emcy")
@@ -489,26 +494,35 @@ def test_state402_reads_every_statusword_and_walks_canopens_transition_table():
     assert TRANSITIONS[(State402.FAULT, State402.SWITCH_ON_DISABLED)] == 0x80   # fault reset
 
 
-def test_two_set_points_by_rpdo_cost_one_sync_to_confirm(rig, opened, plant):
-    """move_axes: each drive's set-point by RPDO1 (target + controlword in one frame), then
-    one SYNC whose TPDO1s show both acknowledged: three transactions for two first moves."""
+def test_two_set_points_by_rpdo_are_two_frames_and_back_when_they_are_off_the_wire(rig, opened, plant):
+    """move_axes: each drive's set-point by RPDO1 (target + controlword in one frame), no
+    SYNC: two transactions for two first moves, and back on the rig's clock when the second
+    frame has left the wire (each drive started its move when its own frame had)."""
+    import struct
+
     from drivers.base import move_axes
+    from timebase.wire import can_frame_s
 
     ns, ew = opened(Cia402Axis, 1), opened(Cia402Axis, 2)
     ns.enable(), ew.enable()
     assert [rig[n].get_int(0x1600, k) for n in (1, 2) for k in (0, 1, 2)] == \
         [2, 0x607A0020, 0x60400010] * 2
     sent, syncs = ns.link.transactions, ns.link.stats["sync"]
+    t0 = plant.clock.now()
     assert move_axes([ns, ew], [3_000, -4_000]) is True
-    assert ns.link.transactions - sent == 3 and ns.link.stats["sync"] == syncs + 1
+    assert ns.link.transactions - sent == 2 and ns.link.stats["sync"] == syncs
+    w = [can_frame_s(0x200 + n, struct.pack("<iH", t, 0x3F), 1_000_000) for n, t in ((1, 3_000), (2, -4_000))]
+    assert plant.clock.now() == pytest.approx(t0 + w[0] + w[1], abs=1e-12)
+    st = axis_statuses([ns, ew])
+    assert all(s.moving and s.fault is None for s in st) and ns._pending is ew._pending is None
     assert [plant.axes[r].target for r in ("ns", "ew")] == [3_000, -4_000]
     st = _settle(plant, [ns, ew])
     assert [s.position for s in st] == [3_000, -4_000]
 
 
 def test_a_lost_set_point_rpdo_is_sent_again(rig, opened, plant):
-    """An RPDO has no answer: the confirming SYNC's statusword (no set-point acknowledge,
-    drive enabled) shows it was not taken, and it is sent again (class verify), noted."""
+    """An RPDO has no answer: the next status (no set-point acknowledge, drive enabled) shows
+    it was not taken, and it is sent again (class verify), noted; the axis reads as moving."""
     ax = opened(Cia402Axis, 1)
     ax.enable()
     net = ax.link.network
@@ -525,6 +539,9 @@ def test_a_lost_set_point_rpdo_is_sent_again(rig, opened, plant):
         ax.move_to(2_500)
     finally:
         net.send_message = real
-    assert dropped and plant.axes["ns"].target == 2_500
+    assert dropped and plant.axes["ns"].target != 2_500
+    assert ax.status().moving
     assert any("set-point 2500 not acknowledged" in n for n in ax.link.retry_notes)
+    ax.status()                          # behind the resent RPDO on the bus
+    assert plant.axes["ns"].target == 2_500
     assert _settle(plant, [ax])[0].position == 2_500

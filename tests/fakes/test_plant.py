@@ -494,3 +494,44 @@ def test_home_cut_short_by_the_hard_limit_is_not_homed():
     lim_steps = ax.config.hard_limit_rad * ax.config.steps_per_rad
     assert ax.position > lim_steps and ax.target == ax.position
     assert ax.rotor_steps() == pytest.approx(ax.position, abs=1e-6)   # the counter was not zeroed
+
+
+def test_a_command_at_a_time_acts_then_whether_the_clock_has_passed_it_or_not():
+    """Plant.at(t): a move commanded inside acts at t, so the profile is the same whether the
+    clock already stands past t (commanded late) or before it (early), and equal to the move
+    commanded at t itself; an axis looked at after t cannot go back, and acts at its time."""
+    def run(mode):
+        p = quiet_plant()
+        ns = p.axes["ns"]
+        ns.enable()
+        t = p.clock.now() + 0.01
+        if mode == "at t":
+            p.clock.sleep(t - p.clock.now())
+            ns.move_to(8_000)
+        else:
+            if mode == "late":
+                p.clock.sleep(0.03)
+            with p.at(t):
+                ns.move_to(8_000)
+            assert p.at_time is None
+        p.clock.sleep(0.05 - (p.clock.now() - t) + 0.01)
+        return ns.position, ns.angle(), ns.moving
+    ref = run("at t")
+    assert run("late") == ref and run("early") == ref
+
+    def looked_at_after(use_at):
+        p = quiet_plant()
+        ns = p.axes["ns"]
+        ns.enable()
+        t = p.clock.now()
+        p.clock.sleep(0.02)
+        assert ns.position == 0                  # looked at 0.02 s after t
+        if use_at:
+            with p.at(t):
+                ns.move_to(8_000)
+        else:
+            ns.move_to(8_000)
+        p.clock.sleep(0.01)
+        return ns.position, ns.angle()
+    assert looked_at_after(True) == looked_at_after(False)   # acts at 0.02, not at t
+    assert looked_at_after(True)[0] > 0
