@@ -32,3 +32,29 @@ def test_full_disk_transactions_per_frame(rig, tmp_path, monkeypatch):
     assert 98 <= len(polls) <= 98 + 30, len(polls)
     per_frame = t.bus_transactions / t.frames
     assert per_frame <= TARGET, t.link_requests
+
+
+def test_sim_can_full_disk_is_the_same_run_twice(tmp_path):
+    """The CANopen set-points are RPDOs nobody answers, so the emulated drives act when each
+    frame has reached them on the rig's clock, not when their thread gets to it: two runs of
+    the full disk log the same frames to the last bit (every column but the wall time), the
+    same summary and the same bus counts."""
+    import sqlite3
+
+    def run(name):
+        res = run_scene(ROOT / "scenes" / "full_disk.toml", rig_path=ROOT / "rigs" / "sim-can.toml",
+                        out_dir=tmp_path / name, options=EngineOptions(handle_signals=False))
+        assert res.status == "completed" and res.frames_logged == 98
+        db = sqlite3.connect(res.log_path)
+        try:
+            cols = [c[1] for c in db.execute("pragma table_info(frames)") if c[1] != "wall_time"]
+            frames = db.execute(f"select {', '.join(cols)} from frames order by repeat, idx").fetchall()
+        finally:
+            db.close()
+        # the link names hold the run's own PTY path and bus channel: by kind
+        bus = sorted((n.split("@")[0].split(":")[0], v) for n, v in res.timing.link_requests.items())
+        return frames, res.summary, bus
+
+    first, second = run("a"), run("b")
+    assert len(first[0]) == 98
+    assert first == second
