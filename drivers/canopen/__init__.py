@@ -16,9 +16,13 @@ OPERATIONAL and checks that one SYNC brings the PDO back. ``link.axis_statuses(a
 ``link.read_encoders(encoders)`` cost one SYNC and the PDOs it triggers, for all nodes at once.
 A drive with ``feedback = "sync"`` also gets RPDO1 mapped (target position 0x607A, then the
 controlword 0x6040; event-driven): a move is its set-point in one frame (after the first, a
-frame with bit 4 low before it), and ``link.move_axes(axes, targets)`` confirms every drive's
-set-point acknowledge (statusword bit 12) with one SYNC; a set-point not acknowledged by an
-enabled drive is sent again (class ``verify``), a refused one (internal limit) raises.
+frame with bit 4 low before it). ``link.move_axes(axes, targets)`` sends every drive's
+set-point RPDO and returns when the last has left the wire on the driver's clock; an RPDO has
+no answer, so the next status shows each set-point acknowledged (statusword bit 12): one not
+acknowledged by an enabled drive is sent again (class ``verify``), a refused one (internal
+limit) is the axis's fault. Every frame sent carries its send time on the driver's clock
+(``can.Message.timestamp``; on the ``virtual`` interface the bus keeps it,
+``preserve_timestamps``), which a simulated rig's emulator acts on.
 
 Configuration (SDO, confirmed) and commands (SDO writes of the controlword) are confirmed
 exchanges; every object written holds an absolute value, so repeating a write whose

@@ -545,3 +545,21 @@ def test_a_lost_set_point_rpdo_is_sent_again(rig, opened, plant):
     ax.status()                          # behind the resent RPDO on the bus
     assert plant.axes["ns"].target == 2_500
     assert _settle(plant, [ax])[0].position == 2_500
+
+
+def test_every_frame_sent_carries_its_send_time_on_the_drivers_clock(rig, opened, plant):
+    """On python-can's virtual bus the link keeps each frame's stamp (preserve_timestamps):
+    a receiver sees the driver's clock at the send, not the wall clock."""
+    ax = opened(Cia402Axis, 1)
+    ax.enable()
+    spy = can.Bus(interface="virtual", channel=rig.bus["channel"])
+    try:
+        plant.clock.sleep(12.5)
+        t_sent = plant.clock.now()
+        ax.move_to(1_000)                       # one RPDO, nothing answers it
+        msg = spy.recv(1.0)
+        while msg is not None and msg.arbitration_id != 0x201:
+            msg = spy.recv(1.0)
+        assert msg is not None and msg.timestamp == t_sent
+    finally:
+        spy.shutdown()
