@@ -77,13 +77,55 @@ class BusCost:
         out = []
         for a, t in zip(axes, targets):
             if a.driver == "zaber-ascii":
-                cmd = len(f"/{_p(a, 'device', 1)} {_p(a, 'axis', 1)}  move abs {int(t)}:CC\n") + MSG_ID_DIGITS
-                out.append(self._zaber(a, cmd, len("@01 1 00 OK BUSY -- 0:CC\r\n")))
+                out.append(self._zaber(a, self._zaber_move(a, t), len("@01 1 00 OK BUSY -- 0:CC\r\n")))
             elif a.driver == "modbus-drive":
                 out.append(sum(self._modbus(a, o, b) for o, b in self._modbus_command(a, "move_to")))
             else:
                 out.append(0.0)
         return out
+
+    def move_starts(self, targets) -> tuple[float, float]:
+        """When each drive (ns, ew) starts its profile, in seconds after the first move command
+        begins: when it acts on the command (``move_commands`` counts until it is answered).
+        Zaber: once the command line is in (the emulator charges the line, acts, then
+        answers). Modbus: on the last request of its command, as for encoder reads
+        (:meth:`encoder_sample_at`). CANopen: on receipt of its set-point RPDO (transmission
+        type 255), the second of its two (bit 4 low, then high with the target:
+        drivers/canopen/cia402.py ``_send_setpoint``), before the SYNC that confirms both."""
+        axes = [self.rig.axes[r] for r in ("ns", "ew")]
+        if all(a.driver == "cia402" for a in axes):
+            rate = float(_p(axes[0], "bitrate", 1_000_000))
+            lat = float(_p(axes[0], "latency_s", 0.0))
+            rpdo = [wire.can_frame_s(0x200 + int(_p(a, "node_id", 1)), struct.pack("<iH", int(t), 0x3F), rate)
+                    for a, t in zip(axes, targets) for _ in range(2)]
+            # each drive's two RPDOs (bit 4 low, then high with the target), taken on receipt
+            return (lat + sum(rpdo[:2]), lat + sum(rpdo[:4]))
+        out, t = [], 0.0
+        for a, tgt, cost in zip(axes, targets, self.move_commands(targets)):
+            if a.driver == "zaber-ascii":
+                out.append(t + wire.serial_s(self._zaber_move(a, tgt), float(_p(a, "baudrate", 115200))))  # type: ignore[arg-type]
+            elif a.driver == "modbus-drive":
+                frames = self._modbus_command(a, "move_to") or [(8, 8)]
+                out.append(t + sum(self._modbus(a, o, b) for o, b in frames[:-1])
+                           + self._modbus_acts(a, frames[-1][0]))
+            else:
+                out.append(t)
+            t += cost
+        return (out[0], out[1])
+
+    def _zaber_move(self, a, target) -> float:
+        return len(f"/{_p(a, 'device', 1)} {_p(a, 'axis', 1)}  move abs {int(target)}:CC\n") + MSG_ID_DIGITS
+
+    def _tpdo_nodes(self) -> list[tuple[int, str | None, bytes]]:
+        """(node id, the encoder's role or None for a drive, a TPDO1's data) of each CAN node."""
+        nodes: list[tuple[int, str | None, bytes]] = []
+        for role in ("ns", "ew"):
+            a, e = self.rig.axes[role], self.rig.encoders[role]
+            if a.driver == "cia402":
+                nodes.append((int(_p(a, "node_id", 1)), None, struct.pack("<Hi", 0x1637, 0)))
+            if e.driver == "cia406":
+                nodes.append((int(_p(e, "node_id", 3)), role, struct.pack("<I", 0)))
+        return nodes
 
     def _modbus_command(self, dev, name: str) -> list[tuple[int, int]]:
         from drivers.modbus.profile import load_profile
@@ -157,6 +199,59 @@ class BusCost:
             regs = [prof.register("position", int(_p(e, "channel", 0))) for e in devs]
             total += sum(self._modbus(devs[0], 8, 5 + 2 * s.count) for s in plan_reads(regs, prof))
         return total
+
+    def encoder_sample_at(self) -> tuple[float, float]:
+        """When each encoder (ns, ew) samples its position in one read of both, in seconds
+        after the read begins: when the device acts on its request, after the transactions
+        before it. Modbus: units in the engine's order (ns, ew; two channels of one unit: one
+        read, one instant), each acting after its request frame on RTU (the emulator, like a
+        device, answers what it read then) and half its link's latency into its transaction on
+        TCP (the request's half of the round trip). CANopen: each node builds its TPDO when it
+        handles the SYNC, nodes in node-id order (the emulator's, and a real bus's arbitration
+        of the TPDOs: lower COB-ID first), so an encoder samples after the SYNC and the TPDOs
+        of the nodes before it. Any other encoder: half way through the read."""
+        encs = [self.rig.encoders[r] for r in ("ns", "ew")]
+        kind = {e.driver for e in encs}
+        if kind == {"cia406"}:
+            return self._can_sample_at()
+        if kind != {"modbus-encoder"}:
+            half = 0.5 * self.encoder_read()
+            return (half, half)
+        from drivers.modbus.plan import plan_reads
+        from drivers.modbus.profile import load_profile
+
+        units: dict = {}
+        for e in encs:
+            units.setdefault(int(_p(e, "unit", 0)), []).append(e)
+        at: dict = {}
+        t = 0.0
+        for unit, devs in units.items():
+            prof = load_profile(_p(devs[0], "profile", ""))
+            regs = [prof.register("position", int(_p(e, "channel", 0))) for e in devs]
+            for i, span in enumerate(plan_reads(regs, prof)):
+                if i == 0:
+                    at[unit] = t + self._modbus_acts(devs[0], 8)
+                t += self._modbus(devs[0], 8, 5 + 2 * span.count)
+        return (at[int(_p(encs[0], "unit", 0))], at[int(_p(encs[1], "unit", 0))])
+
+    def _modbus_acts(self, dev, out: float) -> float:
+        """Seconds into one Modbus transaction at which the device acts on the request."""
+        tcp = getattr(self.rig, "bus", "tcp") == "tcp" and getattr(self.rig, "simulated", False) \
+            or str(_p(dev, "port", "")).startswith("tcp://")
+        if tcp:
+            return 0.5 * float(_p(dev, "latency_s", wire.TCP_LATENCY_S))
+        return wire.rtu_frame_s(out, float(_p(dev, "baudrate", 115200)))  # type: ignore[arg-type]
+
+    def _can_sample_at(self) -> tuple[float, float]:
+        dev = self.rig.encoders["ns"]
+        rate = float(_p(dev, "bitrate", 1_000_000))
+        t = float(_p(dev, "latency_s", 0.0)) + wire.can_frame_s(0x080, b"", rate)
+        at = {}
+        for node, role, data in sorted(self._tpdo_nodes()):
+            if role is not None:
+                at[role] = t
+            t += wire.can_frame_s(0x180 + node, data, rate)
+        return (at["ns"], at["ew"])
 
     def truth_read(self, ew: float, ns: float) -> float:
         """Seconds of one truth reading at the optical angles ``ew``, ``ns`` (rad)."""

@@ -4,19 +4,26 @@ Duration estimate (step-stare), frame by frame as the engine runs it on the rig'
 (``Pacing``: the ``EngineOptions`` fields that set the pace):
 
 * move: each leg (the overshoot leg, then the target) is a rest-to-rest trapezoid per axis
-  (``max_speed_steps_s``, ``accel_steps_s2``), each axis starting when its command is
-  answered; the engine sleeps until the later profile should have ended (``predict_margin``
-  1: plus ``ARRIVAL_GUARD_S``) and polls once, so it sees the leg done when that poll is
-  answered (with ``predict_margin`` m < 1: ``m T + poll_s * ceil((1 - m) T / poll_s)``);
+  (``max_speed_steps_s``, ``accel_steps_s2``); the engine, which counts each profile from
+  when its command was answered, sleeps until the later profile should have ended
+  (``predict_margin`` 1: plus ``ARRIVAL_GUARD_S``) and polls once, so it sees the leg done
+  when that poll is answered (with ``predict_margin`` m < 1: ``m T + poll_s * ceil((1 - m) T
+  / poll_s)``); the drive itself starts when it acts on the command
+  (:meth:`BusCost.move_starts`), which is when the mirror's ring starts too;
 * bus: every transaction the engine makes costs its wire time and its link's latency
-  (:mod:`bench.scene.buscost`): the move commands and the status poll of each leg, the
-  encoder read of each settle sample (or the one reading after a dwell), the truth reading;
-  their total is ``bus_s``, apart from the moves and settles it lengthens;
-* settle, ``kind = "dwell"``: ``dwell_s``, then one encoder read;
+  (:mod:`bench.scene.buscost`). ``bus_s``: the move commands and the status poll of each
+  leg, the frame's reading (one encoder read: on arrival, after the dwell, or the settle
+  sample that meets the rule), the truth reading; ``settle_bus_s``: the encoder reads of the
+  settle samples before the frame's reading, a part of ``settle_s`` (counted once:
+  ``slew_s + settle_s + bus_s + overhead_s`` is the scan);
+* settle: from arrival until the frame's reading begins. ``kind = "dwell"``: ``dwell_s``;
 * settle, ``kind = "encoder"``: the expected first-passage time of the engine's rule
-  (after ``dwell_s``, a sample every ``sample_s``; settled at ``stable_samples`` consecutive
-  samples of both axes within ``counts``; given up at the first sample at or after
-  ``timeout_s``) on the modelled encoder signal: the mirror resonance of each axis
+  (after ``dwell_s``, a sample every ``sample_s`` start to start, back to back when a read
+  takes longer; settled at ``stable_samples`` consecutive samples of both axes within
+  ``counts``; given up at the first sample at or after ``timeout_s``), each encoder's
+  position taken when its device acts on the read (:meth:`BusCost.encoder_sample_at`: on a
+  lightly damped ring a fraction of a millisecond moves the phase the samples see, and with
+  it the settle), on the modelled encoder signal: the mirror resonance of each axis
   (``resonance_hz``, ``damping_ratio``) driven by the shaft's acceleration through every
   planned leg and carried over from frame to frame, starting from the ring the homing leaves
   (its final approach: ``home_approach_steps`` at ``home_speed_steps_s``, seen done at a poll
@@ -132,9 +139,10 @@ class _Resonance:
 def _legs_time(legs, rig: RigConfig, res, pace: Pacing, costs) -> tuple[float, float]:
     """Run the move legs (each a (d_ns, d_ew) in steps) through the resonators; returns (the
     time until the engine sees the last leg done, the bus time in it). ``costs``: per leg,
-    (the seconds of each axis's move command in the engine's order, of the status poll)."""
+    (the seconds of each axis's move command in the engine's order, of the status poll, and
+    when each drive starts its profile after the first command began)."""
     seen = bus = 0.0
-    for leg, (cmds, poll) in zip(legs, costs):
+    for leg, (cmds, poll, starts) in zip(legs, costs):
         phases = [move_phases(d, rig.axes[r].max_speed, rig.axes[r].accel)
                   for r, d in zip(("ns", "ew"), leg)]
         durs = [sum(p[0] for p in ph) for ph in phases]
@@ -146,7 +154,7 @@ def _legs_time(legs, rig: RigConfig, res, pace: Pacing, costs) -> tuple[float, f
         else:
             t_seen = offs[-1] + pace.arrival(max(durs)) + poll
         if res is not None:
-            for ph, r, o in zip(phases, res, offs):
+            for ph, r, o in zip(phases, res, starts):
                 r.run(0.0, o)
                 for dur, a in ph:
                     r.run(a, dur)
@@ -156,14 +164,16 @@ def _legs_time(legs, rig: RigConfig, res, pace: Pacing, costs) -> tuple[float, f
     return seen, bus
 
 
-def _encoder_settle(res, settle, pace: Pacing, rng, read_s: float = 0.0):
-    """Per path: time (s) from arrival until the encoder rule is met or times out, whether
-    it was met, and the samples taken. Samples as the engine takes them: after ``dwell_s``,
-    one read of both encoders (``read_s`` of bus time, the reading taken half way through
-    it), the next one ``sample_s`` after the last one began (or as soon as it is answered when
-    the read takes longer), and so on; settled at ``stable_samples`` (at least 2) consecutive
-    samples of both axes within ``counts``; given up at the first sample ending at or after
+def _encoder_settle(res, settle, pace: Pacing, rng, read_s: float = 0.0, at=None):
+    """Per path: time (s) from arrival until the read that meets the encoder rule (or times
+    it out) is answered, and whether the rule was met. Samples as the engine takes them: after
+    ``dwell_s``, one read of both encoders (``read_s`` of bus time, each encoder's position
+    taken ``at[i]`` s into it, :meth:`BusCost.encoder_sample_at`; None: half way), the next
+    one ``sample_s`` after the last one began (or as soon as it is answered when the read
+    takes longer), and so on; settled at ``stable_samples`` (at least 2) consecutive samples
+    of both axes within ``counts``; given up at the first sample ending at or after
     ``timeout_s``."""
+    at = [0.5 * read_s] * len(res) if at is None else at
     k = max(2, pace.stable_samples)
     period = max(pace.sample_s, read_s)
     paths = len(res[0].th)
@@ -178,7 +188,7 @@ def _encoder_settle(res, settle, pace: Pacing, rng, read_s: float = 0.0):
         t = settle.dwell_s + period * j + read_s           # each sample's read answered
         ok = np.ones((paths, len(j)), dtype=bool)
         for i, r in enumerate(res):
-            c = np.concatenate([tail[i], r.counts(t - 0.5 * read_s, rng)], axis=1)
+            c = np.concatenate([tail[i], r.counts(t - read_s + at[i], rng)], axis=1)
             tail[i] = c[:, -(k - 1):]
             m = c.shape[1] - (k - 1)                     # windows ending at each new sample
             hi, lo = c[:, k - 1:].copy(), c[:, k - 1:].copy()
@@ -207,13 +217,15 @@ class Estimate:
     """A plan's duration estimate, totals over its frames (s unless said)."""
 
     slew_s: float                 # moves (overshoot legs included), as the engine sees them
-    settle_s: float               # expected settles
+    settle_s: float               # expected settles, arrival to the frame's reading (mean)
     settle_sd_s: float            # spread (1 sd) of the settle total over encoder noise
     settle_range_s: tuple         # least and greatest settle total over the realisations
     overhead_s: float             # frame_overhead_s per frame
     approach_moves: int           # frames with an overshoot leg
     settle_timeouts: float        # frames expected to time out the settle rule
-    bus_s: float = 0.0            # wire time and link latency of every transaction (mean)
+    bus_s: float = 0.0            # wire time and link latency of the frames' transactions
+    settle_bus_s: float = 0.0     # that of the settle samples before each frame's reading
+    #                               (mean): a part of settle_s, not of bus_s
 
 
 class _NoBus:
@@ -225,8 +237,14 @@ class _NoBus:
     def status_poll(self, targets) -> float:
         return 0.0
 
+    def move_starts(self, targets) -> tuple[float, float]:
+        return (0.0, 0.0)
+
     def encoder_read(self) -> float:
         return 0.0
+
+    def encoder_sample_at(self) -> tuple[float, float]:
+        return (0.0, 0.0)
 
     def truth_read(self, ew: float, ns: float) -> float:
         return 0.0
@@ -267,6 +285,7 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
     sweep = scene.pattern == "sweep"
     cost = BusCost(rig) if bus else _NoBus()
     enc_s = cost.encoder_read()
+    enc_at = cost.encoder_sample_at() if model else None
     move_s = bus_s = 0.0
     settle_paths = np.zeros(SETTLE_PATHS if model else 1)
     settle_bus = np.zeros_like(settle_paths)
@@ -274,7 +293,7 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
     for i, fr in enumerate(frames):
         ends = [via[i], tgt[i]] if extra[i] else [tgt[i]]
         legs = [leg1[i], leg2[i]] if extra[i] else [leg1[i]]
-        costs = [(cost.move_commands(e), cost.status_poll(e)) for e in ends]
+        costs = [(cost.move_commands(e), cost.status_poll(e), cost.move_starts(e)) for e in ends]
         t_truth = cost.truth_read(fr.ew, fr.ns) if rig.truth is not None else 0.0
         bus_s += t_truth
         if sweep and not fr.settle and not extra[i]:
@@ -292,23 +311,24 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
                 for r in res:
                     r.run(0.0, enc_s + t_truth)
             continue
+        # every frame's reading (after the dwell, or the sample that meets the encoder rule)
+        # is one encoder read of bus_s; the settle runs from arrival until that read begins
+        bus_s += enc_s
         if st.kind == "dwell":
-            t, tb = st.dwell_s + enc_s, np.full_like(settle_paths, enc_s)
+            t = np.full_like(settle_paths, st.dwell_s)
         elif override is not None:
-            t = min(st.timeout_s, max(st.dwell_s, override)) + enc_s
-            tb = np.full_like(settle_paths, enc_s)
+            t = np.full_like(settle_paths, min(st.timeout_s, max(st.dwell_s, override)))
         else:
-            t, ok = _encoder_settle(res, st, pace, rng, enc_s)
+            t, ok = _encoder_settle(res, st, pace, rng, enc_s, enc_at)
             timeouts += ~ok
-            # samples taken: the settle less its dwell, in periods of max(sample_s, enc_s)
-            tb = enc_s * (np.round((t - st.dwell_s - enc_s) / max(pace.sample_s, enc_s)) + 1.0)
+            t = t - enc_s
+            # the samples before the reading, one every max(sample_s, enc_s) after the dwell
+            settle_bus += enc_s * np.round((t - st.dwell_s) / max(pace.sample_s, enc_s))
         settle_paths += t
-        settle_bus += tb
         if res is not None:
             for r in res:
-                r.run(0.0, t + t_truth)
-    settle_only = settle_paths - settle_bus
-    return Estimate(float(move_s), float(settle_only.mean()), float(settle_paths.std()),
-                    (float(settle_only.min()), float(settle_only.max())),
+                r.run(0.0, t + enc_s + t_truth)
+    return Estimate(float(move_s), float(settle_paths.mean()), float(settle_paths.std()),
+                    (float(settle_paths.min()), float(settle_paths.max())),
                     len(frames) * rig.frame_overhead_s, int(extra.sum()), float(timeouts.mean()),
-                    float(bus_s + settle_bus.mean()))
+                    float(bus_s), float(settle_bus.mean()))

@@ -98,7 +98,12 @@ def _table_row(scene, rig, plan, actual) -> str:
 
 # combinations known to fall outside 5 % (strict xfail: a change that brings one inside fails
 # until its mark goes). sector on sim-serial (seed 2, +2 sd of the scatter over seeds) was one
-# until the engine polled at the predicted end of each move (-1.4 % since).
+# until the engine polled at the predicted end of each move (-1.4 % since). sector on sim was
+# one (-7.2 %, the encoder settle's 4.0 ms period near half the 120 Hz ring period) until the
+# settle sampled at a fixed rate start to start and the model took each encoder's sample, and
+# each drive's start, when the device acts on the request (bench.scene.buscost
+# encoder_sample_at, move_starts): the ring's phase at the samples decides a lightly damped
+# settle, and half the TCP latency was a quarter of a sample period of phase (+0.7 % since).
 KNOWN_OUTSIDE: dict[tuple[str, str], str] = {}
 # combinations within 5 % but outside the settle model's own spread (strict xfail as above)
 KNOWN_SPREAD: dict[tuple[str, str], str] = {}
@@ -242,8 +247,8 @@ def test_generated_scene_estimate_agrees_with_the_run(tmp_path_factory, text, ri
 
 # ----------------------------------------------------------------------------- rig keys
 
-SMALL = ('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -6\new_max_deg = 6\n'
-         'ns_min_deg = -3\nns_max_deg = 3\n[frame]\new_deg = 3\nns_deg = 3\n[settle]\n'
+SMALL = ('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = 2\new_max_deg = 5\n'
+         'ns_min_deg = -3\nns_max_deg = -1\n[frame]\new_deg = 1\nns_deg = 1\n[settle]\n'
          'kind = "encoder"\ncounts = 15\ndwell_s = 0.002\ntimeout_s = 0.4\n')
 
 
