@@ -73,3 +73,78 @@ def test_the_estimate_adds_the_bus_and_the_plan_reports_it():
                  + cost.encoder_read() + cost.truth_read(fr.ew, fr.ns))
     assert plan.bus_s == pytest.approx(len(plan.frames) * per_frame, rel=1e-9)
     assert plan.estimated_duration_s == pytest.approx(plan.slew_s + plan.settle_s + plan.bus_s, rel=1e-12)
+
+
+# what the estimate's transaction model leaves out, per rig: nothing on Modbus TCP; on the
+# Zaber line the message ids' digits (1 or 2, counted at their mean 1.9: a fifth of a byte a
+# message); on CAN the stuff bits of the actual data (BusCost stuffs zeros: a few bits a frame)
+# (measured up to 13 µs in nine frames) and a heartbeat now and then between a read's frames
+# (the median of five reads is taken)
+SLACK = {"sim": 1e-9, "sim-serial": 0.25 * serial_s(1, 115200), "sim-can": 15e-6}
+
+
+@pytest.mark.parametrize("rig_name", ["sim", "sim-serial", "sim-can"])
+def test_encoder_samples_and_move_starts_are_when_the_emulated_devices_act(rig_name):
+    """The estimate's ring phase rests on when each encoder samples its position within one
+    read of both, and when each drive starts its profile within the move commands
+    (BusCost.encoder_sample_at, move_starts): the plant's own clock, seen from inside the
+    emulators that the drivers talk to, must put them where BusCost does."""
+    import numpy as np
+
+    from bench.run.rig import open_rig
+    from drivers.base import axis_statuses, move_axes, read_encoders
+
+    cfg = load_rig(ROOT / "rigs" / f"{rig_name}.toml")
+    cost, tol = BusCost(cfg), SLACK[rig_name]
+    with open_rig(cfg) as rig:
+        plant, clock = rig.sim.plant, rig.clock
+        axes = [rig.axes[r] for r in ("ns", "ew")]
+        for ax in axes:
+            ax.enable()
+            ax.home()
+        while not all(s.homed and not s.moving for s in axis_statuses(axes)):
+            clock.sleep(0.01)
+        seen: list = []
+
+        def spy(role, name):
+            real = getattr(plant.axes[role], name)
+
+            def call(*a):
+                seen.append((role, clock.now()))
+                return real(*a)
+            setattr(plant.axes[role], name, call)
+
+        def timed(action):
+            """(seconds the action took, when each axis's spied call first came, from its start)"""
+            seen.clear()
+            t0 = clock.now()
+            action()
+            first = {r: t - t0 for r, t in reversed(seen)}
+            return clock.now() - t0, first["ns"], first["ew"]
+
+        for role in ("ns", "ew"):
+            spy(role, "encoder_counts")
+        reads = np.median([timed(lambda: read_encoders([rig.encoders["ns"], rig.encoders["ew"]]))
+                           for _ in range(5)], axis=0)
+        at = cost.encoder_sample_at()
+        assert reads[0] == pytest.approx(cost.encoder_read(), abs=tol)
+        assert tuple(reads[1:]) == pytest.approx(at, abs=tol)
+        assert 0.0 < at[0] < at[1] < cost.encoder_read()     # in turn, each inside the read
+        for role in ("ns", "ew"):
+            spy(role, "move_to")
+
+        def move(targets):
+            if not move_axes(axes, targets):
+                for ax, t in zip(axes, targets):
+                    ax.move_to(t)
+
+        for i, targets in enumerate(((800, -600), (4000, -3000), (-2500, 1200))):
+            took = timed(lambda: move(targets))
+            while any(s.moving for s in axis_statuses(axes)):
+                clock.sleep(0.01)
+            if i == 0:
+                continue    # the first after homing also sets the drives' mode (CANopen: SDOs)
+            starts = cost.move_starts(targets)
+            assert took[0] == pytest.approx(sum(cost.move_commands(targets)), abs=tol)
+            assert took[1:] == pytest.approx(starts, abs=tol)
+            assert 0.0 < starts[0] < starts[1] < sum(cost.move_commands(targets))

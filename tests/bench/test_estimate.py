@@ -295,3 +295,62 @@ def test_the_planners_pacing_defaults_are_the_engines():
     from bench.scene.estimate import Pacing
 
     assert Pacing.of(None) == Pacing.of(EngineOptions()) == Pacing()
+
+
+# ----------------------------------------------------------------------------- sampling
+
+
+@pytest.mark.parametrize("probe_s,gaps", [(0.5, [2.0, 2.0, 2.0]), (3.0, [3.0, 3.0, 3.0]),
+                                          (0.0, [2.0, 2.0, 2.0])])
+def test_fixed_rate_probes_begin_every_poll_s_or_back_to_back(probe_s, gaps):
+    """wait_for(fixed_rate=True): a probe begins poll_s after the last one began, however long
+    the probe took, or at once when it took longer (the settle's sampling rate: the model's
+    period max(sample_s, read_s)); without it the probe's time adds to every gap."""
+    from bench.run.wait import wait_for
+
+    for fixed, want in ((True, gaps), (False, [probe_s + 2.0] * 3)):
+        clock = [0.0]
+        began: list[float] = []
+
+        def probe():
+            began.append(clock[0])
+            clock[0] += probe_s
+            return "done" if len(began) == 4 else None
+
+        def sleep(dt):
+            assert dt > 0.0
+            clock[0] += dt
+
+        assert wait_for(probe, now=lambda: clock[0], sleep=sleep, poll_s=2.0, start=0.0,
+                        timeout_s=100.0, on_timeout=lambda: "timeout", fixed_rate=fixed) == "done"
+        assert np.diff(began) == pytest.approx(want, abs=1e-12), (fixed, began)
+
+
+@pytest.mark.parametrize("rig", RIGS)
+def test_the_engines_settle_samples_are_the_models_period_apart(tmp_path, rig):
+    """On every simulated rig the logged settle samples of an encoder-rule scan are
+    max(sample_s, one encoder read) apart, start to start, as the estimate times them."""
+    from bench.scene.buscost import BusCost
+    from bench.store.runlog import RunLog
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    rig_cfg = load_rig(ROOT / "rigs" / f"{rig}.toml")
+    res = run_scene(path, rig_cfg=rig_cfg, out_dir=tmp_path)
+    assert res.status == "completed", res.reason
+    log = RunLog(tmp_path / "runlog.sqlite")
+    samples = log.samples(res.run_id)
+    gaps = [b[2] - a[2] for a, b in zip(samples, samples[1:]) if a[:2] == b[:2]]
+    period = max(EngineOptions().sample_s, BusCost(rig_cfg).encoder_read())
+    assert len(gaps) > 20
+    # the Zaber ids' digits and CAN's stuff bits move a read by a few µs (test_buscost SLACK)
+    assert gaps == pytest.approx([period] * len(gaps), abs=25e-6), (period, sorted(gaps)[::10])
+    # the settle's own bus time: the samples before each frame's reading, one encoder read
+    # each, a part of settle_s and not of bus_s (each frame's reading is in bus_s)
+    plan = make_plan(load_scene(path), rig_cfg)
+    e, enc_s = plan.estimate, BusCost(rig_cfg).encoder_read()
+    assert plan.estimated_duration_s == e.slew_s + e.settle_s + e.bus_s + e.overhead_s
+    before = len(samples) - len({s[:2] for s in samples})
+    assert before > 0 and 0.0 < e.settle_bus_s < e.settle_s
+    assert abs(before * enc_s - e.settle_bus_s) <= 4 * e.settle_sd_s * enc_s / period + enc_s, \
+        (before, e.settle_bus_s / enc_s, e.settle_sd_s / period)
