@@ -76,9 +76,14 @@ def format_plan(plan, rig) -> str:
     lines.append(f"estimated duration: {total:.2f} s (slews "
                  f"{plan.slew_s:.2f} s, settle {plan.settle_s:.2f} s{spread}, bus "
                  f"{plan.bus_s:.2f} s, overhead {plan.overhead_s:.2f} s)")
-    lines.append(f"bus time: {plan.bus_s:.2f} s, {100 * plan.bus_s / total if total else 0:.1f} % of "
+    # every transaction: the frames' (bus_s) and the settle samples' before each reading,
+    # which the settle time holds (settle_bus_s: counted there, not again in bus_s)
+    in_settle = plan.estimate.settle_bus_s
+    bus = plan.bus_s + in_settle
+    lines.append(f"bus time: {bus:.2f} s, {100 * bus / total if total else 0:.1f} % of "
                  f"the scan (the wire time of each transaction at the rig's rates, and each link's "
-                 f"latency_s)")
+                 f"latency_s" + (f"; {in_settle:.2f} s of it the settle samples' reads, inside the "
+                                 f"settle time" if in_settle > 0 else "") + ")")
     if plan.settle_timeouts >= 0.5:
         lines.append(f"settle: the encoder rule is expected to time out on about "
                      f"{plan.settle_timeouts:.0f} frame{'s' if round(plan.settle_timeouts) != 1 else ''}"

@@ -156,6 +156,16 @@ def test_encoder_settle_estimate_prints_its_spread(capsys):
                     f"{plan.slew_s:.2f} s, settle {plan.settle_s:.2f} s +- "
                     f"{plan.settle_sd_s:.2f} s (1 sd over encoder noise), bus {plan.bus_s:.2f} s, "
                     f"overhead 0.00 s)")
+    # the bus time line counts every transaction once: the frames' (bus_s) and the settle
+    # samples' before each reading, which the settle time holds
+    e = plan.estimate
+    assert e.settle_bus_s > 0.0
+    bus = e.bus_s + e.settle_bus_s
+    nxt = out.splitlines()[out.splitlines().index(line) + 1]
+    assert nxt == (f"bus time: {bus:.2f} s, {100 * bus / plan.estimated_duration_s:.1f} % of the "
+                   f"scan (the wire time of each transaction at the rig's rates, and each link's "
+                   f"latency_s; {e.settle_bus_s:.2f} s of it the settle samples' reads, inside "
+                   f"the settle time)")
     assert "note:" not in out
 
 
