@@ -207,10 +207,9 @@ class BusCost:
         before it. Modbus: units in the engine's order (ns, ew; two channels of one unit: one
         read, one instant), each acting after its request frame on RTU (the emulator, like a
         device, answers what it read then) and half its link's latency into its transaction on
-        TCP (the request's half of the round trip). CANopen: each node builds its TPDO when it
-        handles the SYNC, nodes in node-id order (the emulator's, and a real bus's arbitration
-        of the TPDOs: lower COB-ID first), so an encoder samples after the SYNC and the TPDOs
-        of the nodes before it. Any other encoder: half way through the read."""
+        TCP (the request's half of the round trip). CANopen: every node samples on receiving the
+        SYNC, whatever its TPDO's place on the bus. Any other encoder: half way through the
+        read."""
         encs = [self.rig.encoders[r] for r in ("ns", "ew")]
         kind = {e.driver for e in encs}
         if kind == {"cia406"}:
@@ -244,15 +243,12 @@ class BusCost:
         return wire.rtu_frame_s(out, float(_p(dev, "baudrate", 115200)))  # type: ignore[arg-type]
 
     def _can_sample_at(self) -> tuple[float, float]:
+        """Every node latches its synchronous TPDO when the SYNC reaches it (CiA 301
+        §7.2.2.2; fakes/canopen/CANOPEN.md): both encoders at the SYNC's receipt."""
         dev = self.rig.encoders["ns"]
         rate = float(_p(dev, "bitrate", 1_000_000))
         t = float(_p(dev, "latency_s", 0.0)) + wire.can_frame_s(0x080, b"", rate)
-        at = {}
-        for node, role, data in sorted(self._tpdo_nodes()):
-            if role is not None:
-                at[role] = t
-            t += wire.can_frame_s(0x180 + node, data, rate)
-        return (at["ns"], at["ew"])
+        return (t, t)
 
     def truth_read(self, ew: float, ns: float) -> float:
         """Seconds of one truth reading at the optical angles ``ew``, ``ns`` (rad)."""

@@ -217,7 +217,9 @@ def test_calibrated_scan_with_positive_approach(tmp_path, capsys):
     quant = np.hypot(np.asarray(f.ew) - [x["target_ew"] for x in fr],
                      np.asarray(f.ns) - [x["target_ns"] for x in fr]) * 1e6
     assert 2.5 < _rms(quant) < 4.0
-    assert math.sqrt(positive ** 2 - _rms(quant) ** 2) < 3.5  # encoder noise, resonance, fit
+    # encoder noise, resonance, fit: 3.71 measured since the encoder settle samples at a fixed
+    # rate and so ends earlier, on a mirror that still moves faster (test_calibrate says how much)
+    assert math.sqrt(positive ** 2 - _rms(quant) ** 2) < 4.0
 
 
 # -- plan: duration and soft limits ----------------------------------------------------------------
@@ -249,8 +251,13 @@ def test_plan_duration_counts_the_overshoot_legs(tmp_path):
     leg = sum(cost.move_commands((0, 0))) + cost.status_poll((0, 0))
     assert leg == pytest.approx(4e-3)
     bus_grow = plans["positive"].bus_s - plans["direct"].bus_s
-    extra_samples = settle_grow / EngineOptions().sample_s
-    assert bus_grow == pytest.approx(n * leg + extra_samples * cost.encoder_read(), rel=1e-9)
+    assert bus_grow == pytest.approx(n * leg, rel=1e-9)
+    # the extra settle samples' reads are the settle's own (settle_bus_s, inside settle_s), one
+    # encoder read per sample, samples max(sample_s, read) apart
+    enc_s = cost.encoder_read()
+    period = max(EngineOptions().sample_s, enc_s)
+    sb_grow = plans["positive"].estimate.settle_bus_s - plans["direct"].estimate.settle_bus_s
+    assert sb_grow == pytest.approx(settle_grow * enc_s / period, rel=1e-6)
     assert plans["positive"].estimated_duration_s - plans["direct"].estimated_duration_s == \
         pytest.approx(grow + settle_grow + bus_grow, abs=1e-12)
     # the short way back rings the mirror up just before it arrives: longer encoder settles

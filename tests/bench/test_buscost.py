@@ -110,17 +110,23 @@ def test_encoder_samples_and_move_starts_are_when_the_emulated_devices_act(rig_n
             real = getattr(plant.axes[role], name)
 
             def call(*a):
-                seen.append((role, clock.now()))
+                at = getattr(plant, "at_time", None)   # a CAN frame acts at its arrival time
+                seen.append((role, clock.now() if at is None else at))
                 return real(*a)
             setattr(plant.axes[role], name, call)
 
         def timed(action):
-            """(seconds the action took, when each axis's spied call first came, from its start)"""
+            """(seconds the action took, when each axis's spied call first came, from its start;
+            a CAN drive acts when its RPDO reaches it, which the emulator may handle after the
+            action returned: a status poll waits for that)"""
             seen.clear()
             t0 = clock.now()
             action()
+            took = clock.now() - t0
+            if not ({r for r, _t in seen} >= {"ns", "ew"}):
+                axis_statuses(axes)
             first = {r: t - t0 for r, t in reversed(seen)}
-            return clock.now() - t0, first["ns"], first["ew"]
+            return took, first["ns"], first["ew"]
 
         for role in ("ns", "ew"):
             spy(role, "encoder_counts")
@@ -129,7 +135,10 @@ def test_encoder_samples_and_move_starts_are_when_the_emulated_devices_act(rig_n
         at = cost.encoder_sample_at()
         assert reads[0] == pytest.approx(cost.encoder_read(), abs=tol)
         assert tuple(reads[1:]) == pytest.approx(at, abs=tol)
-        assert 0.0 < at[0] < at[1] < cost.encoder_read()     # in turn, each inside the read
+        if rig_name == "sim-can":   # both latch on the SYNC's receipt (CiA 301 §7.2.2.2)
+            assert 0.0 < at[0] == at[1] < cost.encoder_read()
+        else:                       # in turn, each inside the read
+            assert 0.0 < at[0] < at[1] < cost.encoder_read()
         for role in ("ns", "ew"):
             spy(role, "move_to")
 
@@ -147,4 +156,5 @@ def test_encoder_samples_and_move_starts_are_when_the_emulated_devices_act(rig_n
             starts = cost.move_starts(targets)
             assert took[0] == pytest.approx(sum(cost.move_commands(targets)), abs=tol)
             assert took[1:] == pytest.approx(starts, abs=tol)
-            assert 0.0 < starts[0] < starts[1] < sum(cost.move_commands(targets))
+            # CANopen: the RPDOs alone, the ew drive starting as its last one arrives
+            assert 0.0 < starts[0] < starts[1] <= sum(cost.move_commands(targets))
