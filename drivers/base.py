@@ -94,11 +94,33 @@ class Encoder(_Device):
 
 
 class TruthSensor(_Device):
-    """An optical truth sensor giving two angles (autocollimator, PSD on a target)."""
+    """An optical truth sensor giving two angles (autocollimator, PSD on a target).
+
+    ``streams``: True if the sensor has a continuous output the bench can sample during a
+    sweep (:meth:`start_stream`, :meth:`read_stream`, :meth:`stop_stream`); a sensor without
+    one keeps the default False, and those three methods raise NotImplementedError."""
+
+    streams: bool = False
 
     @abc.abstractmethod
     def read(self) -> TruthReading:
         """Read both angles (radians)."""
+
+    def start_stream(self) -> None:
+        """Start the continuous output."""
+        raise NotImplementedError(f"{self.name}: this truth sensor has no continuous output "
+                                  "(streams is False)")
+
+    def read_stream(self) -> list[TruthReading]:
+        """Every measurement received since the last call, in order, each at the clock time
+        the sensor sampled it; returns at once with what has arrived."""
+        raise NotImplementedError(f"{self.name}: this truth sensor has no continuous output "
+                                  "(streams is False)")
+
+    def stop_stream(self) -> None:
+        """End the continuous output; single reads work again afterwards."""
+        raise NotImplementedError(f"{self.name}: this truth sensor has no continuous output "
+                                  "(streams is False)")
 
 
 # The records are named tuples: immutable (no attribute can be set or added), compared and

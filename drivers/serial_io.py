@@ -166,3 +166,52 @@ class SerialLink(Link):
         line = bytes(buf[:i])
         del buf[:i + 1]         # the line and its end (one byte)
         return line
+
+    # -- a device that talks unasked (the ELCOMAT's continuous output) ---------------------
+    def write(self, data: bytes, who: str, where: str | None) -> None:
+        """Write ``data`` (one transaction) and read nothing back: a command the device does
+        not answer. Errors as :meth:`exchange`'s write."""
+        ser = self._ser
+        if ser is None or self._dead:
+            raise DeviceDisconnected(who, self._dead or "port closed", where)
+        self.transactions += 1
+        self.bytes_sent += len(data)
+        self.frame_s += len(data) * self._byte_s
+        if self.tracers:
+            self.emit("tx", data)
+        try:
+            ser.write(data)
+        except serial.SerialTimeoutException:
+            raise DeviceTimeout(who, f"write not done within {self.timeout:g} s", where) from None
+        except (serial.SerialException, OSError) as exc:
+            self._dead = f"port lost on write: {exc}"
+            raise DeviceDisconnected(who, self._dead, where) from None
+
+    def read_waiting(self, who: str, where: str | None) -> bytes:
+        """Every byte that has arrived, without waiting for more: a zero-timeout read. Not
+        ``in_waiting``: on a PTY that ioctl misses bytes the kernel has not yet moved to the
+        line discipline (more than half the time right after the other end wrote), while
+        pyserial's read polls the port, and the poll moves them. The port's timeout is left
+        at 0 (:meth:`exchange` sets it again)."""
+        ser = self._ser
+        if ser is None or self._dead:
+            raise DeviceDisconnected(who, self._dead or "port closed", where)
+        out = b""
+        try:
+            if self._port_timeout != 0:
+                ser.timeout = 0
+                self._port_timeout = 0
+            while True:
+                chunk = ser.read(4096)
+                out += chunk
+                if len(chunk) < 4096:
+                    break
+        except (serial.SerialException, OSError) as exc:
+            self._dead = f"port lost: {exc}"
+            raise DeviceDisconnected(who, self._dead, where) from None
+        if out:
+            self.bytes_received += len(out)
+            self.frame_s += len(out) * self._byte_s
+            if self.tracers:
+                self.emit("rx", out)
+        return out

@@ -52,9 +52,14 @@ Clause table (clause | source | test):
     flag touched) | S test_device_data_while_streaming_leaves_the_stream_on
 10. ``A`` while ``R`` streams (or the reverse) switches the stream | UNVERIFIED ([E] sim
     sets both flags) | S test_switching_the_stream_mode
-11. one record every 1/250 s (``stream_hz``), never faster than the line carries it (its
-    bytes at the baud rate) | rate: [AD] sim:16, UNVERIFIED for the instrument ([AL] assumes
-    25 Hz) | S test_stream_absolute_one_record_per_period, S test_stream_is_wire_limited
+11. one record every 1/25 s (``stream_hz``), never faster than the line carries it (its
+    bytes, 8N1, back to back at the baud rate: ``timebase.wire.serial_s``) | rate: [AL]
+    (a controller for the instrument itself turns sample counts into time at 25 Hz); [AD]
+    sim:16 sends at 250 Hz, but a simulator's sleep is no evidence of the device, and of the
+    two the slower is taken (a fake never more lenient); the manual's figure UNVERIFIED. At
+    9600 baud a 23-byte record takes 24 ms, so the line alone would carry about 42 a second
+    | S test_stream_absolute_one_record_per_period, S test_stream_is_wire_limited,
+    S test_stream_rate_at_the_shipped_baud_rates
 12. status: last digit 1/2/3/0 = X/Y/both/none valid, first digit 1 relative, 0 absolute |
     [E] .cpp:331-350, sim records; [AD] .cpp:323 | F test_out_of_range_axis_is_flagged_invalid
 13. measuring range ``range_arcsec`` +-1000 arcsec by default, judged on the absolute angle
@@ -83,11 +88,19 @@ in arcsec.
 
 Timing. The emulator charges the wire on the plant's clock (``plant.clock``): a command's
 bytes when its line is complete, then ``latency_s`` and the answer's bytes before the
-answer is written; the answer holds the plant as the command began (clause 17). The continuous output never moves the clock itself: record k starts at
-``s_k`` and is written once the clock reaches ``s_k`` + its wire time; ``s_{k+1}`` is the
-later of that end and ``s_k + 1/stream_hz``. On a simulated clock the records due when the
-clock jumps all carry the plant's state at the moment they are noticed (the plant cannot
-be read in the past).
+answer is written; the answer holds the plant as the command began (clause 17). The
+continuous output never moves the clock itself: record k starts at ``s_k`` (the first when
+``A``/``R`` is handled), is written once the clock reaches ``s_k`` + its wire time, and
+``s_{k+1}`` is the later of that end and ``s_k + 1/stream_hz``. On a clock with events
+(``SimClock.call_at``) record k is measured with the clock at ``s_k`` and written with the
+clock at its end, whoever's sleep crosses those times, so the same scan gives the same
+records at the same simulated times every run; a record on the wire when the output stops
+is not completed. On a clock without events (a real clock) the thread looks every 2 ms and
+a record is measured when it is noticed. Commands without an answer (``A``, ``R``, ``s``)
+leave the writer unable to tell when they were acted on: on a simulated clock the
+emulator is a settler (``SimClock.settle`` returns once every byte sent to it is handled).
+The PTY's writes do not block: a stream nobody reads loses bytes, as a UART's receiver
+overruns.
 
 Fault injection (one FaultInjector, asked once per answered command and once per streamed
 record): latency (real time), no_answer (the answer or record is not sent), garble (this
@@ -99,6 +112,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import threading
 import time
 
 from fakes.faults import FaultInjector
@@ -108,7 +122,7 @@ from timebase.wire import serial_s
 ARCSEC = math.pi / 648000.0
 FAULT_KINDS = ("latency", "no_answer", "garble", "exception", "disconnect")
 MEASURING_RANGE_ARCSEC = 1000.0   # clause 13
-STREAM_HZ = 250.0                 # clause 11
+STREAM_HZ = 25.0                  # clause 11
 # the link's defaults, duplicated from drivers/params.py (ElcomatParams.baudrate; a link's
 # latency_s is 0 unless set): fakes may not import drivers
 DEFAULT_BAUDRATE = 9600
@@ -153,6 +167,27 @@ class ElcomatEmulator(PtyPort):
         self.streaming: tuple[int, bool] | None = None   # (record type, relative) while on
         self._next_start = 0.0        # clock time the next streamed record starts
         self._sampled: tuple[float, float] | None = None   # the plant as a/r began to arrive
+        self._stream_lock = threading.RLock()   # the stream's state: this thread and clock events
+        self._gen = 0                 # bumped on each start and stop: stale events do nothing
+        self._evented = callable(getattr(self.clock, "call_at", None))   # a SimClock
+        self._busy = False            # bytes taken off the PTY and not yet handled
+        self._busy_lock = threading.Lock()
+        # a UART drops what its receiver has no room for: the PTY's writes never block (a
+        # stream nobody reads must not stall the thread whose sleep wrote the record)
+        os.set_blocking(self._master, False)
+        settle = getattr(self.clock, "add_settler", None)
+        if settle is not None:
+            settle(self._settled)
+
+    def close(self) -> None:
+        """Stop the continuous output, the thread, and release every descriptor."""
+        with self._stream_lock:
+            self.streaming = None
+            self._gen += 1
+        remove = getattr(self.clock, "remove_settler", None)
+        if remove is not None:
+            remove(self._settled)
+        super().close()
 
     # -- the wire ------------------------------------------------------------------------
     def _charge(self, nbytes: int) -> None:
@@ -160,11 +195,13 @@ class ElcomatEmulator(PtyPort):
             self.clock.sleep(serial_s(nbytes, self.baudrate))
 
     def _serve(self) -> None:
-        """PtyPort's loop, counting every byte received (terminators included) and running
-        the continuous output between commands."""
+        """PtyPort's loop, counting every byte received (terminators included) and, on a clock
+        without events, running the continuous output between commands. ``_busy`` is set
+        (under ``_busy_lock``) before bytes are taken off the PTY and cleared once they are
+        handled: what :meth:`_settled` waits for."""
         buf = bytearray()
         while True:
-            wait = _POLL_S if self.streaming is not None else None
+            wait = _POLL_S if (self.streaming is not None and not self._evented) else None
             try:
                 ready, _, _ = select.select([self._master, self._wake_r], [], [], wait)
             except (OSError, ValueError):
@@ -172,20 +209,44 @@ class ElcomatEmulator(PtyPort):
             if self._wake_r in ready or self._stopping:
                 return
             if self._master in ready:
+                with self._busy_lock:
+                    self._busy = True
                 try:
-                    data = os.read(self._master, 4096)
-                except OSError:
-                    return
-                if not data:
-                    return
-                self._stream_due()        # what was due before these bytes came
-                buf += data
-                self._lines(buf)
+                    try:
+                        data = os.read(self._master, 4096)
+                    except BlockingIOError:
+                        continue
+                    except OSError:
+                        return
+                    if not data:
+                        return
+                    self._stream_due()        # what was due before these bytes came
+                    buf += data
+                    self._lines(buf)
+                finally:
+                    with self._busy_lock:
+                        self._busy = False
             if self.disconnected:
                 return
             self._stream_due()
             if self.disconnected:
                 return
+
+    def _settled(self) -> None:
+        """Return once every byte written to the PTY has been read and handled (bounded: 2 s
+        real time); the simulated clock's settler (timebase.clock ``settle``)."""
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:
+            with self._busy_lock:
+                if self._stopping or self.disconnected or self._master < 0:
+                    return
+                try:
+                    pending, _, _ = select.select([self._master], [], [], 0)
+                except (OSError, ValueError):
+                    return
+                if not self._busy and not pending:
+                    return
+            time.sleep(0.0002)
 
     def _lines(self, buf: bytearray) -> None:
         while not self.disconnected:
@@ -208,14 +269,13 @@ class ElcomatEmulator(PtyPort):
     def handle_line(self, line: bytes) -> None:
         cmd = line
         if cmd == b"s":
-            self.streaming = None
+            self._set_stream(None)
             return
         if cmd in STREAM:
-            self.streaming = STREAM[cmd]
-            self._next_start = self.clock.now()
+            self._set_stream(STREAM[cmd])
             return
         if cmd in SINGLE:
-            self.streaming = None
+            self._set_stream(None)
         elif cmd != b"d":
             return                        # unknown: no answer (clause 14)
         self.requests += 1
@@ -258,30 +318,88 @@ class ElcomatEmulator(PtyPort):
         self.send(body)
 
     # -- continuous output ---------------------------------------------------------------
-    def _stream_due(self) -> None:
-        """Write every record whose wire time has ended by the clock's now (clause 11)."""
-        while self.streaming is not None and not self.disconnected:
-            kind, relative = self.streaming
-            start = self._next_start
-            if self.clock.now() < start + serial_s(_SHORTEST_RECORD, self.baudrate):
-                return                    # not even the shortest record is through yet
-            text = self._measurement(kind, relative, False)
-            end = start + serial_s(len(text) + 1, self.baudrate)   # its bytes and the CR
-            if self.clock.now() < end:
+    def _set_stream(self, mode: tuple[int, bool] | None) -> None:
+        """Start (``mode``: record type, relative), switch or stop (None) the continuous
+        output. A new start's first record begins now; a record on the wire when the output
+        stops or switches is not completed (clauses 7, 10)."""
+        with self._stream_lock:
+            if mode == self.streaming:
                 return
+            self._gen += 1
+            self.streaming = mode
+            if mode is None:
+                return
+            self._next_start = self.clock.now()
+            if self._evented:
+                self._sample_event(self._gen)
+
+    def _text(self) -> str:
+        """The next record's text, measured now."""
+        kind, relative = self.streaming if self.streaming is not None else (3, False)
+        return self._measurement(kind, relative, False)
+
+    def _record(self, decision, text: str) -> bytes:
+        """A record's bytes (CR included) with the faults of ``decision`` (same length)."""
+        if "exception" in decision:
+            text = text[:4] + "0" + text[5:]        # the status's last digit: none valid
+        body = text.encode("ascii")
+        if "garble" in decision:
+            body = self.faults.garble(body)
+        return body + b"\r"
+
+    def _sample_event(self, gen: int) -> None:
+        """On a clock with events: record k is measured when it starts (the clock at
+        ``s_k``), written when its last byte is through (``s_k`` + its wire time); record k+1
+        starts at the later of that end and ``s_k + 1/stream_hz`` (clause 11)."""
+        with self._stream_lock:
+            if gen != self._gen or self.streaming is None or self.disconnected:
+                return
+            start = self.clock.now()
+            text = self._text()
             decision = self.faults.decide(FAULT_KINDS)
-            if "exception" in decision:
-                text = text[:4] + "0" + text[5:]        # the status's last digit: none valid
-            body = text.encode("ascii") + b"\r"
+            body = self._record(decision, text)
+            end = start + serial_s(len(body), self.baudrate)
             self._next_start = max(end, start + 1.0 / self.stream_hz)
+            self.clock.call_at(end, lambda: self._write_event(gen, body, decision))
+            self.clock.call_at(self._next_start, lambda: self._sample_event(gen))
+
+    def _write_event(self, gen: int, body: bytes, decision) -> None:
+        with self._stream_lock:
+            if gen != self._gen or self.streaming is None or self.disconnected:
+                return                    # stopped while the record was on the wire
             if "disconnect" in decision:
                 self.disconnect()
                 return
             if "no_answer" in decision:
-                continue
+                return
             if "latency" in decision:
                 time.sleep(decision.latency_s)
-            if "garble" in decision:
-                body = self.faults.garble(body[:-1]) + b"\r"
             self.records += 1
             self.send(body)
+
+    def _stream_due(self) -> None:
+        """On a clock without events (the thread's poll): write every record whose wire time
+        has ended by the clock's now, measured when it is noticed (clause 11)."""
+        if self._evented:
+            return
+        with self._stream_lock:
+            while self.streaming is not None and not self.disconnected:
+                start = self._next_start
+                if self.clock.now() < start + serial_s(_SHORTEST_RECORD, self.baudrate):
+                    return                    # not even the shortest record is through yet
+                text = self._text()
+                end = start + serial_s(len(text) + 1, self.baudrate)   # its bytes and the CR
+                if self.clock.now() < end:
+                    return
+                decision = self.faults.decide(FAULT_KINDS)
+                body = self._record(decision, text)
+                self._next_start = max(end, start + 1.0 / self.stream_hz)
+                if "disconnect" in decision:
+                    self.disconnect()
+                    return
+                if "no_answer" in decision:
+                    continue
+                if "latency" in decision:
+                    time.sleep(decision.latency_s)
+                self.records += 1
+                self.send(body)

@@ -46,35 +46,49 @@ def records(port, quiet=0.3) -> list[bytes]:
 
 def start(port, emu, cmd=b"A"):
     port.write(cmd + b"\n")                      # as the EPICS drivers send it (output EOS LF)
-    until(lambda: emu.streaming is not None)
+    emu.clock.settle()                           # no answer: wait until the emulator acted
+    assert emu.streaming is not None
 
 
 def test_stream_absolute_one_record_per_period(plant):
     with ElcomatEmulator(plant, baudrate=115200).start() as emu, serial.Serial(emu.address) as port:
         start(port, emu)
         assert records(port) == []                # the clock stands still: nothing is due yet
-        plant.clock.advance(0.099)                # 250 Hz, each record ~1.7 ms on the line
+        plant.clock.advance(0.99)                 # 25 Hz, each record ~1.7 ms on the line
         got = records(port)
-        assert len(got) == 25                     # starts at 0, 4, ..., 96 ms
+        assert len(got) == 25                     # starts at 0, 40, ..., 960 ms
         ew, ns = plant.truth(noise=False)
         for rec in got:
             kind, status, x, y = RECORD.match(rec).groups()
             assert (kind, status) == (b"3", b"003")
             assert float(x) == pytest.approx(ew / ARCSEC, abs=6e-4)
             assert float(y) == pytest.approx(ns / ARCSEC, abs=6e-4)
-        plant.clock.advance(0.04)
+        plant.clock.advance(0.4)
         assert len(records(port)) == 10
         assert emu.records == 35 and emu.requests == 0
 
 
 def test_stream_is_wire_limited(plant):
-    with ElcomatEmulator(plant).start() as emu, serial.Serial(emu.address) as port:   # 9600 baud
+    """At a device rate above what 9600 baud carries, the records go back to back."""
+    with ElcomatEmulator(plant, stream_hz=250.0).start() as emu, serial.Serial(emu.address) as port:
         start(port, emu)
-        plant.clock.advance(0.1)
+        plant.clock.advance(0.5)
         got = records(port)
         wire = [serial_s(len(r), 9600) for r in got]
-        assert 1 <= len(got) < 0.1 * 250          # fewer than the 250 Hz the rate allows
-        assert sum(wire) <= 0.1 < sum(wire) + wire[-1]   # back to back: as many as fit
+        assert 1 <= len(got) < 0.5 * 250 / 4      # a small part of the 250 Hz the rate allows
+        assert sum(wire) <= 0.5 < sum(wire) + wire[-1]   # back to back: as many as fit
+
+
+@pytest.mark.parametrize("baud", [9600, 115200])
+def test_stream_rate_at_the_shipped_baud_rates(plant, baud):
+    """The instrument's own rate (25 Hz, clause 11) is the limit at 9600 (the shipped rigs'
+    rate, whose line alone would carry about 42 records a second) and at 115200."""
+    with ElcomatEmulator(plant, baudrate=baud).start() as emu, serial.Serial(emu.address) as port:
+        start(port, emu)
+        plant.clock.advance(2.0 - 1e-9)
+        got = records(port)
+        assert len(got) == 50                     # starts at 0, 40, ..., 1960 ms
+        assert 1 / serial_s(max(len(r) for r in got), 9600) > 40   # the line alone: more
 
 
 def test_stream_relative_uses_the_zero(plant):
@@ -82,7 +96,7 @@ def test_stream_relative_uses_the_zero(plant):
         ew, ns = plant.truth(noise=False)
         emu.zero = (ew / ARCSEC - 1.5, ns / ARCSEC + 2.25)
         start(port, emu, b"R")
-        plant.clock.advance(0.01)
+        plant.clock.advance(0.1)
         got = records(port)
         assert len(got) == 3
         for rec in got:
@@ -94,7 +108,7 @@ def test_stream_relative_uses_the_zero(plant):
 def test_stop_ends_the_stream(plant):
     with ElcomatEmulator(plant, baudrate=115200).start() as emu, serial.Serial(emu.address) as port:
         start(port, emu)
-        plant.clock.advance(0.01)
+        plant.clock.advance(0.1)
         assert len(records(port)) == 3
         port.write(b"s\n")
         until(lambda: emu.streaming is None)
@@ -105,7 +119,7 @@ def test_stop_ends_the_stream(plant):
 def test_single_measurement_stops_the_stream(plant):
     with ElcomatEmulator(plant, baudrate=115200).start() as emu, serial.Serial(emu.address) as port:
         start(port, emu)
-        plant.clock.advance(0.01)
+        plant.clock.advance(0.1)
         assert len(records(port)) == 3
         port.write(b"a\r\n")
         port.timeout = 1.0
@@ -120,18 +134,22 @@ def test_device_data_while_streaming_leaves_the_stream_on(plant):
         start(port, emu)
         port.write(b"d\n")
         port.timeout = 1.0
-        assert port.read_until(b"\r") == b"8 1300 12 1 2019 300\r"
+        line = port.read_until(b"\r")
+        while line.startswith(b"3 003 "):         # the first record, on the wire meanwhile
+            line = port.read_until(b"\r")
+        assert line == b"8 1300 12 1 2019 300\r"
         assert emu.streaming is not None
-        plant.clock.advance(0.01)
-        assert len(records(port)) == 3
+        plant.clock.advance(0.1)
+        assert len(records(port)) >= 2
 
 
 def test_switching_the_stream_mode(plant):
     with ElcomatEmulator(plant, baudrate=115200).start() as emu, serial.Serial(emu.address) as port:
         start(port, emu, b"A")
         port.write(b"R\n")
-        until(lambda: emu.streaming == (1, True))
-        plant.clock.advance(0.01)
+        emu.clock.settle()
+        assert emu.streaming == (1, True)
+        plant.clock.advance(0.1)
         assert {r[:5] for r in records(port)} == {b"1 103"}
 
 
@@ -139,11 +157,11 @@ def test_stream_record_faults(plant):
     with ElcomatEmulator(plant, baudrate=115200, seed=3).start() as emu, serial.Serial(emu.address) as port:
         emu.faults.arm("exception")
         start(port, emu)
-        plant.clock.advance(0.01)
+        plant.clock.advance(0.1)
         got = records(port)
         assert [r[:5] for r in got] == [b"3 000", b"3 003", b"3 003"]   # the first: none valid
         emu.faults.arm("no_answer")
-        plant.clock.advance(0.008)
+        plant.clock.advance(0.08)
         assert len(records(port)) == 1            # two were due, one swallowed
 
 
@@ -194,9 +212,9 @@ def test_the_driver_reads_through_a_stream_left_on(plant):
     with ElcomatEmulator(plant, baudrate=115200).start() as emu:
         with serial.Serial(emu.address) as other:
             start(other, emu)
-        plant.clock.advance(0.05)                 # a dozen records due, nobody reading
-        until(lambda: emu.records >= 12)
-        plant.clock.advance(0.01)                 # and more due when the driver asks
+        plant.clock.advance(0.5)                  # a dozen records due, nobody reading
+        assert emu.records == 13                  # written as the clock passed their ends
+        plant.clock.advance(0.05)                 # and more due when the driver asks
         with ElcomatSensor.from_config({"port": emu.address, "baudrate": 115200, "timeout": 0.5,
                                         "retries": 2}, name="ac", clock=plant.clock) as s:
             r = s.read()
