@@ -51,3 +51,28 @@ def test_use_after_close_raises_device_error_naming_the_device(truth):
         truth.read()
     assert truth.name and truth.name in str(info.value)
     truth.close()
+
+
+def test_a_streaming_sensor_streams_and_a_single_read_follows(truth, plant):
+    """``streams`` is honest: a sensor that says True streams readings stamped inside the
+    time streamed, and answers single reads again after ``stop_stream``; one that says False
+    refuses the stream methods."""
+    if not truth.streams:
+        with pytest.raises(NotImplementedError):
+            truth.start_stream()
+        return
+    t0 = plant.clock.now()
+    truth.start_stream()
+    got = []
+    for _ in range(20):
+        plant.clock.sleep(0.025)
+        got += truth.read_stream()
+    truth.stop_stream()
+    got += truth.read_stream()
+    assert len(got) >= 5
+    assert all(isinstance(r, TruthReading) and t0 <= r.t <= plant.clock.now() for r in got)
+    assert [r.t for r in got] == sorted(r.t for r in got)
+    ew, ns = plant.truth(noise=False)
+    assert (got[-1].x, got[-1].y) == pytest.approx((ew, ns), abs=TOL_RAD)
+    r = truth.read()
+    assert (r.x, r.y) == pytest.approx((ew, ns), abs=TOL_RAD)

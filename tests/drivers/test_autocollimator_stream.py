@@ -191,3 +191,43 @@ def test_the_same_scan_gives_the_same_samples():
         runs.append((got, [(t, len(b)) for t, b in calls]))
     assert runs[0] == runs[1]
     assert len(runs[0][0]) == 15 and all(math.isfinite(r.t) for r in runs[0][0])
+
+
+def test_streams_on_the_simulated_bench_at_the_shipped_rigs_baud_rate():
+    """The simulated bench's ELCOMAT (the shipped rigs give it no params: 9600 baud) streams
+    at the instrument's 25 a second."""
+    from fakes.sim import SimulatedBench
+
+    with SimulatedBench([{"role": "truth", "protocol": "elcomat", "baudrate": 9600}]) as sim:
+        with ElcomatSensor.from_config({"port": sim.endpoints[0]["address"]}, name="ac",
+                                       clock=sim.clock) as sensor:
+            sensor.start_stream()
+            got = []
+            for _ in range(200):
+                sim.clock.sleep(0.005)
+                got += sensor.read_stream()
+            sensor.stop_stream()
+    assert len(got) == 25
+
+
+def test_streams_on_a_real_clock():
+    """On a real clock the records are stamped when they are read (late by at most the time
+    between reads); the stream starts, runs at about the device's rate and stops."""
+    from timebase.clock import RealClock
+
+    clock = RealClock()
+    plant = Plant(PlantConfig(truth_noise_rad=0.0), clock=clock, seed=1)
+    with ElcomatEmulator(plant, range_arcsec=None).start() as emu, \
+            ElcomatSensor.from_config({"port": emu.address}, name="ac", clock=clock) as sensor:
+        t0 = clock.now()
+        sensor.start_stream()
+        got = []
+        while clock.now() < t0 + 0.4:
+            clock.sleep(0.01)
+            got += sensor.read_stream()
+        sensor.stop_stream()
+        t1 = clock.now()
+        assert emu.streaming is None
+        assert sensor.read().x == pytest.approx(plant.truth(noise=False)[0], abs=QUANTUM)
+    assert 6 <= len(got) <= 11                    # 25 a second, give or take the edges
+    assert all(t0 <= r.t <= t1 for r in got)
