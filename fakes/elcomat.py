@@ -27,7 +27,8 @@ sends ``a``/``r`` + CR LF, accepts only ``4 003`` / ``2 103``); [EU] EURAMET pro
 "Angle comparison using an autocollimator" (EURAMET.L-K3, an ELCOMAT 3000 as transfer
 standard, steps up to +-1000 arcsec); [AL] ALBA's Sardana ``ElcomatCTCtrl.py``
 (``ELCOMAT_FREQ = 25``). Tests: F = tests/fakes/test_elcomat_fake.py, S =
-tests/fakes/test_elcomat_stream.py, C = tests/contract/test_truth_contract.py.
+tests/fakes/test_elcomat_stream.py, C = tests/contract/test_truth_contract.py, D =
+tests/drivers/test_autocollimator_stream.py (pyserial through the driver).
 
 Clause table (clause | source | test):
 
@@ -44,8 +45,10 @@ Clause table (clause | source | test):
     S test_stream_absolute_one_record_per_period
  6. ``R`` starts continuous relative output, type-1 records | [E] sim:33-35,74-75 |
     S test_stream_relative_uses_the_zero
- 7. ``s`` stops continuous output, no answer | [E] .cpp:164,243, sim:65-69; [AD] .cpp:108 |
-    S test_stop_ends_the_stream, F test_stop_and_unknown_commands_get_no_answer
+ 7. ``s`` stops continuous output, no answer; a record on the wire then is not completed |
+    [E] .cpp:164,243, sim:65-69; [AD] .cpp:108; the record in flight UNVERIFIED (the driver
+    waits for a quiet line either way) | S test_stop_ends_the_stream,
+    F test_stop_and_unknown_commands_get_no_answer, D test_stop_stream_leaves_single_reads_working
  8. ``a`` / ``r`` stop continuous output, then answer once | [E] sim:70-79 |
     S test_single_measurement_stops_the_stream, S test_the_driver_reads_through_a_stream_left_on
  9. ``d`` while streaming is answered and the stream goes on | [E] sim:84-85 (no stream
@@ -59,7 +62,7 @@ Clause table (clause | source | test):
     two the slower is taken (a fake never more lenient); the manual's figure UNVERIFIED. At
     9600 baud a 23-byte record takes 24 ms, so the line alone would carry about 42 a second
     | S test_stream_absolute_one_record_per_period, S test_stream_is_wire_limited,
-    S test_stream_rate_at_the_shipped_baud_rates
+    S test_stream_rate_at_the_shipped_baud_rates, D test_lines_per_second_against_the_wire
 12. status: last digit 1/2/3/0 = X/Y/both/none valid, first digit 1 relative, 0 absolute |
     [E] .cpp:331-350, sim records; [AD] .cpp:323 | F test_out_of_range_axis_is_flagged_invalid
 13. measuring range ``range_arcsec`` +-1000 arcsec by default, judged on the absolute angle
@@ -78,7 +81,7 @@ Clause table (clause | source | test):
 16. faults: once per answered command and once per streamed record | (the bench's own) |
     F test_faults_on_the_wire, S test_stream_record_faults
 17. which moment an ``a`` / ``r`` answer measures: the plant as the command began to arrive
-    (at 9600 baud 3 ms before it is complete, within one 1/250 s measurement period); a
+    (at 9600 baud 3 ms before it is complete, within one 1/25 s measurement period); a
     streamed record, the plant when the emulator writes it | UNVERIFIED (no source says
     which exposure an answer holds) | S test_a_reading_is_the_plant_as_the_command_began
 
