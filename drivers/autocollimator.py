@@ -349,7 +349,11 @@ class ElcomatSensor(TruthSensor):
         if self._streaming:
             if self._closed:
                 raise DeviceDisconnected(self.name, "port closed", "stream")
-            self._pump()
+            try:
+                self._pump()
+            except DeviceError:
+                self._end_stream()          # the port is gone: so is the stream
+                raise
         with self._slock:
             lines, self._slines = self._slines, []
         out = []

@@ -201,6 +201,7 @@ class SerialLink(Link):
             if self._port_timeout != 0:
                 ser.timeout = 0
                 self._port_timeout = 0
+            ser.in_waiting          # its ioctl fails on a port that is gone, which a poll does not show
             while True:
                 chunk = ser.read(4096)
                 out += chunk

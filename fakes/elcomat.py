@@ -192,6 +192,16 @@ class ElcomatEmulator(PtyPort):
             remove(self._settled)
         super().close()
 
+    def disconnect(self) -> None:
+        """Injected fault: close the PTY. A streamed record's fault fires in whichever thread
+        crossed its time; the serving thread, in ``select`` on the PTY, holds the file open
+        (and the port alive) until it wakes, so it is woken."""
+        super().disconnect()
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
     # -- the wire ------------------------------------------------------------------------
     def _charge(self, nbytes: int) -> None:
         if nbytes:

@@ -231,3 +231,21 @@ def test_streams_on_a_real_clock():
         assert sensor.read().x == pytest.approx(plant.truth(noise=False)[0], abs=QUANTUM)
     assert 6 <= len(got) <= 11                    # 25 a second, give or take the edges
     assert all(t0 <= r.t <= t1 for r in got)
+
+
+def test_a_port_lost_mid_stream_is_raised_by_the_next_read_stream():
+    """The fake closes its PTY as a record is due: the error, taken by the clock's watcher,
+    comes out of the next read_stream as a DeviceDisconnected naming the device."""
+    from drivers.errors import DeviceDisconnected
+
+    plant, emu, sensor = rig(noise=0.0)
+    with emu, sensor:
+        sensor.start_stream()
+        plant.clock.sleep(0.1)
+        assert len(sensor.read_stream()) == 3
+        emu.faults.arm("disconnect")
+        with pytest.raises(DeviceDisconnected, match=r"^ac \[stream\]: port lost"):
+            for _ in range(20):
+                plant.clock.sleep(0.02)
+                sensor.read_stream()
+        assert not sensor.streaming
