@@ -88,7 +88,7 @@ _tuple_new = tuple.__new__
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _MEASUREMENT = re.compile(rf"^([1-4]) ([01]0[0-3]) ({_NUMBER}) ({_NUMBER})$")
 SAMPLE_TO_OUTPUT_S = 0.0      # exposure to the record's first byte (module docstring)
-LONGEST_RECORD = len(b"3 003 -9999.999 -9999.999\r")   # a record's bytes at most, arcsec %.3f
+LONGEST_RECORD = 32           # a record's bytes at most: "3 003 -99999.999 -99999.999" CR is 28
 _STOP_TRIES = 100             # quiet periods waited for after 's' before the line is judged on
 _DEVICE_DATA = re.compile(r"^8 (\d+) (\d{1,2}) (\d{1,2}) (\d{4}) (\d+)$")
 
