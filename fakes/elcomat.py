@@ -201,6 +201,9 @@ class ElcomatEmulator(PtyPort):
             os.write(self._wake_w, b"x")
         except OSError:
             pass
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)      # once it is out of select the port is hung up
 
     # -- the wire ------------------------------------------------------------------------
     def _charge(self, nbytes: int) -> None:
