@@ -287,9 +287,8 @@ class ElcomatSensor(TruthSensor):
         if self._streaming:
             return
         self.link.flush_input()
-        with self._slock:
+        with self._slock:               # records a stop drained and nobody read are kept
             self._sbuf.clear()
-            self._slines.clear()
             self._serror = None
         self._streaming = True
         add = getattr(self.clock, "add_watcher", None)
