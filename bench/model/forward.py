@@ -8,7 +8,7 @@ from functools import cached_property
 
 import numpy as np
 
-from bench.model import _blocks
+from bench.model import _accel, _blocks
 from bench.model._blocks import Chunks, finish
 from bench.model.errors import ModelInputError as InputError
 
@@ -39,8 +39,12 @@ def compute_los(mirror, c, out=None):
     elif not out.flags.c_contiguous:
         raise InputError("out must be C-contiguous", where="Mirror.forward_los")
     flat = out.reshape(-1, 3)
-    cb, sb, ca, sa, nx, ny, nz, t1, t2 = c.buffers(9)
     b, a = c.flat
+    k = _accel.kernels(c.size, c.dtype)
+    if k is not None:  # big float64 arrays: one compiled pass, straight into out
+        k.forward_los(b, a, mirror._K, flat)
+        return out
+    cb, sb, ca, sa, nx, ny, nz, t1, t2 = c.buffers(9)
     for i, j in c.ranges():
         m = j - i
         v = [x[:m] for x in (cb, sb, ca, sa, nx, ny, nz, t1, t2)]

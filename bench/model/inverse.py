@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from bench.model import _accel
 from bench.model._blocks import Chunks, finish
 from bench.model.errors import ModelInputError as InputError
 from bench.model.errors import UnreachableError, real_array
@@ -135,12 +136,20 @@ def inverse(mir, ew, ns, near, return_mask, dtype):
     mask = np.empty(c.size, bool) if (return_mask or scalar) else None
     names = ("se ce sn cn N mx my mz t B Pa R x y z u1 u2 u3 ya0 yaz xa0 xaz yb0 ybz xb0 xbz "
              "bm am d1 d2 Ybp Xbp Yap Xap Ybm Xbm Yam Xam").split()
-    bufs = dict(zip(names, c.buffers(len(names))))
-    bad_buf = np.empty(c.m, bool)
-    sel_buf = np.empty(c.m, bool)
+    kern = None if scalar else _accel.kernels(c.size, dtype)
+    bufs = dict(zip(names, c.buffers(len(names)))) if kern is None else {}
+    bad_buf = np.empty(c.m if kern is None else 1, bool)
+    sel_buf = np.empty(c.m if kern is None else 1, bool)
     ew_f, ns_f = c.flat[0], c.flat[1]
+    if kern is not None:  # big float64 arrays: one compiled pass, the same arithmetic per point
+        p, f, Qv, av, aQv = _accel.inverse_params(
+            mir, eps=eps, gtol=gtol, ntol2=ntol2, near_mode=2 if near_arr else (1 if (nb or na) else 0),
+            nb=nb, na=na, want_mask=mask is not None)
+        near_b, near_a = (c.flat[2], c.flat[3]) if near_arr else (ew_f[:1], ew_f[:1])
+        kern.inverse(ew_f, ns_f, near_b, near_a, p, f, Qv, av, aQv, mir._K0, beta, alpha,
+                     mask if mask is not None else bad_buf[:1])
     with np.errstate(invalid="ignore", divide="ignore"):
-        for i, j in c.ranges():
+        for i, j in (() if kern is not None else c.ranges()):
             m = j - i
             v = {k: b[:m] for k, b in bufs.items()}
             t = v["t"]
