@@ -2,6 +2,9 @@
 
     python benchmarks/model_bench.py            # full run (N = 4 M timing, 10 M memory)
     python benchmarks/model_bench.py --quick    # small N, for the smoke test
+    python benchmarks/model_bench.py --numpy    # every model call on the numpy path
+
+"path:" names the model's path timed (numba kernels, or numpy); "numpy path" rows time numpy.
 
 Inverse: closed form, double-angle approximation, first-order linearisation, bilinear lookup
 tables (3 sizes), Newton from the double-angle guess (1, 2, 3 iterations): max and RMS
@@ -30,6 +33,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from bench.model import paper  # noqa: E402
 from bench.model import Mirror, earth_point, los_from_scan_angles, pointing_error  # noqa: E402
+from bench.model import _accel  # noqa: E402
 
 FIELD_EW = math.radians(23.0) / 2
 FIELD_NS = math.radians(21.0) / 2
@@ -315,7 +319,12 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=None, help="points for the timings (default 4e6; quick 2e4)")
     ap.add_argument("--mem-n", type=int, default=None, help="points for the memory checks (default 1e7; quick 5e5)")
     ap.add_argument("--repeats", type=int, default=None, help="best of this many (default 5; quick 2)")
+    ap.add_argument("--numpy", action="store_true", help="run the model on its numpy path only (no numba)")
     args = ap.parse_args(argv)
+    return _accel.numpy_only()(_run)(args) if args.numpy else _run(args)
+
+
+def _run(args) -> int:
     n = args.n or (20_000 if args.quick else 4_000_000)
     mem_n = args.mem_n or (500_000 if args.quick else 10_000_000)
     reps = args.repeats or (2 if args.quick else 5)
@@ -327,6 +336,15 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(1)
     planar = Mirror.planar()
     q_planar = planar.outer_axis
+    path = _accel.status()
+    short = "numba kernel" if path.startswith("numba kernel") else "numpy"
+    k, first = _accel.MIN_POINTS, []
+    for call in (lambda z: planar.forward(z, z).los, lambda z: planar.inverse(z, z)):
+        t0 = time.perf_counter()
+        first.append((call(np.zeros(k)), time.perf_counter() - t0)[1])
+    lines.append(f"path: {path}, for float64 arrays of >= {k} points; first call of forward "
+                 f"{first[0]:.2f} s, of inverse {first[1]:.2f} s (numba's import and JIT, or its cache in "
+                 f"bench/model/__pycache__)")
 
     # ---- forward ---------------------------------------------------------------------
     beta = rng.uniform(-FIELD_NS, FIELD_NS, n)
@@ -344,14 +362,18 @@ def main(argv=None) -> int:
     tew = rng.uniform(-FIELD_EW, FIELD_EW, n)
     tns = rng.uniform(-FIELD_NS, FIELD_NS, n)
     floor_fn, floor_what = build_floor()
+    numpy_path = lambda fn: _accel.numpy_only()(fn)  # noqa: E731 (a fresh numpy_only() per call)
     fns = {"sc": sincos_alloc, "sc_out": sincos_out, "fwd": lambda: planar.forward(beta, alpha).los,
-           "inv": lambda: planar.inverse(tew, tns), "paper": lambda: los_paper("planar", beta, alpha)}
+           "inv": lambda: planar.inverse(tew, tns), "paper": lambda: los_paper("planar", beta, alpha),
+           "fwd_np": numpy_path(lambda: planar.forward(beta, alpha).los),
+           "inv_np": numpy_path(lambda: planar.inverse(tew, tns))}
     if floor_fn is not None:
         floor_out = np.empty((n, 3))
         fns["floor"] = lambda: floor_fn(beta, alpha, floor_out)
     t = best_times(fns, reps)
     t_floor = t.get("floor")
     t_sc, t_sc_out, t_fwd, t_inv, t_paper = t["sc"], t["sc_out"], t["fwd"], t["inv"], t["paper"]
+    t_fwd_np, t_inv_np = t["fwd_np"], t["inv_np"]
     n_mat = min(n, 1_000_000)  # the (N, 3, 3) temporaries are large; per-point cost is flat
     t_mat = best_time(lambda: los_matrix_product(q_planar, beta[:n_mat], alpha[:n_mat]), reps) * n / n_mat
     t_loop = best_time(lambda: los_python_loop(q_planar, beta[:n_loop], alpha[:n_loop]), 1) * n / n_loop
@@ -374,7 +396,8 @@ def main(argv=None) -> int:
         lines.append(frow("libm sincos, single pass (compiled C loop)", t_floor, None).replace("reference", "-"))
     else:
         lines.append(f"  {'libm sincos, single pass (compiled C loop)':<46}{'-':>9}  ({floor_what})")
-    lines.append(frow("model: Mirror.forward(beta, alpha).los", t_fwd, None))
+    lines.append(frow(f"model: Mirror.forward(beta, alpha).los [{short}]", t_fwd, None))
+    lines.append(frow("model, numpy path (numba off)", t_fwd_np, None).replace("reference", "-"))
     lines.append(frow("paper closed form, corrected (naive numpy)", t_paper, d_paper))
     lines.append(frow(f"per-point P = C M Cᵀ, 3x3 matmul ({n_mat:,} pts)", t_mat, d_mat))
     lines.append(frow(f"plain Python loop ({n_loop:,} points, scaled)", t_loop, d_loop))
@@ -384,47 +407,37 @@ def main(argv=None) -> int:
     # ---- memory (10 M points) ------------------------------------------------------------
     mb = rng.uniform(-FIELD_NS, FIELD_NS, mem_n)
     ma = rng.uniform(-FIELD_EW / 2, FIELD_EW / 2, mem_n)
-    gc.collect()
-    tracemalloc.start()
-    los = planar.forward(mb, ma).los
-    peak_f = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    out_f = los.nbytes
-    del los
-    gc.collect()
-    tracemalloc.start()
-    ib, ia = planar.inverse(mb, ma)
-    peak_i = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    out_i = np.asarray(ib).nbytes + np.asarray(ia).nbytes
-    del ib, ia
+
+    def peak_of(fn, *args):
+        """(tracemalloc peak during fn(*args), bytes of the arrays it returns)."""
+        gc.collect()
+        tracemalloc.start()
+        r = fn(*args)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        r = (r.total, r.ew, r.ns) if hasattr(r, "total") else r
+        return peak, sum(np.asarray(x).nbytes for x in r)
+
+    peak_f, out_f = peak_of(lambda b, a: [planar.forward(b, a).los], mb, ma)
+    peak_i, out_i = peak_of(planar.inverse, mb, ma)
     los_a = planar.forward(mb, ma).los
     los_b = planar.forward(mb + 1e-6, ma).los
     del mb, ma
-    gc.collect()
-    tracemalloc.start()
-    pe = pointing_error(los_a, los_b)
-    peak_p = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    out_p = pe.total.nbytes + pe.ew.nbytes + pe.ns.nbytes
-    del pe, los_b
-    gc.collect()
-    tracemalloc.start()
-    lat, lon = earth_point(los_a, 0.0)
-    peak_e = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    out_e = lat.nbytes + lon.nbytes
-    del lat, lon, los_a
+    peak_p, out_p = peak_of(pointing_error, los_a, los_b)
+    del los_b
+    peak_e, out_e = peak_of(earth_point, los_a, 0.0)
+    del los_a
 
     lines.append("")
     lines.append("Targets")
     rate = n / t_fwd
     lines.append(f"  forward >= {FWD_MIN_RATE / 1e6:.0f} M LOS/s on one core: {rate / 1e6:.1f} M LOS/s "
-                 f"{verdict(rate >= FWD_MIN_RATE)}")
+                 f"{verdict(rate >= FWD_MIN_RATE)} ({short})")
     lines.append(f"  forward within {FWD_MAX_VS_SINCOS:.0f}x of numpy sin+cos: {t_fwd / t_sc:.2f}x "
                  f"{verdict(t_fwd <= FWD_MAX_VS_SINCOS * t_sc)} (vs sin+cos with out=: {t_fwd / t_sc_out:.2f}x)")
     lines.append(f"  inverse within {INV_MAX_VS_FWD:.0f}x of forward: {t_inv / n * 1e9:.2f} ns/pt = "
-                 f"{t_inv / t_fwd:.2f}x {verdict(t_inv <= INV_MAX_VS_FWD * t_fwd)}")
+                 f"{t_inv / t_fwd:.2f}x {verdict(t_inv <= INV_MAX_VS_FWD * t_fwd)} ({short}; numpy path "
+                 f"{t_inv_np / n * 1e9:.2f} ns/pt = {t_inv_np / t_fwd_np:.2f}x its forward)")
     lines.append(f"  memory, forward of {mem_n:,} points: peak {peak_f / 2**20:.0f} MiB vs output los "
                  f"{out_f / 2**20:.0f} MiB = {peak_f / out_f:.2f}x {verdict(peak_f <= MEM_MAX_VS_OUTPUT * out_f)}")
     lines.append(f"  memory, inverse of {mem_n:,} points: peak {peak_i / 2**20:.0f} MiB vs outputs beta, alpha "
@@ -435,7 +448,9 @@ def main(argv=None) -> int:
                  f"{out_e / 2**20:.0f} MiB = {peak_e / out_e:.2f}x {verdict(peak_e <= MEM_MAX_VS_OUTPUT * out_e)}")
     if t_floor is not None:
         lines.append(f"  (not a target) forward against the single-pass libm floor: {t_fwd / t_floor:.2f}x; "
-                     f"numpy sin+cos against it: {t_sc / t_floor:.2f}x")
+                     f"numpy sin+cos against it: {t_sc / t_floor:.2f}x; inverse against it: {t_inv / t_floor:.2f}x")
+    lines.append(f"  (not a target) {short} against the numpy path: forward {t_fwd_np / t_fwd:.2f}x, "
+                 f"inverse {t_inv_np / t_inv:.2f}x as fast")
 
     # ---- inverse: error against run time -------------------------------------------------
     ew, ns = field_targets(n_err, rng)

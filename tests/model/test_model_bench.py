@@ -11,7 +11,8 @@ import pytest
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "model_bench.py"
 ROWS = [
     "numpy sin+cos of beta and alpha (allocating)", "numpy sin+cos of beta and alpha (out=)",
-    "model: Mirror.forward(beta, alpha).los", "paper closed form, corrected (naive numpy)",
+    "model: Mirror.forward(beta, alpha).los", "model, numpy path (numba off)",
+    "paper closed form, corrected (naive numpy)",
     "per-point P = C M Cᵀ, 3x3 matmul", "plain Python loop",
     "forward >= 20 M LOS/s on one core", "forward within 3x of numpy sin+cos", "inverse within 2x of forward",
     "memory, forward of 500,000 points", "memory, inverse of 500,000 points",
@@ -36,6 +37,24 @@ def test_prints_every_row_and_the_machine(output):
     assert output.startswith("machine: ")
     assert "numpy " in output and "BLAS " in output
     assert len(re.findall(r"\b(PASS|FAIL)\b", output)) == 7
+
+
+def test_names_the_path_it_measured(output):
+    path = next(ln for ln in output.splitlines() if ln.startswith("path: "))
+    assert path.startswith(("path: numba kernel (numba ", "path: numpy (numba not importable"))
+    short = "numba kernel" if "numba kernel" in path else "numpy"
+    assert f"model: Mirror.forward(beta, alpha).los [{short}]" in output
+    for target in ("forward >= 20 M LOS/s", "inverse within 2x of forward"):
+        assert f"({short}" in next(ln for ln in output.splitlines() if target in ln)
+    assert f"(not a target) {short} against the numpy path: forward" in output
+
+
+def test_numpy_flag_measures_the_numpy_path():
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--numpy", "--n", "5000", "--mem-n", "5000"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "path: numpy (forced)" in proc.stdout
+    assert "model: Mirror.forward(beta, alpha).los [numpy]" in proc.stdout
 
 
 def test_single_pass_floor_is_measured_or_says_why(output):
