@@ -14,6 +14,9 @@ a snapshot, the same bits whatever order its attributes are read in, and it keep
 The inverse checks the normal of every pose it returns (see ``Mirror.inverse``).
 The kernels: :mod:`bench.model.forward` (``Forward``, the lines of sight),
 :mod:`bench.model.inverse` (the closed-form inverse), :mod:`bench.model._blocks` (the chunks).
+float64 arrays of ``_accel.MIN_POINTS`` (4096) points or more take the single-pass numba kernels
+of :mod:`bench.model._kernels` instead, imported lazily (:mod:`bench.model._accel`): the same
+operations in the same order, the numpy path's bits (tests/model/test_kernels.py).
 
 float32: pass ``dtype=np.float32`` to compute in float32 throughout (embedded controllers).
 Largest error against float64 seen over β, α in ±20° (four samples of 10^6 random points
