@@ -24,6 +24,40 @@ class ModelKernelWarning(RuntimeWarning):
     """numba could not be imported: the optics model runs on numpy (slower, same results)."""
 
 
+class _Kernels:
+    """The kernels, each compiled (or loaded from numba's cache) on its first call for one
+    signature only, its inputs typed read-only: a writeable array converts to it, so read-only
+    inputs (a ``Forward``'s angles, say) never cost a second JIT."""
+
+    def __init__(self, mod):
+        from numba import types
+        f8, ro = types.float64, dict(layout="C", readonly=True)
+        v, m3 = types.Array(f8, 1, **ro), types.Array(f8, 3, **ro)
+        out1, out2 = types.Array(f8, 1, "C"), types.Array(f8, 2, "C")
+        self._sigs = {
+            "forward_los": (v, v, m3, out2),
+            "inverse": (v, v, v, v, v, types.Array(types.int64, 1, **ro), v, v, v, m3, out1, out1,
+                        types.Array(types.boolean, 1, "C")),
+        }
+        self._mod = mod
+        self._ready: dict = {}
+
+    def _get(self, name):
+        d = self._ready.get(name)
+        if d is None:
+            d = getattr(self._mod, name)
+            d.compile(self._sigs[name])
+            d.disable_compile()  # calls convert to this signature or fail: never a silent re-JIT
+            self._ready[name] = d
+        return d
+
+    def forward_los(self, *args):
+        self._get("forward_los")(*args)
+
+    def inverse(self, *args):
+        self._get("inverse")(*args)
+
+
 def _load():
     if _state["kernels"] is None and _state["error"] is None:
         try:
@@ -34,7 +68,7 @@ def _load():
             warnings.warn_explicit(f"numba is not importable ({_state['error']}); the optics model "
                                    f"runs on numpy", ModelKernelWarning, "bench.model", 0)
         else:
-            _state["kernels"] = _kernels
+            _state["kernels"] = _Kernels(_kernels)
     return _state["kernels"]
 
 

@@ -208,3 +208,18 @@ def test_without_numba_the_model_runs_on_numpy_and_says_so_in_one_line():
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1, out.stderr
     assert "ModelKernelWarning" in lines[0] and "runs on numpy" in lines[0]
+
+
+def test_read_only_inputs_take_the_one_compiled_kernel():
+    from bench.model import _kernels
+    m = MIRRORS[3]
+    x = np.linspace(-0.3, 0.3, N)
+    f = m.forward(x, x[::-1])
+    assert not f.ew.flags.writeable
+    got = m.inverse(f.ew, f.ns, near=(f.ew * 0, f.ns * 0), return_mask=True)
+    with _accel.numpy_only():
+        ref = m.inverse(f.ew, f.ns, near=(f.ew * 0, f.ns * 0), return_mask=True)
+    assert _same_bits(got[0], ref[0]) and _same_bits(got[1], ref[1]) and got[2].all()
+    out = np.empty((N, 3))
+    m.forward_los(f.ew, f.ns, out=out)  # read-only beta, alpha
+    assert len(_kernels.inverse.signatures) == 1 and len(_kernels.forward_los.signatures) == 1
