@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import collections
+import math
 from typing import Any, NamedTuple, Protocol, Sequence, cast
 
 RETRY_NOTES_MAX = 1000  # notes kept per link between two drains (older ones are counted only)
@@ -68,9 +69,33 @@ class Axis(_Device):
     def home(self) -> None:
         """Start homing; the position reads 0 when it is done (poll ``status().moving``)."""
 
+    #: True where the device can run a move at a set cruise speed (``move_to(steps, speed)``)
+    supports_speed: bool = False
+    #: why not, where it cannot (the message of the error ``move_to(..., speed=x)`` raises)
+    speed_unsupported_reason: str = "the driver has no speed command"
+
     @abc.abstractmethod
-    def move_to(self, steps: int) -> None:
-        """Start a move to the absolute position ``steps``; returns without waiting."""
+    def move_to(self, steps: int, speed: float | None = None) -> None:
+        """Start a move to the absolute position ``steps``; returns without waiting.
+
+        ``speed``: the move's cruise speed in (micro)steps/s, > 0 and at most the device's
+        maximum; None is the axis's configured maximum speed. The acceleration is the axis's
+        usual one. Sent while the axis moves, the new target and speed take effect at once,
+        from the current velocity (no stop in between). Where ``supports_speed`` is False a
+        speed raises :class:`~drivers.errors.UnsupportedCommand`. The drive runs
+        :meth:`quantize_speed` of the request, not the request itself."""
+
+    def quantize_speed(self, speed: float) -> float:
+        """The cruise speed (steps/s) the device really runs for a request of ``speed``: the
+        request rounded to the resolution of the device's speed units. Bad speeds raise
+        ConfigurationError, a device without a speed command UnsupportedCommand."""
+        raise self.unsupported_speed()
+
+    def unsupported_speed(self):
+        """The error of a move at a set speed on this axis, which cannot do one."""
+        from drivers.errors import UnsupportedCommand
+        return UnsupportedCommand(self.name, f"cannot move at a set speed: {self.speed_unsupported_reason}",
+                                  "move_to speed")
 
     @abc.abstractmethod
     def stop(self) -> None:
@@ -119,6 +144,21 @@ def make_truth(x: float, y: float, t: float) -> TruthReading:
     return _tuple_new(TruthReading, (x, y, t))
 
 
+def check_speed(device: str, speed, vmax: float, where: str = "move_to speed") -> float:
+    """``speed`` (steps/s) as a float if it is a finite number in (0, ``vmax``]; else the
+    one-line ConfigurationError naming ``device`` and ``where``."""
+    from drivers.errors import ConfigurationError
+    if isinstance(speed, bool) or not isinstance(speed, (int, float)):
+        raise ConfigurationError(device, f"speed must be a number of steps/s, got {speed!r}", where)
+    v = float(speed)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ConfigurationError(device, f"speed must be a finite number > 0 steps/s, got {speed!r}", where)
+    if v > vmax:
+        raise ConfigurationError(device, f"speed {v:g} steps/s is above the device's maximum "
+                                 f"{vmax:g} steps/s", where)
+    return v
+
+
 class BatchedReads(abc.ABC):
     """A link that reads several of its devices in one transaction where its protocol allows
     (one ``get pos`` per Zaber device, one Modbus read per unit, one CANopen SYNC for a bus).
@@ -143,17 +183,28 @@ class BatchedMoves(abc.ABC):
     transaction where its protocol allows (CANopen: each set-point by RPDO, then one SYNC
     whose TPDOs show every drive's set-point acknowledge). :func:`move_axes` hands the batch
     to the link the axes share when it is a BatchedMoves, and calls each ``move_to`` in turn
-    otherwise; either way every move has been taken by its drive when it returns."""
+    otherwise; either way every move has been taken by its drive when it returns.
+
+    A link whose batch cannot carry speeds sets ``batches_speeds = False``: a batch with a
+    speed is then left to each ``move_to`` in turn."""
+
+    batches_speeds: bool = True
 
     @abc.abstractmethod
-    def move_axes(self, axes: Sequence[Axis], targets: Sequence[int]) -> None:
-        """Start the move of each of ``axes`` (all on this link) to its target (steps)."""
+    def move_axes(self, axes: Sequence[Axis], targets: Sequence[int],
+                  speeds: Sequence[float | None] | None = None) -> None:
+        """Start the move of each of ``axes`` (all on this link) to its target (steps), at
+        its speed (steps/s; None, or no ``speeds``, the axis's maximum)."""
 
 
-def move_axes(axes: Sequence[Axis], targets: Sequence[int]) -> bool:
-    """Start each axis's move to its target: in one batch where their link can
-    (:class:`BatchedMoves`; returns True), else each ``move_to`` in turn by the caller
-    (returns False, nothing sent: the caller times each command)."""
+def move_axes(axes: Sequence[Axis], targets: Sequence[int],
+              speeds: Sequence[float | None] | None = None) -> bool:
+    """Start each axis's move to its target, at its speed (``speeds``: steps/s per axis, None
+    entries the axis's maximum; see :meth:`Axis.move_to`): in one batch where their link can
+    (:class:`BatchedMoves`; returns True), else each ``move_to(target, speed)`` in turn by
+    the caller (returns False, nothing sent: the caller times each command)."""
+    if speeds is not None and len(speeds) != len(axes):
+        raise ValueError(f"move_axes: {len(axes)} axes but {len(speeds)} speeds")
     link = None
     if axes:
         try:
@@ -164,7 +215,12 @@ def move_axes(axes: Sequence[Axis], targets: Sequence[int]) -> bool:
             link = None
     if link is None or not issubclass(type(link), BatchedMoves):
         return False
-    link.move_axes(axes, targets)
+    if speeds is not None and any(v is not None for v in speeds):
+        if not link.batches_speeds:
+            return False
+        link.move_axes(axes, targets, speeds)
+    else:
+        link.move_axes(axes, targets)
     return True
 
 

@@ -43,6 +43,11 @@ class DeviceFault(DeviceError):
     """The device answered but reports a fault: exception response, EMCY, stall, alarm."""
 
 
+class UnsupportedCommand(DeviceFault):
+    """The device has no way to do what was asked (a move at a set speed on a drive whose
+    protocol has no speed command): refused before anything is sent."""
+
+
 class DeviceDisconnected(DeviceError, ConnectionError):
     """The link to the device is gone (port closed, socket reset, bus down)."""
 

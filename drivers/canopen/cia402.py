@@ -258,8 +258,10 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"cannot {what}: drive is {state}, not OPERATION ENABLED",
                               self._where(0x6040))
 
-    def move_to(self, steps: int) -> None:
+    def move_to(self, steps: int, speed: float | None = None) -> None:
         """Profile position move to ``steps`` (0x607A + new set-point handshake); no wait."""
+        if speed is not None:
+            raise self.unsupported_speed()
         steps = int(steps)
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))

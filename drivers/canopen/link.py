@@ -109,6 +109,8 @@ class CanLink(Link, BatchedReads, BatchedMoves):
     identifiers, ``bad_length`` PDOs, ``emcy`` frames, ``sdo_retries``.
     """
 
+    batches_speeds = False      # a batch with speeds: each move_to in turn
+
     def __init__(self, interface: str, channel: str, bitrate: int, bus_kwargs: dict,
                  device: str | None = None, clock=None, latency_s: float = 0.0):
         Link.__init__(self, f"CAN {interface}:{channel}", clock, latency_s)
@@ -315,7 +317,7 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             a._check_open(f"node {a.node_id} TPDO1 0x{a._cob:03X}")
         return [a.status() for a in axes]
 
-    def move_axes(self, axes, targets) -> None:
+    def move_axes(self, axes, targets, speeds=None) -> None:
         """Each drive's set-point by RPDO1, then one SYNC: its TPDO1s show each drive's set-point
         acknowledge (statusword bit 12), so every move is known taken, and taken before the
         caller's clock moves on (an RPDO has no answer of its own). A set-point not taken is

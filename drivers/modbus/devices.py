@@ -157,7 +157,9 @@ class ModbusAxis(_ModbusDevice, Axis):
     def home(self) -> None:
         self._command("home")
 
-    def move_to(self, steps: int) -> None:
+    def move_to(self, steps: int, speed: float | None = None) -> None:
+        if speed is not None:
+            raise self.unsupported_speed()
         if isinstance(steps, bool) or not isinstance(steps, int):
             raise ConfigurationError(self.name, f"target must be an integer step count, got "
                                      f"{steps!r}", "move_to")

@@ -3,13 +3,13 @@ the bench drives. Its requests go through the chain's shared :class:`~drivers.za
 """
 from __future__ import annotations
 
-from drivers.base import Axis, AxisStatus
+from drivers.base import Axis, AxisStatus, check_speed
 from drivers.params import ZaberParams, params_of
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceFault, DeviceTimeout,
                             PortUnavailable, ProtocolError)
 from drivers.zaber.link import ZaberLink
 from drivers.zaber.protocol import (_POS_LIMIT, _POS_MIN, ACCEL_DATA_PER_USTEP_S2, FAULT_NAMES,
-                                    VELOCITY_DATA_PER_USTEP_S, Reply)
+                                    MAX_VELOCITY_DATA, VELOCITY_DATA_PER_USTEP_S, Reply)
 
 _tuple_new = tuple.__new__
 
@@ -94,12 +94,36 @@ class ZaberAxis(Axis):
         reply = self._req("home", retry=False)
         self._check_motion(reply, "home")
 
-    def move_to(self, steps: int) -> None:
-        """Start an absolute move to ``steps`` microsteps (``move abs``; safe to retry)."""
+    supports_speed = True
+    MAX_SPEED = MAX_VELOCITY_DATA / VELOCITY_DATA_PER_USTEP_S    # microsteps/s
+
+    @staticmethod
+    def speed_data(speed: float) -> int:
+        """The velocity data (microsteps/s x 1.6384, whole) of a speed in microsteps/s."""
+        return round(speed * VELOCITY_DATA_PER_USTEP_S)
+
+    def _speed_data(self, speed) -> int:
+        v = check_speed(self.name, speed, self.MAX_SPEED, "move abs")
+        data = self.speed_data(v)
+        if data < 1:
+            raise ConfigurationError(self.name, f"speed {v:g} microsteps/s is below the device's "
+                                     f"resolution ({1 / VELOCITY_DATA_PER_USTEP_S:g} microsteps/s)", "move abs")
+        return data
+
+    def quantize_speed(self, speed: float) -> float:
+        """The speed the device runs for ``speed``: whole velocity data (1/1.6384 microsteps/s)."""
+        return self._speed_data(speed) / VELOCITY_DATA_PER_USTEP_S
+
+    def move_to(self, steps: int, speed: float | None = None) -> None:
+        """Start an absolute move to ``steps`` microsteps (``move abs``; safe to retry), at
+        ``speed`` microsteps/s with ``move abs N V`` (velocity data V; maxspeed untouched,
+        so a move without a speed runs at maxspeed again): one request either way. The
+        command form is zaber-motion's (``move_absolute(velocity=...)``, firmware 7.25 on);
+        a device that re-targets a moving axis takes the new target and speed at once."""
         if isinstance(steps, bool) or int(steps) != steps:
             raise ConfigurationError(self.name, f"target must be an integer step count, got {steps!r}", "move abs")
         steps = int(steps)
-        command = f"move abs {steps}"
+        command = f"move abs {steps}" if speed is None else f"move abs {steps} {self._speed_data(speed)}"
         self._target = None
         reply = self._req(command, retry=True)
         self._check_motion(reply, command)

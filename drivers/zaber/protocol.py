@@ -9,6 +9,8 @@ from typing import NamedTuple
 from drivers.errors import ProtocolError
 
 VELOCITY_DATA_PER_USTEP_S = 1.6384
+RESOLUTION = 64                                  # microsteps per full step, the default
+MAX_VELOCITY_DATA = RESOLUTION * 16384           # maxspeed's bound ("Setting Reference")
 ACCEL_DATA_PER_USTEP_S2 = 1.6384 / 10000.0
 FAULT_NAMES = {"FS": "stall", "FQ": "encoder", "FE": "limit", "FT": "twist", "FF": "system",
                "FB": "stream bounds", "FP": "path deviation", "FO": "overdrive", "FM": "motor",

@@ -236,8 +236,16 @@ class AxisPlant:
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"plant axis {self.name}: config.{name} must be > 0, got {value!r}")
 
-    def move_to(self, steps: int) -> bool:
-        """Start a move to the absolute counter position ``steps``; False if refused (see fault)."""
+    def move_to(self, steps: int, speed: float | None = None, accel: float | None = None) -> bool:
+        """Start a move to the absolute counter position ``steps``; False if refused (see fault).
+
+        ``speed``: the move's cruise speed, steps/s (> 0; None: ``config.max_speed``), at
+        ``accel`` (steps/s², None: ``config.accel``). Sent while moving, the trapezoid starts from the current position
+        and velocity (re-targeting: no stop in between). The device checks its own bounds on
+        the speed; the plant only refuses one that is not a finite positive number."""
+        for what, value in (("speed", speed), ("accel", accel)):
+            if value is not None and not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"plant axis {self.name}: move {what} must be > 0, got {value!r}")
         with self._lock:
             self._advance()
             if not self._may_move():
@@ -251,7 +259,8 @@ class AxisPlant:
             self._check_speeds()
             if self._fault == "soft_limit":
                 self._fault = None
-            phases = trapezoid(self._x, self._v, steps, cfg.max_speed, cfg.accel)
+            vmax = cfg.max_speed if speed is None else float(speed)
+            phases = trapezoid(self._x, self._v, steps, vmax, cfg.accel if accel is None else float(accel))
             self._target = steps
             self._set_plan(self._segments(self._t, self._x, self._v, phases), steps, "move")
             return True

@@ -95,6 +95,13 @@ C4  stop (decelerate), estop, home, driver enable|disable, warnings [clear] ("NN
     the empty command (status) | M7, ART, ZM (polls with the empty command) |
     test_zaber_fake.py, contract test_detect_home_move_velocity_stop_and_read
 C5  get S1 S2 ...: several settings in one reply | M7 | test_get_several_settings_in_one_request
+C6  move abs|rel N V [A]: that move at velocity V (data, 1..resolution x 16384) and
+    acceleration A (data, >= 1; without it, accel), maxspeed and accel untouched; re-targets
+    a moving axis from its current velocity; V or A out of range (0 included) BADDATA |
+    ZM (move_absolute / move_relative with velocity, acceleration: "Requires at least
+    Firmware 7.25"; it sends ``move abs N V`` and ``move abs N V A``, with V the maxspeed
+    it read when only A is given, never 0) |
+    test_zaber_speed.py, contract test_move_absolute_at_a_velocity_cruises_at_it
 Alerts
 A1  comm.alert 0 at power-on: no alerts | ART, M7 | test_alerts_are_off_until_comm_alert_is_set
 A2  With comm.alert 1, ``!dd a IDLE FLAG`` for each axis whose motion (move, home, stop's

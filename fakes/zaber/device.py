@@ -194,16 +194,26 @@ class DeviceModel:
 
     def _move(self, scope, args) -> str:
         kind = args[0] if args else None
-        plans: list[tuple[AxisState, int, float | None]]
+        speed = accel = None          # a move's own velocity / acceleration (clause C6)
+        plans: list[tuple[AxisState, int]]
         if kind in ("min", "max"):
             if len(args) != 1:
                 raise Reject("BADDATA")
-            plans = [(st, limits(self.plant.axes[st.role].config)[kind == "max"], None)
-                     for st in scope]
+            plans = [(st, limits(self.plant.axes[st.role].config)[kind == "max"]) for st in scope]
         elif kind in ("abs", "rel"):
-            if len(args) != 2:
+            if not 2 <= len(args) <= 4:
                 raise Reject("BADDATA")
             value = parse_int(args[1])
+            if len(args) >= 3:
+                v = parse_int(args[2])
+                if not 1 <= v <= MAX_VELOCITY_DATA:
+                    raise Reject("BADDATA")
+                speed = v / VELOCITY_DATA_PER_USTEP_S
+            if len(args) == 4:
+                a = parse_int(args[3])
+                if a < 1:
+                    raise Reject("BADDATA")
+                accel = a / ACCEL_DATA_PER_USTEP_S2
             plans = []
             for st in scope:
                 ax = self.plant.axes[st.role]
@@ -211,33 +221,24 @@ class DeviceModel:
                 lo, hi = limits(ax.config)
                 if not lo <= target <= hi:
                     raise Reject("BADDATA")
-                plans.append((st, target, None))
+                plans.append((st, target))
         elif kind == "vel":
             if len(args) != 2:
                 raise Reject("BADDATA")
             value = parse_int(args[1])
             if abs(value) > MAX_VELOCITY_DATA:
                 raise Reject("BADDATA")
-            plans = [(st, limits(self.plant.axes[st.role].config)[value > 0],
-                      abs(value) / VELOCITY_DATA_PER_USTEP_S) for st in scope]
+            plans = [(st, limits(self.plant.axes[st.role].config)[value > 0]) for st in scope]
+            speed = abs(value) / VELOCITY_DATA_PER_USTEP_S
         else:
             raise Reject("BADCOMMAND")
         self._require_enabled(scope)      # data first, then state, as the device checks them
-        if kind == "vel" and plans[0][2] == 0.0:
+        if kind == "vel" and speed == 0.0:
             self._stop(scope)             # move vel 0: come to rest
             return "0"
-        for st, target, speed in plans:
-            ax = self.plant.axes[st.role]
+        for st, target in plans:          # move vel: towards the travel limit at |v|, until stopped
             self._interrupt(st)
-            if speed is None:
-                ax.move_to(int(target))
-            else:                         # run towards the travel limit at |v|, until stopped
-                keep = ax.config.max_speed
-                ax.config.max_speed = speed
-                try:
-                    ax.move_to(int(target))
-                finally:
-                    ax.config.max_speed = keep
+            self.plant.axes[st.role].move_to(int(target), speed, accel)
             st.alert_due = True
         return "0"
 

@@ -183,3 +183,20 @@ def test_the_guard_fails_a_command_that_makes_any_connection(tmp_path):
     assert len(seen["connections"]) == 1
     assert seen["connections"][0].split(" ", 1)[1] == "GET http://device-db.example.invalid/x HTTP/1.1"
     assert "HTTPError" in proc.stdout                    # refused by the listener (403)
+
+
+def test_move_absolute_at_a_velocity_cruises_at_it(rig, tmp_path):
+    """zaber-motion's ``move_absolute(velocity=8192)`` (native velocity data) is ``move abs N
+    8192`` on the wire, and the plant cruises at 8192 / 1.6384 = 5000 microsteps/s; its
+    ``settings.set('maxspeed', 4096)`` then a plain ``move_absolute`` cruises at 2500."""
+    plant, emu, transcript = rig
+    out = _session(rig, "speed", tmp_path)
+    sent = _sent(transcript)
+    assert "move abs 100000 8192" in sent and "set maxspeed 4096" in sent \
+        and "move abs -100000" in sent
+    for key, speed in (("speed_samples", 8192 / VELOCITY_DATA_PER_USTEP_S),
+                       ("maxspeed_samples", 4096 / VELOCITY_DATA_PER_USTEP_S)):
+        (t0, x0), (t1, x1) = out[key][2], out[key][-1]      # past the ramp (about 10 ms)
+        slope = abs(x1 - x0) / (t1 - t0)
+        assert slope == pytest.approx(speed, rel=0.1), (key, out[key])  # real time: its jitter
+    assert out["maxspeed"] == 4096

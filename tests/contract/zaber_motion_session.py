@@ -7,7 +7,8 @@ loaded only in this process, whose network the guard watches).
 Prints one JSON object: what zaber-motion returned, for the test to hold against the plant
 and the fake's transcript. Scenarios: ``drive`` (detect, enable, home, absolute and relative
 moves, a velocity move and stop, position and encoder reads), ``limits`` (move max / min),
-``alerts`` (comm.alert on; the alert zaber-motion receives when a move ends) and ``canary``
+``alerts`` (comm.alert on; the alert zaber-motion receives when a move ends), ``speed``
+(``move_absolute`` with a velocity, then ``settings.set('maxspeed')`` and a move) and ``canary``
 (device identification with zaber-motion's default device database: it must try the
 network, and the guard must catch it). Units are native (microsteps, velocity data) and
 devices are not identified, except in ``canary``: identification needs Zaber's database.
@@ -19,6 +20,15 @@ import os
 import sys
 import threading
 import time
+
+
+def _samples(axis, t0: float) -> list:
+    """(seconds since t0, position) every 50 ms for 0.6 s, the axis moving all along."""
+    out = []
+    for _ in range(12):
+        time.sleep(0.05)
+        out.append([time.monotonic() - t0, axis.get_position()])
+    return out
 
 
 def main(pty: str, scenario: str) -> dict:
@@ -82,6 +92,17 @@ def main(pty: str, scenario: str) -> dict:
             out["alert_seen"] = done.wait(5.0)
             out["alerts"] = got
             out["after_alert"] = axis.get_position()
+        elif scenario == "speed":               # a move at a set speed: both of its ways
+            t0 = time.monotonic()
+            axis.move_absolute(100000, wait_until_idle=False, velocity=8192)
+            out["speed_samples"] = _samples(axis, t0)
+            axis.stop()
+            axis.settings.set("maxspeed", 4096)
+            t0 = time.monotonic()
+            axis.move_absolute(-100000, wait_until_idle=False)
+            out["maxspeed_samples"] = _samples(axis, t0)
+            axis.stop()
+            out["maxspeed"] = axis.settings.get("maxspeed")
     return out
 
 
