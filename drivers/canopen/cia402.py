@@ -3,12 +3,13 @@ the device control state machine (controlword 0x6040, statusword 0x6041)."""
 from __future__ import annotations
 
 import logging
+import math
 import struct
 from enum import Enum
 
 from canopen.profiles.p402 import State402 as _P402
 
-from drivers.base import Axis, AxisStatus, note_retry
+from drivers.base import Axis, AxisStatus, check_speed, note_retry
 from drivers.canopen.node import CIA402_EDS, _CanopenNode
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault,
                             DeviceTimeout)
@@ -101,6 +102,10 @@ class Cia402Axis(_CanopenNode, Axis):
         self._last_target: int | None = None
         self._homing = False
         self._homed = False
+        self._speed_max: int | None = None     # 0x607F max profile velocity, read when first needed
+        self._speed_normal: int | None = None  # 0x6081 before the first move at a set speed
+        self._speed_now: int | None = None     # 0x6081 as last written (or read)
+        self._rpdo2_cob: int | None = None     # RPDO2 = 0x6081, mapped at the first speed change
         super().__init__(cfg, name=name, clock=clock)
 
     def _take_params(self, p: CanopenParams) -> None:
@@ -133,14 +138,17 @@ class Cia402Axis(_CanopenNode, Axis):
     def _rpdo(self, target: int, cw: int) -> None:
         """One RPDO1 frame (target, controlword): one transaction, unconfirmed by CAN itself;
         the statusword of the next TPDO1 shows whether the drive took it."""
-        where = f"node {self.node_id} RPDO1 0x{self._rpdo_cob:03X}"
+        self._rpdo_frame(self._rpdo_cob, struct.pack("<iH", target, cw), "RPDO1")
+        self._cw = cw
+
+    def _rpdo_frame(self, cob: int, data: bytes, what: str) -> None:
+        where = f"node {self.node_id} {what} 0x{cob:03X}"
         self.link.transactions += 1
         try:
-            self.link.network.send_message(self._rpdo_cob, struct.pack("<iH", target, cw))
+            self.link.network.send_message(cob, data)
         except Exception as exc:
             self.link.raise_if_dead(self.name, where)
-            raise DeviceDisconnected(self.name, f"cannot send RPDO1: {exc}", where) from None
-        self._cw = cw
+            raise DeviceDisconnected(self.name, f"cannot send {what}: {exc}", where) from None
 
     def _configure(self) -> None:
         for key, index in (("profile_velocity", 0x6081), ("profile_acceleration", 0x6083),
@@ -258,19 +266,82 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"cannot {what}: drive is {state}, not OPERATION ENABLED",
                               self._where(0x6040))
 
+    # -- moves at a set speed ---------------------------------------------------------------
+    # Profile velocity 0x6081 (UNSIGNED32, position units/s: whole units) is the move's cruise
+    # speed, taken with the set-point (CiA 402-2 profile position); 0x607F max profile
+    # velocity bounds it. It is written only when it differs from the value last written: by
+    # SDO (``feedback = "sdo"``), or by RPDO2 (0x6081 is PDO-mappable in the EDS; mapped at the
+    # first speed change, so stepped scans pay nothing), sent just before the set-point's
+    # RPDO1. ``speed=None`` after a speed writes back the drive's own 0x6081 from before.
+    supports_speed = True
+
+    def _speed_limit(self) -> int:
+        if self._speed_max is None:
+            self._speed_max = self.upload(0x607F, 0, "<I")
+        return self._speed_max
+
+    def quantize_speed(self, speed: float) -> float:
+        """Whole position units/s (0x6081 is UNSIGNED32), at most 0x607F."""
+        return float(self._speed_value(speed))
+
+    def _speed_value(self, speed) -> int:
+        where = self._where(0x6081)
+        v = check_speed(self.name, speed, math.inf, where)     # a number first: nothing sent
+        value = round(check_speed(self.name, v, self._speed_limit(), where))
+        if value < 1:
+            raise ConfigurationError(self.name, f"speed {v:g} units/s rounds to 0 (0x6081 is whole "
+                                     "units/s)", where)
+        return value
+
+    def _wanted_speed(self, speed) -> int | None:
+        """The 0x6081 this move needs written, or None when the drive already holds it."""
+        if speed is None:
+            want = self._speed_normal
+        else:
+            want = self._speed_value(speed)
+            if self._speed_normal is None:
+                configured = getattr(self.params, "profile_velocity", None)
+                self._speed_normal = self._speed_now = (
+                    int(configured) if configured is not None else self.upload(0x6081, 0, "<I"))
+        return None if want is None or want == self._speed_now else want
+
+    def _write_speed(self, value: int) -> None:
+        """0x6081 by SDO, or by RPDO2 where the set-point goes by RPDO1 (mapped first)."""
+        if self._feedback != "sync":
+            self.download(0x6081, 0, value)
+        else:
+            if self._rpdo2_cob is None:
+                self._map_rpdo2()
+            assert self._rpdo2_cob is not None
+            self._rpdo_frame(self._rpdo2_cob, struct.pack("<I", value), "RPDO2")
+        self._speed_now = value
+
+    def _map_rpdo2(self) -> None:
+        cob = 0x300 + self.node_id
+        self.download(0x1401, 1, cob | 0x80000000)   # invalid while remapping (CiA 301)
+        self.download(0x1401, 2, 255, "<B")          # event-driven: applied on receipt
+        self.download(0x1601, 0, 0, "<B")
+        self.download(0x1601, 1, 0x60810020)
+        self.download(0x1601, 0, 1, "<B")
+        self.download(0x1401, 1, cob)
+        self._rpdo2_cob = cob
+
     def move_to(self, steps: int, speed: float | None = None) -> None:
-        """Profile position move to ``steps`` (0x607A + new set-point handshake); no wait."""
-        if speed is not None:
-            raise self.unsupported_speed()
+        """Profile position move to ``steps`` (0x607A + new set-point handshake, "change set
+        immediately": a moving drive takes it at once); no wait. ``speed``: 0x6081 for this
+        move (see above)."""
         steps = int(steps)
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         if self._feedback == "sync":
             self._check_open(self._where(0x607A))
-            self.link.move_axes([self], [steps])   # RPDO1, then one SYNC shows it taken
+            self.link.move_axes([self], [steps], [speed])   # RPDO1, then one SYNC shows it taken
             return
+        want = self._wanted_speed(speed)
         self._require_enabled("move")
         self._set_mode(MODE_PP)
+        if want is not None:
+            self._write_speed(want)
         self.download(0x607A, 0, steps, "<i")
         base = CW_ENABLE_OP | CW_IMMEDIATE
         if self._cw & CW_NEW_SETPOINT:  # the handshake needs a rising edge
@@ -282,7 +353,7 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"target {steps} refused: internal limit active "
                               "(outside the software position limits 0x607D)", self._where(0x607A))
 
-    def _start_setpoint(self, steps: int) -> None:
+    def _start_setpoint(self, steps: int, speed: float | None = None) -> None:
         """Send a move's set-point by RPDO1 (``feedback = "sync"``; :meth:`CanLink.move_axes`
         confirms it). Checked first against the state the last statusword showed (the bench
         polls before every move; read over SDO when none was seen yet): a fault since then
@@ -291,8 +362,11 @@ class Cia402Axis(_CanopenNode, Axis):
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         self._check_open(self._where(0x607A))
+        want = self._wanted_speed(speed)
         self._require_enabled("move", self._last_sw)
         self._set_mode(MODE_PP)
+        if want is not None:
+            self._write_speed(want)
         self._resent = 0
         self._send_setpoint(steps)
 

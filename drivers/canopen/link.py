@@ -109,8 +109,6 @@ class CanLink(Link, BatchedReads, BatchedMoves):
     identifiers, ``bad_length`` PDOs, ``emcy`` frames, ``sdo_retries``.
     """
 
-    batches_speeds = False      # a batch with speeds: each move_to in turn
-
     def __init__(self, interface: str, channel: str, bitrate: int, bus_kwargs: dict,
                  device: str | None = None, clock=None, latency_s: float = 0.0):
         Link.__init__(self, f"CAN {interface}:{channel}", clock, latency_s)
@@ -326,12 +324,16 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         axes = list(axes)
         for a in axes:
             a._check_open(a._where(0x607A))
+        speeds = [None] * len(axes) if speeds is None else list(speeds)
+        for a, v in zip(axes, speeds):
+            if v is not None:
+                a._speed_value(v)       # every speed checked before any set-point is sent
         if any(a._feedback != "sync" for a in axes):
-            for a, t in zip(axes, targets):
-                a.move_to(t)
+            for a, t, v in zip(axes, targets, speeds):
+                a.move_to(t, v)
             return
-        for a, t in zip(axes, targets):
-            a._start_setpoint(t)
+        for a, t, v in zip(axes, targets, speeds):
+            a._start_setpoint(t, v)     # a changed speed: its RPDO2 before the set-point
         cobs, wanted, timeout, retries = self._batch(axes)
         for _ in range(1 + max(a._retries for a in axes)):
             got = self.sync(cobs, timeout, retries, wanted)

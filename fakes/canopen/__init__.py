@@ -17,7 +17,8 @@ firmware would, written from the CiA documents (not from any driver):
   target 0x607A, new set-point bit 4 with set-point acknowledge in statusword bit 12, change
   set immediately bit 5, relative bit 6, halt bit 8, target reached bit 10, internal limit
   bit 11) and homing mode (0x6060 = 6: start bit 4, homing attained bit 12). Profile velocity
-  and acceleration 0x6081/0x6083 become the plant's trajectory limits at each set-point.
+  and acceleration 0x6081/0x6083 (limited to 0x607F) are taken with each set-point, a
+  buffered one included: its cruise speed and acceleration on the plant (CANOPEN.md).
   Faults of the plant axis ("stall" → 0x8611 following error, "limit" → 0x8612) take the
   drive to Fault with an EMCY; fault reset is the rising edge of controlword bit 7.
 * CiA 406 (encoder): position value 0x6004 from ``plant.axes[role].encoder_counts()``, with

@@ -48,7 +48,7 @@ class Cia402Slave(_Slave):
         self.state = NOT_READY
         self._cw = 0
         self._ack = False
-        self._buffered: int | None = None
+        self._buffered: tuple[int, float, float] | None = None   # target, speed, accel
         self._homing = False
         self._homing_error = False
         self._internal_limit = False
@@ -122,19 +122,24 @@ class Cia402Slave(_Slave):
                 self._homing = False
                 self._homing_error = not self.axis.homed
             if self._buffered is not None and not self.axis.moving:
-                self._start_move(self._buffered)
+                self._start_move(*self._buffered)
                 self._buffered = None
                 if not self._cw & 0x10:
                     self._ack = False
 
-    def _start_move(self, target: int) -> None:
+    def _profile(self) -> tuple[float, float]:
+        """The set-point's profile as the drive takes it with the set-point: profile velocity
+        0x6081 limited to the max profile velocity 0x607F, and profile acceleration 0x6083."""
+        return (float(max(1, min(self.get_int(0x6081), self.get_int(0x607F)))),
+                float(max(1, self.get_int(0x6083))))
+
+    def _start_move(self, target: int, speed: float | None = None, accel: float | None = None) -> None:
         lo, hi = self.get_int(0x607D, 1), self.get_int(0x607D, 2)
-        cfg = self.axis.config
-        cfg.max_speed = float(max(1, min(self.get_int(0x6081), self.get_int(0x607F))))
-        cfg.accel = float(max(1, self.get_int(0x6083)))
+        if speed is None or accel is None:
+            speed, accel = self._profile()
         self._target = target
         self._internal_limit = not lo <= target <= hi
-        if self._internal_limit or not self.axis.move_to(target):
+        if self._internal_limit or not self.axis.move_to(target, speed, accel):
             self._internal_limit = True
 
     # -- object hooks ---------------------------------------------------------------------
@@ -276,7 +281,7 @@ class Cia402Slave(_Slave):
                 self._start_move(target)
                 self._ack = True
             elif self._buffered is None:
-                self._buffered = target
+                self._buffered = (target, *self._profile())
                 self._ack = True
         elif not cw & 0x10 and old & 0x10 and self._buffered is None:
             self._ack = False

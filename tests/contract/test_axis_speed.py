@@ -90,6 +90,7 @@ def test_speed_none_goes_back_to_the_maximum_speed(axis, plant, role):
 def test_bad_speeds_are_refused_in_one_line_and_nothing_is_sent(axis, plant, bad):
     axis.enable()
     _need_speed(axis)
+    axis.quantize_speed(1_000.0)             # the device's speed limit, where it is read once
     before = _requests(axis)
     with pytest.raises(ConfigurationError) as err:
         axis.move_to(10_000, speed=bad)
@@ -119,8 +120,10 @@ def test_a_speed_costs_transactions_only_when_it_changes(axis, plant, role, caps
     same = cost(4_000, 9_000.0)
     back = cost(5_000)
     again = cost(6_000)
+    change = cost(7_000, 11_000.0)
+    other = cost(8_000, 12_000.0)
     assert same == plain and again == plain
-    assert first >= plain and back >= plain
+    assert first >= change == other >= plain and back == change
     with capsys.disabled():
-        print(f"\n{axis.name}: transactions per move: no speed {plain}, new speed {first}, "
-              f"same speed {same}, back to none {back}")
+        print(f"\n{axis.name}: transactions per move: no speed {plain}, same speed {same}, "
+              f"changed speed {change} (the first ever {first}), back to none {back}")

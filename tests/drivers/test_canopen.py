@@ -111,7 +111,9 @@ def test_enable_walks_the_state_machine_and_move_handshakes(rig, opened, plant):
     assert rig[1].cw_log[n:] == [0x3F]
     assert ax.link.transactions - sent == 2
     assert rig[1].get_int(0x607A) == 4_000
-    assert plant.axes["ns"].config.max_speed == 20_000
+    v0 = plant.axes["ns"].velocity            # ramping at the profile acceleration 0x6083
+    plant.clock.sleep(0.01)
+    assert (plant.axes["ns"].velocity - v0) / 0.01 == pytest.approx(100_000)
     sent = ax.link.transactions
     ax.move_to(2_000)
     assert rig[1].cw_log[-2:] == [0x2F, 0x3F]  # bit 4 low, then the new set-point's edge
