@@ -30,6 +30,12 @@ def _join32(hi: int, lo: int) -> int:
     return raw - (1 << 32) if raw >= 1 << 31 else raw
 
 
+def rpm_speed(ax, rpm: int, pulses_per_rev: int) -> float:
+    """The plant speed (steps/s) of a drive's ``rpm`` at ``pulses_per_rev``, at most the
+    plant's ``max_speed`` (the rig's top speed: see MODBUS.md clause 7, a leniency kept)."""
+    return min(rpm * pulses_per_rev / 60.0, ax.config.max_speed)
+
+
 class DeviceModel:
     """Base: a device on one unit id, acting on plant axes by role."""
 
@@ -94,7 +100,9 @@ class LeadshineCS2RS(DeviceModel):
 
     def __init__(self, plant, roles, unit):
         super().__init__(plant, roles, unit)
-        self.params = {0x0000: 0, 0x0001: 10000, 0x000E: 0, 0x000F: 0}
+        # Pr0.00 pulses per revolution, as commissioned for the bench: the plant's microsteps
+        hi, lo = _split32(self.axis.config.steps_per_rev)
+        self.params = {0x0000: hi, 0x0001: lo, 0x000E: 0, 0x000F: 0}
         self.pr0 = [0x0001, 0, 0, 600, 100, 100, 0, 0]
         self.mapped = [0] * self.MAP_SLOTS
         self.last_path = 0
@@ -191,10 +199,16 @@ class LeadshineCS2RS(DeviceModel):
             self.last_path = path
             mode = self.pr0[0]
             target = _join32(self.pr0[1], self.pr0[2])
+            rpm, ppr = self.pr0[3], _join32(self.params[0x0000], self.params[0x0001])
+            if ppr < 1:
+                return ILLEGAL_VALUE      # no resolution to run the path at
+            # Pr9.03 rpm at Pr0.00 pulses/rev; 0 rpm (the manual's own PR0 example frame, which
+            # the drive answers normally): the plant's top speed (MODBUS.md, leniencies)
+            speed = rpm_speed(ax, rpm, ppr) if rpm else ax.config.max_speed
             if mode & 0x000F == 0x01:     # position mode: 0x01 absolute, 0x41 relative (bit 6)
                 if mode & 0x40:
                     target += ax.position
-                ax.move_to(target)
+                ax.move_to(target, speed)
             else:
                 return ILLEGAL_VALUE
         else:
@@ -208,8 +222,9 @@ class ArcusTitan(DeviceModel):
 
     FC03/FC16 only on register pairs starting at an even address (Table 4.2), 32-bit values
     BYTE4..BYTE1 i.e. high word first (§4.3). Pair 0: write = absolute target, read = actual
-    position; pairs 2/4/6/8/10(write)/14: speed, accel, jerk, move profile, homing mode, set
-    position; pair 10 (read): MST status, bit 0 enabled, 1 in position, 2 moving, 3 in fault,
+    position; pairs 2/4/6/8/10(write)/14: target velocity (rpm, of a motor of the plant's
+    steps per revolution), accel, jerk, move profile, homing mode, set position: a target move
+    runs at pair 2's velocity; pair 10 (read): MST status, bit 0 enabled, 1 in position, 2 moving, 3 in fault,
     4 homed. Coils act on a rising edge (write false, then true): 7 servo on, 8 servo off,
     9 start target move, 12 home, 13 clear fault, 14 stop; coils 0-6 are outputs / LEDs;
     coil 104 servo on as in the SVX manual's §4.2 example 2 (``01 05 00 68 FF 00 0D E6``).
@@ -273,8 +288,11 @@ class ArcusTitan(DeviceModel):
             ax = self.axis
             action = {7: ax.enable, 104: ax.enable, 8: ax.disable, 12: ax.home, 13: ax.clear_fault,
                       14: ax.stop}.get(address)
-            if address == 9:
-                ax.move_to(self.pairs[0])
+            if address == 9:              # at the target velocity of pair 2 (rpm)
+                rpm = self.pairs[2]
+                if rpm < 1:
+                    return ILLEGAL_VALUE
+                ax.move_to(self.pairs[0], rpm_speed(ax, rpm, ax.config.steps_per_rev))
             elif action is not None:
                 action()
             return None

@@ -3,13 +3,13 @@ the device control state machine (controlword 0x6040, statusword 0x6041)."""
 from __future__ import annotations
 
 import logging
-import math
 import struct
 from enum import Enum
 
 from canopen.profiles.p402 import State402 as _P402
 
-from drivers.base import Axis, AxisStatus, check_speed, note_retry
+from drivers.base import Axis, AxisStatus, note_retry
+from drivers.canopen.cia402_speed import speed_value, wanted_speed, write_speed
 from drivers.canopen.node import CIA402_EDS, _CanopenNode
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault,
                             DeviceTimeout)
@@ -266,65 +266,15 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"cannot {what}: drive is {state}, not OPERATION ENABLED",
                               self._where(0x6040))
 
-    # -- moves at a set speed ---------------------------------------------------------------
-    # Profile velocity 0x6081 (UNSIGNED32, position units/s: whole units) is the move's cruise
-    # speed, taken with the set-point (CiA 402-2 profile position); 0x607F max profile
-    # velocity bounds it. It is written only when it differs from the value last written: by
-    # SDO (``feedback = "sdo"``), or by RPDO2 (0x6081 is PDO-mappable in the EDS; mapped at the
-    # first speed change, so stepped scans pay nothing), sent just before the set-point's
-    # RPDO1. ``speed=None`` after a speed writes back the drive's own 0x6081 from before.
+    # -- moves at a set speed (drivers/canopen/cia402_speed.py) ----------------------------
     supports_speed = True
-
-    def _speed_limit(self) -> int:
-        if self._speed_max is None:
-            self._speed_max = self.upload(0x607F, 0, "<I")
-        return self._speed_max
 
     def quantize_speed(self, speed: float) -> float:
         """Whole position units/s (0x6081 is UNSIGNED32), at most 0x607F."""
-        return float(self._speed_value(speed))
+        return float(speed_value(self, speed))
 
     def _speed_value(self, speed) -> int:
-        where = self._where(0x6081)
-        v = check_speed(self.name, speed, math.inf, where)     # a number first: nothing sent
-        value = round(check_speed(self.name, v, self._speed_limit(), where))
-        if value < 1:
-            raise ConfigurationError(self.name, f"speed {v:g} units/s rounds to 0 (0x6081 is whole "
-                                     "units/s)", where)
-        return value
-
-    def _wanted_speed(self, speed) -> int | None:
-        """The 0x6081 this move needs written, or None when the drive already holds it."""
-        if speed is None:
-            want = self._speed_normal
-        else:
-            want = self._speed_value(speed)
-            if self._speed_normal is None:
-                configured = getattr(self.params, "profile_velocity", None)
-                self._speed_normal = self._speed_now = (
-                    int(configured) if configured is not None else self.upload(0x6081, 0, "<I"))
-        return None if want is None or want == self._speed_now else want
-
-    def _write_speed(self, value: int) -> None:
-        """0x6081 by SDO, or by RPDO2 where the set-point goes by RPDO1 (mapped first)."""
-        if self._feedback != "sync":
-            self.download(0x6081, 0, value)
-        else:
-            if self._rpdo2_cob is None:
-                self._map_rpdo2()
-            assert self._rpdo2_cob is not None
-            self._rpdo_frame(self._rpdo2_cob, struct.pack("<I", value), "RPDO2")
-        self._speed_now = value
-
-    def _map_rpdo2(self) -> None:
-        cob = 0x300 + self.node_id
-        self.download(0x1401, 1, cob | 0x80000000)   # invalid while remapping (CiA 301)
-        self.download(0x1401, 2, 255, "<B")          # event-driven: applied on receipt
-        self.download(0x1601, 0, 0, "<B")
-        self.download(0x1601, 1, 0x60810020)
-        self.download(0x1601, 0, 1, "<B")
-        self.download(0x1401, 1, cob)
-        self._rpdo2_cob = cob
+        return speed_value(self, speed)
 
     def move_to(self, steps: int, speed: float | None = None) -> None:
         """Profile position move to ``steps`` (0x607A + new set-point handshake, "change set
@@ -337,11 +287,11 @@ class Cia402Axis(_CanopenNode, Axis):
             self._check_open(self._where(0x607A))
             self.link.move_axes([self], [steps], [speed])   # RPDO1, then one SYNC shows it taken
             return
-        want = self._wanted_speed(speed)
+        want = wanted_speed(self, speed)
         self._require_enabled("move")
         self._set_mode(MODE_PP)
         if want is not None:
-            self._write_speed(want)
+            write_speed(self, want)
         self.download(0x607A, 0, steps, "<i")
         base = CW_ENABLE_OP | CW_IMMEDIATE
         if self._cw & CW_NEW_SETPOINT:  # the handshake needs a rising edge
@@ -362,11 +312,11 @@ class Cia402Axis(_CanopenNode, Axis):
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         self._check_open(self._where(0x607A))
-        want = self._wanted_speed(speed)
+        want = wanted_speed(self, speed)
         self._require_enabled("move", self._last_sw)
         self._set_mode(MODE_PP)
         if want is not None:
-            self._write_speed(want)
+            write_speed(self, want)
         self._resent = 0
         self._send_setpoint(steps)
 

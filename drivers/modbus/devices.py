@@ -17,7 +17,7 @@ A device's exception response is never retried: it answered, and said no.
 """
 from __future__ import annotations
 
-from drivers.base import Axis, AxisStatus, Encoder, EncoderReading
+from drivers.base import Axis, AxisStatus, Encoder, EncoderReading, check_speed
 from timebase.clock import REAL_CLOCK
 from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout, ProtocolError
 from drivers.link import attempt
@@ -53,6 +53,7 @@ def encode32(value: int, word_order: str) -> list[int]:
 
 # -- the devices ------------------------------------------------------------------------------
 class _ModbusDevice:
+    _speed_word: int = 0             # a drive's "speed" word of the move being sent (whole units)
     kind = ""
     DRIVER = ""
 
@@ -134,6 +135,8 @@ class _ModbusDevice:
         for t in tokens:
             if t == "target":
                 out += encode32(target, self.profile.word_order)
+            elif t == "speed":
+                out.append(self._speed_word)
             elif isinstance(t, str):
                 out.append(self.profile.motion[t[7:]])
             else:
@@ -157,15 +160,75 @@ class ModbusAxis(_ModbusDevice, Axis):
     def home(self) -> None:
         self._command("home")
 
-    def move_to(self, steps: int, speed: float | None = None) -> None:
-        if speed is not None:
+    # -- moves at a set speed (the profile's [speed]) ---------------------------------------
+    _speed_normal: int | None = None  # [speed] register: the speed of a move without one
+    _speed_now: int | None = None     # ... and the value it holds (as last written or read)
+
+    @property
+    def supports_speed(self) -> bool:            # type: ignore[override]
+        return self.profile.speed is not None
+
+    @property
+    def speed_unsupported_reason(self) -> str:   # type: ignore[override]
+        return self.profile.no_speed or f"profile {self.profile.name} declares no [speed]"
+
+    def quantize_speed(self, speed: float) -> float:
+        """The request in the drive's whole speed units ([speed] unit), back in steps/s."""
+        sp = self.profile.speed
+        if sp is None:
             raise self.unsupported_speed()
+        return sp.steps_s(self._speed_units(speed))
+
+    def _speed_units(self, speed) -> int:
+        sp = self.profile.speed
+        assert sp is not None
+        v = check_speed(self.name, speed, sp.steps_s(sp.max), "move_to speed")
+        units = sp.units(v)
+        if units < 1:
+            raise ConfigurationError(self.name, f"speed {v:g} steps/s is below the drive's "
+                                     f"resolution (1 {sp.unit} = {sp.steps_s(1):g} steps/s)", "move_to speed")
+        return units
+
+    def _prepare_speed(self, speed) -> None:
+        """Before move_to's frames: the "speed" word set, or the speed register written when
+        its value changes (a move without a speed after one: the speed from before)."""
+        sp = self.profile.speed
+        if sp is None:
+            if speed is not None:
+                raise self.unsupported_speed()
+            return
+        units = None if speed is None else self._speed_units(speed)
+        if sp.register is None:
+            assert sp.default is not None        # the profile's model requires it here
+            self._speed_word = sp.default if units is None else units
+            return
+        if units is not None and self._speed_normal is None:
+            self._speed_normal = self._speed_now = sp.default if sp.default is not None else \
+                decode(Register("speed", sp.register, "int32", "holding", 1.0),
+                       self.link.read(self.name, self.unit, "holding", self._speed_address(), 2,
+                                      "speed"), self.profile.word_order)
+        want = self._speed_normal if units is None else units
+        if want is not None and want != self._speed_now:
+            self._check_open("move_to")
+            self.link.write(self.name, self.unit, self._speed_address(),
+                            encode32(want, self.profile.word_order), resend=True, what="speed")
+            self._speed_now = want
+
+    def _speed_address(self) -> int:
+        sp = self.profile.speed
+        assert sp is not None and sp.register is not None
+        return sp.register + self.channel * self.profile.channel_stride
+
+    def move_to(self, steps: int, speed: float | None = None) -> None:
+        """Start a move to ``steps``; at ``speed`` steps/s where the profile has a [speed]
+        (see Axis.move_to)."""
         if isinstance(steps, bool) or not isinstance(steps, int):
             raise ConfigurationError(self.name, f"target must be an integer step count, got "
                                      f"{steps!r}", "move_to")
         if not -(1 << 31) <= steps < (1 << 31):
             raise ConfigurationError(self.name, f"target {steps} outside the 32-bit range",
                                      "move_to")
+        self._prepare_speed(speed)
         self._command("move_to", steps)
 
     def stop(self) -> None:

@@ -94,6 +94,8 @@ class Profile:
     motion: dict = field(default_factory=dict)
     commands: dict = field(default_factory=dict)
     mapping: Mapping | None = None
+    speed: "Speed | None" = None
+    no_speed: str | None = None
 
     def register(self, name: str, channel: int = 0) -> Register:
         """The register ``name`` of ``channel`` (addresses offset by the channel stride)."""
@@ -101,6 +103,38 @@ class Profile:
         if channel == 0:
             return r
         return Register(r.name, r.address + channel * self.channel_stride, r.type, r.table, r.scale)
+
+
+@dataclass(frozen=True)
+class Speed:
+    """A drive's speed command (``[speed]`` of its profile): ``unit`` "rpm" (of a motor with
+    ``pulses_per_rev`` steps a revolution) or "steps/s", whole units; at most ``max``;
+    ``default`` the speed of a move without one (None: the drive's own); ``register`` a
+    32-bit register written before a move whose speed changed (None: move_to's "speed"
+    word)."""
+
+    unit: str
+    pulses_per_rev: int | None
+    max: int
+    default: int | None
+    register: int | None
+    source: str
+
+    @property
+    def steps_s_per_unit(self) -> float:
+        """Steps/s of one unit."""
+        if self.unit == "rpm":
+            assert self.pulses_per_rev is not None
+            return self.pulses_per_rev / 60.0
+        return 1.0
+
+    def units(self, steps_s: float) -> int:
+        """The whole speed units the drive is sent for ``steps_s`` (rounded to nearest)."""
+        return round(steps_s / self.steps_s_per_unit)
+
+    def steps_s(self, units: int) -> float:
+        """Steps/s of ``units`` speed units."""
+        return units * self.steps_s_per_unit
 
 
 def resolve(profile: str) -> Path:
@@ -151,10 +185,13 @@ def _build(src: str, data: dict) -> Profile:
                 for s in steps)
     mapping = None if m.mapping is None else Mapping(m.mapping.config_address,
                                                      m.mapping.read_address, m.mapping.slots)
+    sp = m.speed
+    speed = None if sp is None else Speed(sp.unit, sp.pulses_per_rev, sp.max, sp.default,
+                                          sp.write, sp.source)
     return Profile(src, d.name, d.kind, d.model, d.manual, d.word_order, d.max_read_registers,
                    d.read_alignment, d.max_read_gap, d.channels, d.channel_stride, d.coil_stride,
                    registers, status_bits, {int(c, 0): t for c, t in m.alarms.items()},
-                   dict(m.motion), commands, mapping)
+                   dict(m.motion), commands, mapping, speed, m.no_speed)
 
 
 # -- a rig's Modbus params against their profile (bench.scene.rig_schema, at load) ----------

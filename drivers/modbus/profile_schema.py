@@ -91,9 +91,9 @@ class StatusBits(Strict):
 
 def _word(v):
     if isinstance(v, str):
-        if v == "target" or v.startswith("motion."):
+        if v in ("target", "speed") or v.startswith("motion."):
             return v
-        raise fail(None, f"unknown token {v!r}; expected \"target\" or \"motion.<key>\"")
+        raise fail(None, f"unknown token {v!r}; expected \"target\", \"speed\" or \"motion.<key>\"")
     if isinstance(v, bool) or not isinstance(v, int):
         raise fail(None, f"must be an integer or a token, got {show(v)}")
     if not 0 <= v <= 0xFFFF:
@@ -102,7 +102,8 @@ def _word(v):
 
 
 Word = Annotated[Union[int, str], PlainValidator(_word, json_schema_input_type=Union[  # noqa: UP007
-    Annotated[int, Field(ge=0, le=0xFFFF)], Literal["target"], Annotated[str, Field(pattern=r"^motion\.")]])]
+    Annotated[int, Field(ge=0, le=0xFFFF)], Literal["target", "speed"],
+    Annotated[str, Field(pattern=r"^motion\.")]])]
 
 
 class Step(Strict):
@@ -110,7 +111,8 @@ class Step(Strict):
 
     write: Address | None = Field(None, description="first register of the block")
     words: Annotated[list[Word], Expect("a non-empty array")] | None = Field(
-        None, description='ints, "target" (the 32-bit target) or "motion.<key>"')
+        None, description='ints, "target" (the 32-bit target), "speed" (the move\'s speed '
+        'word, [speed]) or "motion.<key>"')
     coil: Address | None = None
     value: bool | None = None
     retry: Literal["safe", "verify", "never"] = "safe"
@@ -154,6 +156,31 @@ class MappingSpec(Strict):
     slots: Annotated[int, Bounds(1, 125)]
 
 
+class SpeedSpec(Strict):
+    """How a drive takes a move's speed: its unit and resolution, its bounds, and where it
+    goes (the ``"speed"`` word of move_to's frame, or a register written before the move when
+    the speed changes)."""
+
+    unit: Literal["rpm", "steps/s"] = Field(description="whole units: the resolution")
+    pulses_per_rev: Annotated[int, Bounds(1, 1 << 24)] | None = Field(
+        None, description="steps (pulses) per motor revolution, as set on the drive (rpm only)")
+    max: Annotated[int, Bounds(1, 1 << 31)] = Field(description="the highest speed the driver "
+                                                    "asks, in unit")
+    default: Annotated[int, Bounds(1, 1 << 31)] | None = Field(
+        None, description="the speed of a move without one, in unit (else the drive's own)")
+    write: Address | None = Field(None, description="32-bit register written with the speed "
+                                     "before a move whose speed differs from the last one")
+    source: str = Field(description="the manual section (or other source) of the above")
+
+    @model_validator(mode="after")
+    def _rpm(self):
+        if self.unit == "rpm" and self.pulses_per_rev is None:
+            raise fail("pulses_per_rev", "required when unit is \"rpm\"")
+        if self.default is not None and self.default > self.max:
+            raise fail("default", f"{self.default} is above max {self.max}")
+        return self
+
+
 class ProfileModel(Strict):
     """A Modbus device profile: the register map of one device model, as data."""
 
@@ -166,6 +193,10 @@ class ProfileModel(Strict):
                                        "commands' words name as motion.<key>")
     commands: Commands = Field(default_factory=Commands)
     mapping: MappingSpec | None = None
+    speed: SpeedSpec | None = Field(None, description="moves at a set speed (drives; none: "
+                                    "the drive has no speed command)")
+    no_speed: str | None = Field(None, description="why the drive has no speed command, where "
+                                 "it has none")
 
     @model_validator(mode="after")
     def _by_kind(self):
@@ -222,6 +253,24 @@ class ProfileModel(Strict):
                 self._check_words(f"commands.{name}[{i}]", s, max_regs)
         if self.mapping is not None and not drive:
             raise fail("mapping", "only drives use an address mapping here")
+        if self.speed is not None:
+            if not drive:
+                raise fail("speed", "only drives have a speed")
+            if self.no_speed is not None:
+                raise fail("no_speed", "a profile with [speed] has a speed command")
+            if self.speed.max > 0xFFFF and self.speed.write is None:
+                raise fail("speed.max", "a \"speed\" word is 16 bits: max must be <= 65535")
+            if self.speed.write is not None and self.speed.write % 2 and align == 2:
+                raise fail("speed.write", "must be even: device.read_alignment is 2")
+        words = [w for steps in (self.commands.move_to or []) for w in (steps.words or [])]
+        if "speed" in words and (self.speed is None or self.speed.write is not None):
+            raise fail("commands.move_to", "a \"speed\" word needs a [speed] table without "
+                       "'write'")
+        if "speed" in words and self.speed is not None and self.speed.default is None:
+            raise fail("speed.default", "required: move_to's \"speed\" word needs the speed of "
+                       "a move without one")
+        if self.speed is not None and self.speed.write is None and "speed" not in words:
+            raise fail("speed", "needs 'write' or a \"speed\" word in commands.move_to")
         return self
 
     def _check_words(self, key: str, s: Step, max_regs: int) -> None:
@@ -231,6 +280,8 @@ class ProfileModel(Strict):
         for i, w in enumerate(s.words):
             if w == "target":
                 n += 2
+            elif w == "speed":
+                n += 1
             elif isinstance(w, str):
                 if w[7:] not in self.motion:
                     raise fail(f"{key}.words[{i}]", f"refers to {w!r} but [motion] has no key "

@@ -48,6 +48,8 @@ def _run(c, prof, name, unit, target=0):
                     raw = target & 0xFFFFFFFF
                     pair = [raw >> 16, raw & 0xFFFF]
                     words += pair if prof.word_order == "big" else pair[::-1]
+                elif t == "speed":                  # a move without a speed: the default
+                    words.append(prof.speed.default)
                 elif isinstance(t, str):
                     words.append(prof.motion[t[7:]])
                 else:
