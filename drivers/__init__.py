@@ -17,6 +17,7 @@ from drivers.errors import (  # noqa: F401
     DeviceTimeout,
     ProtocolError,
     DeviceFault,
+    UnsupportedCommand,
     DeviceDisconnected,
     PortUnavailable,
     ConfigurationError,

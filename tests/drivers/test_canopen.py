@@ -508,6 +508,35 @@ def test_two_set_points_by_rpdo_cost_one_sync_to_confirm(rig, opened, plant):
     assert [s.position for s in st] == [3_000, -4_000]
 
 
+def test_batched_moves_carry_speeds_by_rpdo2_only_when_they_change(rig, opened, plant):
+    """move_axes with speeds: a changed speed is one RPDO2 (0x6081) before the set-point's
+    RPDO1, still confirmed by one SYNC; an unchanged one costs nothing; a bad one is refused
+    before any set-point is sent."""
+    from drivers.base import move_axes
+    from drivers.errors import ConfigurationError
+
+    ns, ew = opened(Cia402Axis, 1), opened(Cia402Axis, 2)
+    ns.enable(), ew.enable()
+    assert move_axes([ns, ew], [3_000, -4_000], [6_000.0, 5_000.0]) is True   # maps RPDO2 first
+    assert rig[1].get_int(0x1601, 0) == 1 and rig[1].get_int(0x1601, 1) == 0x60810020
+    assert rig[1].get_int(0x6081) == 6_000 and rig[2].get_int(0x6081) == 5_000
+    _settle(plant, [ns, ew])
+    sent, syncs = ns.link.transactions, ns.link.stats["sync"]
+    assert move_axes([ns, ew], [9_000, 4_000], [6_000.0, 7_000.4]) is True
+    # ns: RPDO1 low + high; ew: RPDO2 + RPDO1 low + high; one SYNC
+    assert ns.link.transactions - sent == 2 + 3 + 1 and ns.link.stats["sync"] == syncs + 1
+    assert rig[2].get_int(0x6081) == 7_000
+    plant.clock.sleep(0.3)
+    assert [plant.axes[r].velocity for r in ("ns", "ew")] == [pytest.approx(6_000), pytest.approx(7_000)]
+    _settle(plant, [ns, ew])
+    sent = ns.link.transactions
+    with pytest.raises(ConfigurationError, match="above the device's maximum"):
+        move_axes([ns, ew], [0, 0], [None, 1e9])
+    assert ns.link.transactions == sent and not plant.axes["ns"].moving
+    assert move_axes([ns, ew], [0, 0]) is True           # no speeds: back to 40 000 on both
+    assert [rig[n].get_int(0x6081) for n in (1, 2)] == [40_000, 40_000]
+
+
 def test_a_lost_set_point_rpdo_is_sent_again(rig, opened, plant):
     """An RPDO has no answer: the confirming SYNC's statusword (no set-point acknowledge,
     drive enabled) shows it was not taken, and it is sent again (class verify), noted."""

@@ -494,3 +494,26 @@ def test_home_cut_short_by_the_hard_limit_is_not_homed():
     lim_steps = ax.config.hard_limit_rad * ax.config.steps_per_rad
     assert ax.position > lim_steps and ax.target == ax.position
     assert ax.rotor_steps() == pytest.approx(ax.position, abs=1e-6)   # the counter was not zeroed
+
+
+def test_move_at_its_own_speed_and_acceleration_leaves_the_config_alone():
+    p = quiet_plant()
+    ax = p.axes["ns"]
+    ax.enable()
+    assert ax.move_to(60_000, speed=10_000.0, accel=100_000.0)
+    p.clock.sleep(0.01)
+    assert ax.velocity == pytest.approx(1_000.0)         # 0.01 s at 100 000 steps/s²
+    p.clock.sleep(0.5)
+    assert ax.velocity == pytest.approx(10_000.0)
+    assert ax.move_to(80_000, speed=20_000.0)             # re-target: up from 10 000 at once
+    p.clock.sleep(0.01)
+    assert ax.velocity == pytest.approx(10_000.0 + 0.01 * ax.config.accel)
+    assert (ax.config.max_speed, ax.config.accel) == (40_000.0, 400_000.0)
+    run_until_stopped(ax)
+    assert ax.position == 80_000
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="plant axis ns: move speed must be > 0"):
+            ax.move_to(0, speed=bad)
+        with pytest.raises(ValueError, match="plant axis ns: move accel must be > 0"):
+            ax.move_to(0, accel=bad)
+    assert not ax.moving and ax.position == 80_000
