@@ -91,6 +91,16 @@ class Axis(_Device):
         ConfigurationError, a device without a speed command UnsupportedCommand."""
         raise self.unsupported_speed()
 
+    @classmethod
+    def speed_for(cls, cfg: dict, speed: float, *, name: str) -> float:
+        """:meth:`quantize_speed` without an open device, from the rig's params ``cfg`` of a
+        device named ``name`` (a profile, where the driver has one): the resolution and the
+        bounds known from the configuration; a bound only the device holds (CiA 402 0x607F)
+        is checked by ``quantize_speed`` alone."""
+        from drivers.errors import UnsupportedCommand
+        raise UnsupportedCommand(name, f"cannot move at a set speed: {cls.speed_unsupported_reason}",
+                                 "move_to speed")
+
     def unsupported_speed(self):
         """The error of a move at a set speed on this axis, which cannot do one."""
         from drivers.errors import UnsupportedCommand

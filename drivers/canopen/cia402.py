@@ -9,7 +9,7 @@ from enum import Enum
 from canopen.profiles.p402 import State402 as _P402
 
 from drivers.base import Axis, AxisStatus, note_retry
-from drivers.canopen.cia402_speed import speed_value, wanted_speed, write_speed
+from drivers.canopen.cia402_speed import speed_value, wanted_speed, whole_units, write_speed
 from drivers.canopen.node import CIA402_EDS, _CanopenNode
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault,
                             DeviceTimeout)
@@ -275,6 +275,11 @@ class Cia402Axis(_CanopenNode, Axis):
 
     def _speed_value(self, speed) -> int:
         return speed_value(self, speed)
+
+    @classmethod
+    def speed_for(cls, cfg: dict, speed: float, *, name: str) -> float:
+        """Whole units/s; the drive's 0x607F is checked by :meth:`quantize_speed` alone."""
+        return float(whole_units(name, speed))
 
     def move_to(self, steps: int, speed: float | None = None) -> None:
         """Profile position move to ``steps`` (0x607A + new set-point handshake, "change set

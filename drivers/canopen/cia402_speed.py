@@ -26,15 +26,21 @@ def speed_limit(ax) -> int:
     return ax._speed_max
 
 
+def whole_units(name: str, speed, vmax: float = math.inf, where: str = "0x6081") -> int:
+    """``speed`` in whole units/s, at most ``vmax`` (ConfigurationError if bad)."""
+    v = check_speed(name, speed, vmax, where)
+    value = round(v)
+    if value < 1:
+        raise ConfigurationError(name, f"speed {v:g} units/s rounds to 0 (0x6081 is whole "
+                                 "units/s)", where)
+    return value
+
+
 def speed_value(ax, speed) -> int:
     """The 0x6081 value of a request of ``speed`` units/s (ConfigurationError if bad)."""
     where = ax._where(0x6081)
     v = check_speed(ax.name, speed, math.inf, where)     # a number first: nothing sent
-    value = round(check_speed(ax.name, v, speed_limit(ax), where))
-    if value < 1:
-        raise ConfigurationError(ax.name, f"speed {v:g} units/s rounds to 0 (0x6081 is whole "
-                                 "units/s)", where)
-    return value
+    return whole_units(ax.name, v, speed_limit(ax), where)
 
 
 def wanted_speed(ax, speed) -> int | None:

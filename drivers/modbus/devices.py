@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from drivers.base import Axis, AxisStatus, Encoder, EncoderReading, check_speed
 from timebase.clock import REAL_CLOCK
-from drivers.errors import ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout, ProtocolError
+from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceTimeout,
+                            ProtocolError, UnsupportedCommand)
 from drivers.link import attempt
 from drivers.modbus.link import LinkSettings, ModbusLink
 from drivers.modbus.plan import compile_plan
@@ -180,14 +181,18 @@ class ModbusAxis(_ModbusDevice, Axis):
         return sp.steps_s(self._speed_units(speed))
 
     def _speed_units(self, speed) -> int:
-        sp = self.profile.speed
-        assert sp is not None
-        v = check_speed(self.name, speed, sp.steps_s(sp.max), "move_to speed")
-        units = sp.units(v)
-        if units < 1:
-            raise ConfigurationError(self.name, f"speed {v:g} steps/s is below the drive's "
-                                     f"resolution (1 {sp.unit} = {sp.steps_s(1):g} steps/s)", "move_to speed")
-        return units
+        return _units(self.profile, self.name, speed)
+
+    @classmethod
+    def speed_for(cls, cfg: dict, speed: float, *, name: str) -> float:
+        """:meth:`quantize_speed` from the rig's params: the ``profile``'s [speed]."""
+        if not cfg.get("profile"):
+            raise ConfigurationError(name, "missing key 'profile'", "profile")
+        profile = load_profile(cfg["profile"])
+        if profile.speed is None:
+            raise UnsupportedCommand(name, "cannot move at a set speed: " + (
+                profile.no_speed or f"profile {profile.name} declares no [speed]"), "move_to speed")
+        return profile.speed.steps_s(_units(profile, name, speed))
 
     def _prepare_speed(self, speed) -> None:
         """Before move_to's frames: the "speed" word set, or the speed register written when
@@ -298,6 +303,18 @@ class ModbusAxis(_ModbusDevice, Axis):
             # which is safe in outcome (an absolute target), even mid-move
             return not st.moving and st.position == target
         return st.moving and before is not None and not before.moving
+
+def _units(profile: Profile, name: str, speed) -> int:
+    """A request of ``speed`` steps/s in the profile's whole speed units (bounds checked)."""
+    sp = profile.speed
+    assert sp is not None
+    v = check_speed(name, speed, sp.steps_s(sp.max), "move_to speed")
+    units = sp.units(v)
+    if units < 1:
+        raise ConfigurationError(name, f"speed {v:g} steps/s is below the drive's resolution "
+                                 f"(1 {sp.unit} = {sp.steps_s(1):g} steps/s)", "move_to speed")
+    return units
+
 
 class ModbusEncoder(_ModbusDevice, Encoder):
     """An absolute encoder (or one channel of an encoder interface) on a Modbus unit

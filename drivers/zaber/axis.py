@@ -102,13 +102,22 @@ class ZaberAxis(Axis):
         """The velocity data (microsteps/s x 1.6384, whole) of a speed in microsteps/s."""
         return round(speed * VELOCITY_DATA_PER_USTEP_S)
 
-    def _speed_data(self, speed) -> int:
-        v = check_speed(self.name, speed, self.MAX_SPEED, "move abs")
-        data = self.speed_data(v)
+    @classmethod
+    def _data_for(cls, name: str, speed) -> int:
+        v = check_speed(name, speed, cls.MAX_SPEED, "move abs")
+        data = cls.speed_data(v)
         if data < 1:
-            raise ConfigurationError(self.name, f"speed {v:g} microsteps/s is below the device's "
+            raise ConfigurationError(name, f"speed {v:g} microsteps/s is below the device's "
                                      f"resolution ({1 / VELOCITY_DATA_PER_USTEP_S:g} microsteps/s)", "move abs")
         return data
+
+    def _speed_data(self, speed) -> int:
+        return self._data_for(self.name, speed)
+
+    @classmethod
+    def speed_for(cls, cfg: dict, speed: float, *, name: str) -> float:
+        """:meth:`quantize_speed` from the class alone (the protocol fixes the resolution)."""
+        return cls._data_for(name, speed) / VELOCITY_DATA_PER_USTEP_S
 
     def quantize_speed(self, speed: float) -> float:
         """The speed the device runs for ``speed``: whole velocity data (1/1.6384 microsteps/s)."""

@@ -45,6 +45,9 @@ def test_a_move_at_a_set_speed_cruises_at_the_quantized_speed(axis, plant, role)
     asked = 12_345.6
     q = axis.quantize_speed(asked)
     assert q > 0 and abs(q - asked) <= 0.02 * asked      # a resolution, not another speed
+    profile = getattr(axis, "profile", None)             # a Modbus drive's register map
+    cfg = {"profile": profile.path} if hasattr(profile, "path") else {}
+    assert type(axis).speed_for(cfg, asked, name=axis.name) == q     # without the device
     axis.move_to(60_000, speed=asked)
     plant.clock.sleep(0.2)                               # past the ramp (30 ms at 400 000)
     lo, hi, slope = _cruise(plant, role)

@@ -50,6 +50,8 @@ def test_a_profile_without_speed_refuses_a_speed_in_one_line(tmp_path, plant):
             assert "the lab's firmware has no Target Vel" in text and "\n" not in text
             with pytest.raises(UnsupportedCommand):
                 ax.quantize_speed(2_000.0)
+            with pytest.raises(UnsupportedCommand, match="the lab's firmware has no Target Vel"):
+                type(ax).speed_for({"profile": str(path)}, 2_000.0, name="titan-ns")
             assert sum(link_requests([ax]).values()) == before      # nothing sent
             ax.move_to(5_000)                                        # without one: as ever
             plant.clock.sleep(2.0)
