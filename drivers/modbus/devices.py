@@ -207,6 +207,7 @@ class ModbusAxis(_ModbusDevice, Axis):
             assert sp.default is not None        # the profile's model requires it here
             self._speed_word = sp.default if units is None else units
             return
+        self._check_open("move_to")
         if units is not None and self._speed_normal is None:
             self._speed_normal = self._speed_now = sp.default if sp.default is not None else \
                 decode(Register("speed", sp.register, "int32", "holding", 1.0),
@@ -214,7 +215,6 @@ class ModbusAxis(_ModbusDevice, Axis):
                                       "speed"), self.profile.word_order)
         want = self._speed_normal if units is None else units
         if want is not None and want != self._speed_now:
-            self._check_open("move_to")
             self.link.write(self.name, self.unit, self._speed_address(),
                             encode32(want, self.profile.word_order), resend=True, what="speed")
             self._speed_now = want
