@@ -31,6 +31,12 @@ def _cruise(plant, role, dt=0.05, n=4) -> tuple[float, float]:
     return min(vs), max(vs), slope
 
 
+def _taken(axis) -> None:
+    """One status poll after a command, as the engine's: where a set-point has no answer of
+    its own (CANopen RPDOs) the status is what confirms it, and the plant is looked at after."""
+    axis.status()
+
+
 def _need_speed(axis):
     if not axis.supports_speed:
         with pytest.raises(UnsupportedCommand) as err:
@@ -49,6 +55,7 @@ def test_a_move_at_a_set_speed_cruises_at_the_quantized_speed(axis, plant, role)
     cfg = {"profile": profile.path} if hasattr(profile, "path") else {}
     assert type(axis).speed_for(cfg, asked, name=axis.name) == q     # without the device
     axis.move_to(60_000, speed=asked)
+    _taken(axis)
     plant.clock.sleep(0.2)                               # past the ramp (30 ms at 400 000)
     lo, hi, slope = _cruise(plant, role)
     assert lo == pytest.approx(q, rel=1e-9) and hi == pytest.approx(q, rel=1e-9)
@@ -61,9 +68,11 @@ def test_retargeting_in_motion_changes_speed_without_stopping(axis, plant, role)
     _need_speed(axis)
     pa = plant.axes[role]
     axis.move_to(40_000, speed=8_000.0)
+    _taken(axis)
     plant.clock.sleep(0.3)
     assert pa.velocity == pytest.approx(axis.quantize_speed(8_000.0), rel=1e-9)
     axis.move_to(90_000, speed=16_000.0)                 # re-target: faster, further
+    _taken(axis)
     seen = []
     for _ in range(100):                                  # 0.1 s, every millisecond
         seen.append(pa.velocity)
@@ -83,6 +92,7 @@ def test_speed_none_goes_back_to_the_maximum_speed(axis, plant, role):
     axis.move_to(-20_000, speed=5_000.0)
     wait_stopped(axis, plant.clock)
     axis.move_to(100_000)                                 # no speed: the usual profile
+    _taken(axis)
     plant.clock.sleep(0.5)
     lo, hi, _ = _cruise(plant, role, dt=0.02)
     assert lo == pytest.approx(vmax, rel=1e-9) == hi

@@ -518,6 +518,7 @@ def test_batched_moves_carry_speeds_by_rpdo2_only_when_they_change(rig, opened, 
     ns, ew = opened(Cia402Axis, 1), opened(Cia402Axis, 2)
     ns.enable(), ew.enable()
     assert move_axes([ns, ew], [3_000, -4_000], [6_000.0, 5_000.0]) is True   # maps RPDO2 first
+    axis_statuses([ns, ew])                      # the poll that confirms RPDO set-points
     assert rig[1].get_int(0x1601, 0) == 1 and rig[1].get_int(0x1601, 1) == 0x60810020
     assert rig[1].get_int(0x6081) == 6_000 and rig[2].get_int(0x6081) == 5_000
     _settle(plant, [ns, ew])
@@ -525,6 +526,7 @@ def test_batched_moves_carry_speeds_by_rpdo2_only_when_they_change(rig, opened, 
     assert move_axes([ns, ew], [9_000, 4_000], [6_000.0, 7_000.4]) is True
     # ns: RPDO1 low + high; ew: RPDO2 + RPDO1 low + high; one SYNC
     assert ns.link.transactions - sent == 2 + 3 + 1 and ns.link.stats["sync"] == syncs + 1
+    axis_statuses([ns, ew])
     assert rig[2].get_int(0x6081) == 7_000
     plant.clock.sleep(0.3)
     assert [plant.axes[r].velocity for r in ("ns", "ew")] == [pytest.approx(6_000), pytest.approx(7_000)]
@@ -534,6 +536,7 @@ def test_batched_moves_carry_speeds_by_rpdo2_only_when_they_change(rig, opened, 
         move_axes([ns, ew], [0, 0], [None, 1e9])
     assert ns.link.transactions == sent and not plant.axes["ns"].moving
     assert move_axes([ns, ew], [0, 0]) is True           # no speeds: back to 40 000 on both
+    axis_statuses([ns, ew])
     assert [rig[n].get_int(0x6081) for n in (1, 2)] == [40_000, 40_000]
 
 
