@@ -9,6 +9,7 @@ from enum import Enum
 from canopen.profiles.p402 import State402 as _P402
 
 from drivers.base import Axis, AxisStatus, note_retry
+from drivers.canopen.cia402_speed import speed_value, wanted_speed, whole_units, write_speed
 from drivers.canopen.node import CIA402_EDS, _CanopenNode
 from drivers.errors import (ConfigurationError, DeviceDisconnected, DeviceError, DeviceFault,
                             DeviceTimeout)
@@ -106,6 +107,10 @@ class Cia402Axis(_CanopenNode, Axis):
         self._last_target: int | None = None
         self._homing = False
         self._homed = False
+        self._speed_max: int | None = None     # 0x607F max profile velocity, read when first needed
+        self._speed_normal: int | None = None  # 0x6081 before the first move at a set speed
+        self._speed_now: int | None = None     # 0x6081 as last written (or read)
+        self._rpdo2_cob: int | None = None     # RPDO2 = 0x6081, mapped at the first speed change
         super().__init__(cfg, name=name, clock=clock)
 
     def _take_params(self, p: CanopenParams) -> None:
@@ -138,14 +143,17 @@ class Cia402Axis(_CanopenNode, Axis):
     def _rpdo(self, target: int, cw: int) -> None:
         """One RPDO1 frame (target, controlword): one transaction, unconfirmed by CAN itself;
         the statusword of the next TPDO1 shows whether the drive took it."""
-        where = f"node {self.node_id} RPDO1 0x{self._rpdo_cob:03X}"
+        self._rpdo_frame(self._rpdo_cob, struct.pack("<iH", target, cw), "RPDO1")
+        self._cw = cw
+
+    def _rpdo_frame(self, cob: int, data: bytes, what: str) -> None:
+        where = f"node {self.node_id} {what} 0x{cob:03X}"
         self.link.transactions += 1
         try:
-            self.link.network.send_message(self._rpdo_cob, struct.pack("<iH", target, cw))
+            self.link.network.send_message(cob, data)
         except Exception as exc:
             self.link.raise_if_dead(self.name, where)
-            raise DeviceDisconnected(self.name, f"cannot send RPDO1: {exc}", where) from None
-        self._cw = cw
+            raise DeviceDisconnected(self.name, f"cannot send {what}: {exc}", where) from None
 
     def _configure(self) -> None:
         for key, index in (("profile_velocity", 0x6081), ("profile_acceleration", 0x6083),
@@ -263,17 +271,37 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"cannot {what}: drive is {state}, not OPERATION ENABLED",
                               self._where(0x6040))
 
-    def move_to(self, steps: int) -> None:
-        """Profile position move to ``steps`` (0x607A + new set-point handshake); no wait."""
+    # -- moves at a set speed (drivers/canopen/cia402_speed.py) ----------------------------
+    supports_speed = True
+
+    def quantize_speed(self, speed: float) -> float:
+        """Whole position units/s (0x6081 is UNSIGNED32), at most 0x607F."""
+        return float(speed_value(self, speed))
+
+    def _speed_value(self, speed) -> int:
+        return speed_value(self, speed)
+
+    @classmethod
+    def speed_for(cls, cfg: dict, speed: float, *, name: str) -> float:
+        """Whole units/s; the drive's 0x607F is checked by :meth:`quantize_speed` alone."""
+        return float(whole_units(name, speed))
+
+    def move_to(self, steps: int, speed: float | None = None) -> None:
+        """Profile position move to ``steps`` (0x607A + new set-point handshake, "change set
+        immediately": a moving drive takes it at once); no wait. ``speed``: 0x6081 for this
+        move (see above)."""
         steps = int(steps)
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         if self._feedback == "sync":
             self._check_open(self._where(0x607A))
-            self.link.move_axes([self], [steps])   # RPDO1; the next status shows it taken
+            self.link.move_axes([self], [steps], [speed])   # RPDO1; the next status shows it taken
             return
+        want = wanted_speed(self, speed)
         self._require_enabled("move")
         self._set_mode(MODE_PP)
+        if want is not None:
+            write_speed(self, want)
         self.download(0x607A, 0, steps, "<i")
         base = CW_ENABLE_OP | CW_IMMEDIATE
         if self._cw & CW_NEW_SETPOINT:  # the handshake needs a rising edge
@@ -285,7 +313,7 @@ class Cia402Axis(_CanopenNode, Axis):
             raise DeviceFault(self.name, f"target {steps} refused: internal limit active "
                               "(outside the software position limits 0x607D)", self._where(0x607A))
 
-    def _start_setpoint(self, steps: int) -> None:
+    def _start_setpoint(self, steps: int, speed: float | None = None) -> None:
         """Send a move's set-point by RPDO1 (``feedback = "sync"``, from
         :meth:`CanLink.move_axes`; the next status confirms it). Checked first against the
         state the last statusword showed (the bench polls before every move; read over SDO
@@ -294,8 +322,11 @@ class Cia402Axis(_CanopenNode, Axis):
         if not -2**31 <= steps < 2**31:
             raise ConfigurationError(self.name, f"target {steps} outside INTEGER32", self._where(0x607A))
         self._check_open(self._where(0x607A))
+        want = wanted_speed(self, speed)
         self._require_enabled("move", self._last_sw)
         self._set_mode(MODE_PP)
+        if want is not None:
+            write_speed(self, want)
         self._resent = 0
         self._send_setpoint(steps)
 

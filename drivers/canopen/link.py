@@ -363,7 +363,7 @@ class CanLink(Link, BatchedReads, BatchedMoves):
             a._check_open(f"node {a.node_id} TPDO1 0x{a._cob:03X}")
         return [a.status() for a in axes]
 
-    def move_axes(self, axes, targets) -> None:
+    def move_axes(self, axes, targets, speeds=None) -> None:
         """Each drive's set-point by RPDO1 (target and controlword in one frame; event-driven,
         transmission type 255: it acts on receipt), and back when the last of them has left
         the wire on the rig's clock (:meth:`wait_wire`), so each drive has its set-point when
@@ -373,12 +373,16 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         axes = list(axes)
         for a in axes:
             a._check_open(a._where(0x607A))
+        speeds = [None] * len(axes) if speeds is None else list(speeds)
+        for a, v in zip(axes, speeds):
+            if v is not None:
+                a._speed_value(v)       # every speed checked before any set-point is sent
         if any(a._feedback != "sync" for a in axes):
-            for a, t in zip(axes, targets):
-                a.move_to(t)
+            for a, t, v in zip(axes, targets, speeds):
+                a.move_to(t, v)
             return
-        for a, t in zip(axes, targets):
-            a._start_setpoint(t)
+        for a, t, v in zip(axes, targets, speeds):
+            a._start_setpoint(t, v)     # a changed speed: its RPDO2 before the set-point
         self.wait_wire()
 
     def read_encoders(self, encoders) -> list[EncoderReading]:
