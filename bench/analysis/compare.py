@@ -311,7 +311,18 @@ def frame_time_judged(frames: Sequence[Mapping], steps=None, times=None) -> list
 SUMMARY_COLUMNS = ("kind", "truth_err_urad", "truth_err_ew_urad", "truth_err_ns_urad",
                    "enc_err_urad", "enc_err_ew_urad", "enc_err_ns_urad", "rotation_err_urad",
                    "t_start", "t_read", "wall_time", "settle_ok", "truth_ground_km",
-                   "enc_ground_km")
+                   "enc_ground_km", "enc_along_urad", "enc_cross_urad", "enc_smear_urad",
+                   "truth_along_urad", "truth_cross_urad", "truth_smear_urad")
+
+# continuous sweeps: summary section -> the frame column's figure (``enc_`` / ``truth_`` prefix)
+SWEEP_SECTIONS = {"cross_scan_urad": "cross_urad", "along_scan_urad": "along_urad",
+                  "smear_urad": "smear_urad"}
+
+
+def sweep_figure(frame: Mapping, figure: str, src: str):
+    """A sweep frame's window figure (``cross_urad``, ``along_urad``, ``smear_urad``) of the
+    judged source: the truth sensor's when the run is judged on it, else the encoders'."""
+    return frame.get(f"{'truth' if src == 'truth' else 'enc'}_{figure}")
 
 
 class FrameColumns(_abc.Sequence):
@@ -388,6 +399,10 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
     # the rig clock of the new process starts again
     done = [t for t in times if t is not None]
     out["scan_time_s"] = float(sum(done)) if done else None
+    if any(f.get("enc_cross_urad") is not None or f.get("truth_cross_urad") is not None
+           for f in frames):   # a continuous sweep: its window figures, judged source
+        for section, figure in SWEEP_SECTIONS.items():
+            out[section] = stats((sweep_figure(f, figure, src) for f in frames), want=want)
     if ground:
         gcol = "truth_ground_km" if src == "truth" else "enc_ground_km"
         out["ground_km"] = stats((f.get(gcol) for f in frames), want=("n", "max", "rms", "p9973"))

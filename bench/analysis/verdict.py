@@ -15,6 +15,9 @@ CRITERIA = {
     "p9973_urad": ("pointing_urad", "p9973", "99.73rd-percentile pointing error", "µrad"),
     "max_rotation_urad": ("rotation_urad", "max", "max image-rotation error", "µrad"),
     "max_frame_time_s": ("frame_time_s", "max", "max time per image frame", "s"),
+    "max_cross_scan_urad": ("cross_scan_urad", "max", "max cross-scan error", "µrad"),
+    "max_along_scan_urad": ("along_scan_urad", "max", "max along-scan error", "µrad"),
+    "max_smear_urad": ("smear_urad", "max", "max smear", "µrad"),
 }
 
 
@@ -98,6 +101,9 @@ FRAME_CRITERIA = {
     "max_urad": ("pointing error", "µrad"),
     "max_rotation_urad": ("image-rotation error", "µrad"),
     "max_frame_time_s": ("time per frame", "s"),
+    "max_cross_scan_urad": ("cross-scan error", "µrad"),
+    "max_along_scan_urad": ("along-scan error", "µrad"),
+    "max_smear_urad": ("smear", "µrad"),
 }
 PASS, FAIL, NA = "pass", "fail", "n/a"
 FIRST_FAILING = 10  # failing frame ids listed in summaries (summary.json, JUnit properties)
@@ -213,7 +219,8 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
     from a space look, after a resume) is ``n/a`` for max_frame_time_s (its time is in
     ``slew_s``), unless the run has no frame steps at all. A frame with no value for a
     criterion is ``n/a`` for it (the run-level check fails only when no frame has data)."""
-    from bench.analysis.compare import frame_steps, frame_time_judged, frame_times, pointing_source
+    from bench.analysis.compare import (SWEEP_SECTIONS, frame_steps, frame_time_judged, frame_times,
+                                        pointing_source, sweep_figure)
 
     src = pointing_source(frames)
     col = "truth_err_urad" if src == "truth" else "enc_err_urad"
@@ -226,6 +233,10 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
     for f, t, step, jt in zip(frames, times, steps, judged):
         err, rot, ft = _abs(f.get(col)), _abs(f.get("rotation_err_urad")), _abs(t)
         values = {"max_urad": err, "max_rotation_urad": rot, "max_frame_time_s": ft}
+        for name, section in (("max_cross_scan_urad", "cross_scan_urad"),
+                              ("max_along_scan_urad", "along_scan_urad"),
+                              ("max_smear_urad", "smear_urad")):
+            values[name] = _abs(sweep_figure(f, SWEEP_SECTIONS[section], src))
         checks = []
         for name, limit in limits.items():
             v = values[name]

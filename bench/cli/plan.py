@@ -85,6 +85,8 @@ def format_plan(plan, rig) -> str:
                      f" ({sc.path}:settle.timeout_s)")
     if plan.estimate_note:
         lines.append(f"note: {plan.estimate_note}")
+    if sc.pattern == "sweep":
+        lines += sweep_lines(plan)
     lines.append("soft limits: ok")
     lines.append(f"{'#':>5} {'rep':>3} {'kind':<5} {'row':>3} {'ew_deg':>9} {'ns_deg':>9} "
                  f"{'beta_deg':>9} {'alpha_deg':>9} {'steps_ns':>9} {'steps_ew':>9} {'rot_deg':>8}")
@@ -93,6 +95,33 @@ def format_plan(plan, rig) -> str:
                      f"{d(f.ns):>9.4f} {d(f.beta):>9.4f} {d(f.alpha):>9.4f} {f.steps_ns:>9} "
                      f"{f.steps_ew:>9} {d(f.rotation) + 0.0:>8.4f}")
     return "\n".join(lines) + "\n"
+
+
+def sweep_lines(plan) -> list[str]:
+    """A sweep plan's rows: rate, sampling, windows, and whether the N/S axis is streamed."""
+    from bench.scene import sweep
+
+    rows = plan.rows
+    if not rows:
+        return ["sweep: no rows (no image frames)"]
+    rate = math.degrees(rows[0].rate)
+    win = sweep.integration_s(plan, rows[0].rate)
+    spd = [r.speed for r in rows]
+    streamed = sum(r.streams_ns for r in rows)
+    src = "scan.rate_deg_s" if getattr(plan.scene, "rate", None) is not None else \
+        f"default: {sweep.RATE_DEFAULT_SHARE:g} x the E/W axis's max speed"
+    out = [f"sweep: {len(rows)} rows at {rate:.3f} deg/s optical ({src}); E/W "
+           f"{min(spd):.0f}-{max(spd):.0f} steps/s, run-up {max(r.runup for r in rows):.0f} steps; "
+           f"samples at {plan.scene.sample_hz:g} Hz; frame window {win * 1e3:.1f} ms",
+           f"sweep: N/S streamed along {streamed} of {len(rows)} rows to hold each line "
+           f"({plan.scene.mirror_mode} mirror)" if streamed else
+           "sweep: the N/S axis stands during each row (the line is straight in x45 mode)"]
+    for r in rows:
+        out.append(f"  row {r.row:>3} rep {r.repeat}: {'east' if r.direction > 0 else 'west'}, "
+                   f"ns {math.degrees(r.ns):.4f} deg, ew {math.degrees(r.ew0):.4f} -> "
+                   f"{math.degrees(r.ew1):.4f} deg, {len(r.frames)} frames, {r.duration:.3f} s "
+                   f"(+ {r.lead_s:.3f} s run-up and run-down)")
+    return out
 
 
 def draw(plan, png_path: str) -> None:
@@ -135,6 +164,14 @@ def draw(plan, png_path: str) -> None:
     ew = d([f.ew for f in plan.frames])
     ns = d([f.ns for f in plan.frames])
     ax.plot(ew, ns, "-", color="k", lw=0.7, alpha=0.7, label="visit order")
+    for i, r in enumerate(plan.rows):   # a sweep's swaths: the row, then run-up and run-down
+        ext = np.degrees([r.ew0, r.ew1])
+        ax.plot(ext, d([r.ns, r.ns]), "-", color="tab:red", lw=2.0, alpha=0.6,
+                label="swath (constant-rate line)" if i == 0 else None)
+        a = np.sort([r.start[1], r.end_ew])
+        sel = (r.path_alpha >= a[0]) & (r.path_alpha <= a[1])
+        ax.plot(d(r.path_ew[sel]), d(np.full(int(sel.sum()), r.ns)), ":", color="tab:red",
+                lw=1.0, label="run-up and run-down" if i == 0 else None)
     if len(ew):
         ax.plot(ew[:1], ns[:1], "o", color="tab:green", label="first frame")
         ax.plot(ew[-1:], ns[-1:], "s", color="tab:red", label="last frame")

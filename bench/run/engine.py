@@ -49,6 +49,7 @@ from bench.run.control import FILE_DOOR, Control
 from bench.run.result import Cause, RunResult, Timing
 from bench.run.state import RunState, check_transition
 from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, Scales, StopRequested
+from bench.run.flyscan import SweepCycle
 from bench.scene.motion import overshoot_steps
 from bench.run.resume import busy_folder, open_resumed
 from bench.store.runlog import RunBusy, RunLog, storage_fault
@@ -57,6 +58,42 @@ from drivers.base import drain_retries, link_requests
 from drivers.link import bus_counts
 from timebase.clock import REAL_CLOCK
 from drivers.errors import DeviceError
+
+def _schedule(frames, todo, rows, done):
+    """What the run does, in order: ("frame", frame) for each step-stare frame left to do;
+    for a sweep, ("row", row) for each row with a frame left to do (at its first frame's
+    place), its other frames skipped."""
+    if rows is None:
+        return [("frame", f) for f in todo]
+    row_of = {}
+    for r in rows:
+        for i in r.frames:
+            row_of[i] = r
+    out: list = []
+    seen: set = set()
+    todo_keys = {(f.repeat, f.index) for f in todo}
+    for i, f in enumerate(frames):
+        r = row_of.get(i)
+        if r is None:
+            if (f.repeat, f.index) in todo_keys:
+                out.append(("frame", f))
+        elif id(r) not in seen:
+            seen.add(id(r))
+            if any((frames[j].repeat, frames[j].index) in todo_keys for j in r.frames):
+                out.append(("row", r))
+    return out
+
+
+def _next_row_start(schedule, row):
+    """The run-up start of the row right after ``row`` in the schedule (None: a frame or the
+    end comes next)."""
+    for i, (kind, item) in enumerate(schedule):
+        if item is row:
+            if i + 1 < len(schedule) and schedule[i + 1][0] == "row":
+                return schedule[i + 1][1].start
+            return None
+    return None
+
 
 # Ctrl-C, kill, a dropped terminal or ssh session, Ctrl-\\: each stops the axes and marks the
 # run aborted (exit 130); none may kill the process with the axes moving.
@@ -87,7 +124,7 @@ class EngineOptions:
     cpu_timing: bool = False         # also account thread CPU time (benchmarks)
 
 
-class Engine(FrameCycle):
+class Engine(FrameCycle, SweepCycle):
     """Runs one plan on one open rig, logging to one run log.
 
     ``displays`` are extra display subscribers of the event bus (the pytest plugin's
@@ -211,6 +248,7 @@ class Engine(FrameCycle):
 
     def _run(self, resume: int | None) -> RunResult:
         self.plan.check_limits(self.cfg)  # whole plan, before the first move
+        rows = self._sweep_rows()         # a sweep's rows, checked before the first move too
         frames = list(self.plan.frames)
         if resume is not None:
             done = self._open_resumed(resume, len(frames))
@@ -247,16 +285,27 @@ class Engine(FrameCycle):
             self._check_stop()  # a stop recorded during start-up: before homing moves anything
             self._prepare(homing=resume is not None)
             planned = len(frames)
-            for fr in todo:
+            t_prev = None      # a sweep row's first frame starts where the last frame ended
+            schedule = _schedule(frames, todo, rows, done)
+            for kind, item in schedule:
                 self._between_frames()
-                rec, samples, err = self._measure(fr)
-                n_done += 1
-                t = time.perf_counter()
-                self._publish(ev.FrameCompared(rec["t_read"], fr.repeat, fr.index, rec, samples,
-                                               err, n_done, planned))
-                self._log_retries()
-                self.timing.log_s += time.perf_counter() - t
-                self.timing.frames += 1
+                if kind == "frame":
+                    rec, samples, err = self._measure(item)
+                    recs = [(rec, samples, err)]
+                    t_prev = None
+                else:           # a continuous-sweep row: its frames not logged before
+                    got = self._sweep_row(item, frames, t_prev, _next_row_start(schedule, item))
+                    t_prev = got[-1]["t_read"]
+                    recs = [(r, [], r.get("truth_err_urad", r.get("enc_err_urad"))) for r in got
+                            if (r["repeat"], r["idx"]) not in done]
+                for rec, samples, err in recs:
+                    n_done += 1
+                    t = time.perf_counter()
+                    self._publish(ev.FrameCompared(rec["t_read"], rec["repeat"], rec["idx"], rec,
+                                                   samples, err, n_done, planned))
+                    self._log_retries()
+                    self.timing.log_s += time.perf_counter() - t
+                    self.timing.frames += 1
         except StopRequested as exc:
             status, reason, cause = "aborted", str(exc), Cause.STOPPED
             self._stopping()
@@ -317,6 +366,21 @@ class Engine(FrameCycle):
             # no display will show the abort, and the operator must still know
             self._say(f"run {rid} aborted: {reason}")
         return self.result(status, reason, cause)
+
+    def _sweep_rows(self):
+        """The rows of a continuous-sweep plan (None for step-stare), checked against the
+        rig and its drivers before anything moves (InputError)."""
+        if getattr(self.scene, "pattern", None) != "sweep":
+            return None
+        from bench.scene import sweep
+
+        rows = sweep.plan_rows(self.plan)
+        sweep.check_sampling(self.plan, rows)
+        why = sweep.stepped_fallback(self.rig)
+        if why is not None:
+            self.start_events.append(("warning", why))
+            return None
+        return rows
 
     def _lost_displays(self) -> list[str]:
         """What each display that stopped showing the run said, for the log's warnings."""

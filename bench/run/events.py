@@ -80,6 +80,24 @@ class FrameCompared(Event):
 
 
 @dataclass(frozen=True, slots=True)
+class RowSwept(Event):
+    """A continuous-sweep row captured (:mod:`bench.run.flyscan`): its sample streams, which
+    the run log commits (table ``sweep_rows``) before the row's frames. ``t_row0`` is the
+    rig-clock time the row started (the trigger), ``enc``: (t, counts_ns, counts_ew) arrays,
+    ``truth``: (t, x, y) arrays (rad) or None."""
+
+    repeat: int
+    row: int
+    t_row0: float
+    rate: float           # optical rad/s
+    direction: int
+    ew0: float
+    ns: float
+    enc: tuple
+    truth: tuple | None
+
+
+@dataclass(frozen=True, slots=True)
 class Logged(Event):
     """An event row of the run log (``kind`` is the log's): baseline, settle_timeout,
     lost_steps, rehome, resumed, calibration_forced, stop_failed, abort, error, close_failed."""

@@ -22,6 +22,9 @@ class RunLogWriter:
         if type(event) is ev.FrameCompared:
             self._frame(event)
             return
+        if type(event) is ev.RowSwept:
+            self.log.log_sweep_row(self.run_id, event)
+            return
         if type(event) is ev.RunStarted:
             self.run_id = event.run_id
             return

@@ -207,9 +207,14 @@ def _scene_from(name: str, data: dict) -> Scene:
                   space_looks=tuple((a * _DEG, b * _DEG) for a, b in sc.space_looks_deg),
                   lost_steps=LostSteps(m.lost_steps.threshold_counts, m.lost_steps.action),
                   criteria=Criteria(crit.max_urad, crit.rms_urad, crit.p9973_urad,
-                                    crit.max_rotation_urad, crit.max_frame_time_s),
+                                    crit.max_rotation_urad, crit.max_frame_time_s,
+                                    crit.max_cross_scan_urad, crit.max_along_scan_urad,
+                                    crit.max_smear_urad),
                   output_stem=stem, description=m.description, calibration=cal,
-                  approach=sc.approach, approach_overshoot=sc.approach_overshoot_deg * _DEG)
+                  approach=sc.approach, approach_overshoot=sc.approach_overshoot_deg * _DEG,
+                  rate=None if sc.rate_deg_s is None else sc.rate_deg_s * _DEG,
+                  sample_hz=sc.sample_hz if sc.sample_hz is not None else scene_schema.SAMPLE_HZ_DEFAULT,
+                  integration_s=m.frame.integration_s)
     _check_grid_size(scene)
     return scene
 

@@ -26,7 +26,7 @@ import shapely
 from bench.scene import coverage as cov
 from bench.scene import grid
 from bench.scene.config import MAX_FRAMES, Region, RigConfig, Scene, check_lost_step_threshold
-from bench.scene.estimate import SWEEP_NOTE, Estimate, Pacing, estimate
+from bench.scene.estimate import Estimate, Pacing, estimate
 from bench.scene.motion import APPROACH_SIGN, move_time, overshoot_steps
 from bench.errors import InputError, UnreachableError
 
@@ -95,7 +95,21 @@ class Plan:
         """The duration estimate (:mod:`bench.scene.estimate`), worked out when first asked for: a run
         needs the frames, not the estimate, and the encoder-settle model costs ms a frame."""
         assert self.rig is not None, "a plan's estimate needs the rig it was planned on (make_plan gives it)"
+        if self.scene.pattern == "sweep":
+            from bench.scene import sweep
+
+            return sweep.estimate_sweep(self, self.rows, self.pacing or Pacing.of())
         return estimate(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
+
+    @functools.cached_property
+    def rows(self) -> list:
+        """A sweep plan's rows (:func:`bench.scene.sweep.plan_rows`, checked against the rig:
+        InputError naming the scene key); empty for step-stare."""
+        if self.scene.pattern != "sweep" or self.rig is None:
+            return []
+        from bench.scene import sweep
+
+        return sweep.plan_rows(self)
 
     slew_s = property(lambda self: self.estimate.slew_s, doc="moves, as the engine sees them (s)")
     settle_s = property(lambda self: self.estimate.settle_s, doc="expected settles (s)")
@@ -119,7 +133,7 @@ class Plan:
     @property
     def estimate_note(self) -> str | None:
         """Why the estimate may not hold (None: it is :mod:`bench.scene.estimate`'s model)."""
-        return SWEEP_NOTE if self.scene.pattern == "sweep" else None
+        return None
 
     def check_limits(self, rig_cfg: RigConfig) -> None:
         """Raise InputError naming the first frame whose mechanical target (or, with a

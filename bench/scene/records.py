@@ -71,6 +71,9 @@ class Criteria:
     p9973_urad: float | None = None
     max_rotation_urad: float | None = None
     max_frame_time_s: float | None = None
+    max_cross_scan_urad: float | None = None   # sweeps: per frame window
+    max_along_scan_urad: float | None = None
+    max_smear_urad: float | None = None
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,12 @@ class Scene:
     calibration: Any = None  # CalibrationFile (below) when [mirror] calibration is given
     approach: str = "direct"  # final approach to each target: "direct" | "positive" | "negative"
     approach_overshoot: float = APPROACH_OVERSHOOT_DEG * _DEG  # mechanical, rad
+    # continuous sweeps (pattern "sweep"): optical rad/s (None: the default, from the rig's
+    # E/W axis, bench.scene.sweep), encoder samples per second, frame window (None: one frame
+    # width's crossing time)
+    rate: float | None = None
+    sample_hz: float = 50.0
+    integration_s: float | None = None
 
     @property
     def geostationary(self) -> bool:

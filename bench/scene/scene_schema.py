@@ -29,6 +29,11 @@ APPROACH_OVERSHOOT_MAX_DEG = 0.5
 # Angles up to pi rad (3.1e6 µrad: beyond it an angle between two lines of sight cannot go,
 # so a larger limit is no limit); a frame time up to an hour.
 CRITERION_MAX_URAD = math.pi * 1e6
+# continuous E/W sweeps (scan.pattern = "sweep"): the defaults of the optional keys
+SAMPLE_HZ_DEFAULT = 50.0        # encoder sampling rate along a row (the slowest shipped link carries ~95)
+SAMPLE_HZ_MAX = 2000.0
+RATE_MAX_DEG_S = 100.0          # optical deg/s; the rig's axis speed is checked at plan time
+RATE_DEFAULT_SHARE = 0.9        # no rate_deg_s: 0.9 x the fastest the E/W axis can sweep the row
 # largest encoder-minus-commanded angle a calibration file may give (µrad): 10 degrees
 MAX_EMC_URAD = math.radians(10.0) * 1e6
 MIRROR_MODES = ("planar", "y45", "x45", "general")
@@ -191,11 +196,14 @@ else:
 # --------------------------------------------------------------------------- the rest
 
 class Frame(Strict):
-    """One frame's size (optical deg) and the overlap of neighbours."""
+    """One frame's size (optical deg) and the overlap of neighbours; in a sweep, the
+    detector's integration time (the frame is a time window of the row; default: the time the
+    sweep takes to cross one frame width, ``ew_deg / scan.rate_deg_s``)."""
 
     ew_deg: Annotated[float, Bounds(0.0, FIELD_EW_DEG, lo_open=True)]
     ns_deg: Annotated[float, Bounds(0.0, FIELD_NS_DEG, lo_open=True)]
     overlap: Annotated[float, Bounds(0.0, 0.5, hi_open=True)] = 0.0
+    integration_s: Annotated[float, Bounds(0.0, 60.0, lo_open=True)] | None = None
 
 
 Look = Annotated[list[Annotated[float, Bounds(-45.0, 45.0)]], Len(2, 2), Expect("an array of two numbers",
@@ -210,6 +218,19 @@ class Scan(Strict):
     approach: Literal["direct", "positive", "negative"] = "direct"
     approach_overshoot_deg: Annotated[float, Bounds(0.0, APPROACH_OVERSHOOT_MAX_DEG, lo_open=True)] = \
         APPROACH_OVERSHOOT_DEG
+    # continuous sweeps only (pattern = "sweep"); absent: the documented defaults
+    rate_deg_s: Annotated[float, Bounds(0.0, RATE_MAX_DEG_S, lo_open=True)] | None = None
+    sample_hz: Annotated[float, Bounds(0.0, SAMPLE_HZ_MAX, lo_open=True)] | None = None
+
+    @model_validator(mode="after")
+    def _sweep_keys(self):
+        for key in ("rate_deg_s", "sample_hz"):
+            if self.pattern != "sweep" and key in self.model_fields_set:
+                raise fail(key, f'has no effect with pattern = "{self.pattern}"; set pattern = "sweep"')
+        if self.pattern == "sweep" and self.approach != "direct":
+            raise fail("approach", 'a sweep crosses its frames at speed: approach must be "direct" '
+                                   'with pattern = "sweep"')
+        return self
 
     @model_validator(mode="after")
     def _overshoot(self):
@@ -264,6 +285,10 @@ class Criteria(Strict):
     p9973_urad: Urad | None = None
     max_rotation_urad: Urad | None = None
     max_frame_time_s: Annotated[float, Bounds(0.0, 3600.0, lo_open=True)] | None = None
+    # sweeps (pattern = "sweep"): per frame window, µrad (scenes/README.md)
+    max_cross_scan_urad: Urad | None = None
+    max_along_scan_urad: Urad | None = None
+    max_smear_urad: Urad | None = None
 
 
 class Output(Strict):
@@ -283,6 +308,18 @@ class SceneModel(Strict):
     lost_steps: LostSteps = Field(default_factory=LostSteps)
     criteria: Criteria = Field(default_factory=Criteria)
     output: Output = Field(default_factory=Output)
+
+    @model_validator(mode="after")
+    def _sweep_only(self):
+        if self.scan.pattern == "sweep":
+            return self
+        if "integration_s" in self.frame.model_fields_set:
+            raise fail("frame.integration_s", 'has no effect with scan.pattern = '
+                                              f'"{self.scan.pattern}"; set pattern = "sweep"')
+        for key in ("max_cross_scan_urad", "max_along_scan_urad", "max_smear_urad"):
+            if getattr(self.criteria, key) is not None:
+                raise fail(f"criteria.{key}", 'judges sweeps only; set scan.pattern = "sweep"')
+        return self
 
 
 # --------------------------------------------------------------------------- calibration files

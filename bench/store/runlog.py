@@ -31,6 +31,7 @@ from typing import Iterable, Mapping, Sequence
 from bench.errors import StorageFault
 from bench.store import schema
 from bench.store.bus import BusRecords
+from bench.store.sweeps import SweepRecords
 from bench.store.claims import RunBusy, RunClaims, this_process
 from bench.store.faults import (RunLogError, Transaction, guarded, is_storage_error, rollback,
                                 storage_fault)
@@ -81,7 +82,7 @@ def content_hash(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-class RunLog(RunClaims, BusRecords):
+class RunLog(RunClaims, BusRecords, SweepRecords):
     """A run log in one SQLite file; ``RunLog(path)`` creates it (and its folder) if absent."""
 
     _db: sqlite3.Connection | None  # None once closed (or when opening for writing failed)
@@ -334,10 +335,21 @@ class RunLog(RunClaims, BusRecords):
         bad = set(cols) - set(FRAME_COLUMNS)
         if bad:
             raise RunLogError(f"unknown frame column(s): {', '.join(sorted(bad))}")
+        have = self._frame_table_columns()
+        sel = [c if c in have else f"NULL AS {c}" for c in cols]  # an older log read as it is
         rows = self._conn.execute(
-            f"SELECT {', '.join(cols)} FROM frames WHERE run_id = ? ORDER BY rowid",
+            f"SELECT {', '.join(sel)} FROM frames WHERE run_id = ? ORDER BY rowid",
             (int(run_id),)).fetchall()
         return [dict(r) for r in rows]
+
+    def _frame_table_columns(self) -> frozenset:
+        """The frames table's columns in this file (a log of schema < 3 opened read-only has
+        no sweep columns: they read as NULL)."""
+        cached = getattr(self, "_frame_cols", None)
+        if cached is None:
+            cached = frozenset(r[1] for r in self._conn.execute("PRAGMA table_info(frames)"))
+            self._frame_cols = cached
+        return cached
 
     @guarded(lambda run_id, *a, **k: f"reading the frames of run {run_id}")
     def frame_count(self, run_id: int) -> int:

@@ -7,15 +7,19 @@ import re
 import sqlite3
 
 from bench.store.bus import BUS_TABLES
+from bench.store.sweeps import SWEEP_TABLES
 from bench.store.faults import RunLogError, Transaction, is_storage_error
 
 # 1: runs, frames, samples, events; 2: + bus (a run's bus counts, per link and part) and
 # traces (the bus trace files it wrote): bench.store.bus
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 STATUSES = ("running", "completed", "aborted", "failed")
 
 # Frame columns in table order (after run_id). Units: angles rad, errors µrad, ground km,
 # times s (rig clock) except wall_time (Unix seconds).
+SWEEP_COLUMNS = ("enc_along_urad", "enc_cross_urad", "enc_smear_urad",
+                 "truth_along_urad", "truth_cross_urad", "truth_smear_urad")
+
 FRAME_COLUMNS: tuple[str, ...] = (
     "repeat", "idx", "kind",
     "target_ew", "target_ns",
@@ -32,6 +36,8 @@ FRAME_COLUMNS: tuple[str, ...] = (
     "lost_steps_ns", "lost_steps_ew",
     "settle_s", "settle_ok",
     "t_start", "t_moved", "t_read", "wall_time",
+    # continuous sweeps (schema 3; NULL for step-stare frames): per frame window, µrad
+    *SWEEP_COLUMNS,
 )
 
 _INT_COLUMNS = {"repeat", "idx", "cmd_steps_ns", "cmd_steps_ew", "enc_counts_ns",
@@ -76,6 +82,7 @@ CREATE TABLE IF NOT EXISTS events (
     message TEXT NOT NULL
 );
 {BUS_TABLES}
+{SWEEP_TABLES}
 CREATE INDEX IF NOT EXISTS samples_by_frame ON samples (run_id, repeat, idx);
 CREATE INDEX IF NOT EXISTS events_by_run ON events (run_id);
 """
@@ -94,7 +101,19 @@ def _v1_to_v2(db: sqlite3.Connection) -> None:
 
 
 # schema version v -> the function that migrates a v log to v + 1 (in a transaction)
-MIGRATIONS: dict = {1: _v1_to_v2}
+def _v2_to_v3(db: sqlite3.Connection) -> None:
+    """Schema 3 adds the continuous sweeps: the frames' window columns (NULL for the frames
+    logged before, which are step-stare) and the sample streams' table, empty."""
+    have = {r[1] for r in db.execute("PRAGMA table_info(frames)")}
+    for col in SWEEP_COLUMNS:
+        if col not in have:
+            db.execute(f"ALTER TABLE frames ADD COLUMN {col} REAL")
+    for stmt in SWEEP_TABLES.split(";"):
+        if stmt.strip():
+            db.execute(stmt)
+
+
+MIGRATIONS: dict = {1: _v1_to_v2, 2: _v2_to_v3}
 
 
 def create(db: sqlite3.Connection) -> None:

@@ -56,7 +56,7 @@ def test_a_schema_1_run_killed_mid_scan_resumes_to_completion(old_log, tmp_path,
         assert len(log.events(2, "resumed")) == 1
         assert log.frame_count(1) == 20  # the other run untouched
         # schema 2: the resumed part's bus counts are logged; the old part had none
-        assert log.schema_version == SCHEMA_VERSION == 2
+        assert log.schema_version == SCHEMA_VERSION == 3
         bus = log.bus(2)
         assert bus is not None and bus["transactions"] > 0 and bus["wire_s"] > 0
         assert log.bus(1) is None

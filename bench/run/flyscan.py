@@ -1,0 +1,314 @@
+"""One row of a continuous E/W sweep (fly scan): run-up, constant-rate sweep with capture,
+run-down (the engine's :class:`~bench.run.engine.Engine` is a :class:`SweepCycle`; the rows
+are :func:`bench.scene.sweep.plan_rows`'s).
+
+Per row:
+
+1. Both axes step to the row's run-up start and settle by the scene's settle rule (the
+   serpentine turnaround: the N/S step to the next row).
+2. The truth sensor starts its continuous output (when its driver ``streams``).
+3. The E/W axis gets one move to the run-down end at the row's speed
+   (:meth:`drivers.base.Axis.move_to` with ``speed``, as the drive will run it:
+   ``quantize_speed``).
+4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the predicted
+   end of the run-down: each tick reads the encoders (one batched read: their readings carry
+   the rig-clock time the devices sampled) and what the truth stream sent since the last
+   tick, and, when the row needs it (planar, y45, general gimbals), re-targets the N/S axis
+   to where the line will be one tick later, at the speed that gets it there on time.
+5. Both axes stand (polled), the stream stops; the encoders are read standing for the
+   lost-step check.
+6. The row's trigger time ``t_row0`` is when the encoders' optical E/W angle crossed the
+   row's start ``ew0`` (interpolated; the profile's prediction when the track does not
+   cross it): the detector windows are timed from it, as an imager times its pixels from
+   the mirror's position. The streams are published (:class:`bench.run.events.RowSwept`,
+   committed to the log's ``sweep_rows``), then each frame not logged before, its window's
+   figures computed by :mod:`bench.analysis.sweep`.
+
+A frame's record: the classic pointing errors at its window's centre (encoder counts and truth
+interpolated to that time, the commanded pose the profile's there), the window figures of
+both sources, ``t_moved``/``t_read`` its window's open and close, ``t_start`` the previous
+frame's ``t_read`` (a row's first frame: when its turnaround began), and a row's last frame
+ends at the run-down's end, so that the frame times add up to the scan time, turnarounds
+included. Pause is asked between rows; a stop during a row decelerates at once (the engine
+stops every axis) and the row's frames are not logged: a resume re-sweeps it from its run-up.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from bench.analysis import sweep as sw
+from bench.analysis.compare import compare_frame
+from bench.run import events as ev
+from bench.run.wait import Standing, wait_for
+from drivers.base import axis_statuses, move_axes, read_encoders
+from drivers.errors import DeviceFault, DeviceTimeout
+
+NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
+
+
+class SweepCycle:
+    """The fly-scan half of the engine (state set up by :class:`~bench.run.engine.Engine`)."""
+
+    scene: Any
+    cfg: Any
+    axes: list
+    encoders: list
+    truth: Any
+    opt: Any
+    scales: Any
+    _enc_minus_cmd: tuple[float, float]
+    _pos: tuple[int, int] | None
+
+    # provided by the engine / FrameCycle
+    def _dev(self, fn, *args):  # pragma: no cover - the engine's
+        raise NotImplementedError
+
+    def _sleep(self, dt: float) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def _now(self) -> float:  # pragma: no cover
+        raise NotImplementedError
+
+    def _publish(self, event) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def _stop_now(self) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def _approach(self, targets) -> float:  # pragma: no cover
+        raise NotImplementedError
+
+    def _settle(self, fr, t_moved):  # pragma: no cover
+        raise NotImplementedError
+
+    def _lost_steps(self, targets, readings):  # pragma: no cover
+        raise NotImplementedError
+
+    def _predicted_end(self, targets, commanded) -> float:  # pragma: no cover
+        raise NotImplementedError
+
+    def _event(self, kind: str, message: str) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    # -- one row ---------------------------------------------------------------------------
+    def _sweep_row(self, row, frames, t_prev: float | None, next_start=None):
+        """Sweep one row; returns the records of its frames (all of them, in sweep order).
+        ``next_start``: the next row's run-up start (ns, ew steps), which both axes head for
+        as soon as the row's last window has closed (the turnaround overlaps the run-down)."""
+        ns_ax, ew_ax = self.axes
+        first = frames[row.frames[0]]
+        t_start = self._now() if t_prev is None else t_prev
+        if self._pos == tuple(row.start):    # the last row's turnaround brought them here
+            t_moved = self._now()
+        else:
+            t_moved = self._approach(row.start)
+        self._settle(_Settled(first), t_moved)
+        streaming = self.truth is not None and getattr(self.truth, "streams", False)
+        if streaming:
+            self._dev(self.truth.start_stream)
+        speed = float(row.speed)
+        q = getattr(ew_ax, "quantize_speed", None)
+        if q is not None:
+            speed = float(q(speed))
+        t_b = self._now()
+        self._dev(ew_ax.move_to, int(row.end_ew), speed)
+        t_c = 0.5 * (t_b + self._now())   # the drive started while its command was on the bus
+        lead = row.runup / speed + speed / (2.0 * row.accel)
+        t_pred0 = t_c + lead
+        total = 2.0 * lead + row.duration
+        period = 1.0 / float(self.scene.sample_hz)
+        enc_t: list[float] = []
+        enc_ns: list[int] = []
+        enc_ew: list[int] = []
+        tr: list = []
+        ns_streams = row.streams_ns
+        ns_cfg = self.cfg.axes["ns"]
+        ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
+        last_ns = row.start[0]
+        t_last_window = t_pred0 + max(w[1] for w in row.windows)
+        k = 0
+        while True:
+            self._stop_now()
+            rd = self._dev(read_encoders, self.encoders)
+            enc_t.append(0.5 * (rd[0].t + rd[1].t))
+            enc_ns.append(int(rd[0].counts))
+            enc_ew.append(int(rd[1].counts))
+            if streaming:
+                tr.extend(self._dev(self.truth.read_stream))
+            k += 1
+            t_k = t_c + k * period
+            if ns_streams:
+                # where the line will be when the next tick's command goes out, from now
+                rel = self._now() + period - t_pred0
+                beta_next = row.beta_at_alpha(row.ew_steps_at(rel))
+                tgt = int(round(beta_next))
+                if tgt != last_ns:
+                    v = min(ns_cfg.max_speed, max(ns_min, abs(tgt - last_ns) / period))
+                    self._dev(ns_ax.move_to, tgt, v)
+                    last_ns = tgt
+            if t_k > t_last_window + period:
+                break
+            left = t_k - self._now()
+            if left > 0:
+                self._sleep(left)
+        if next_start is not None:          # the turnaround starts with the run-down
+            ends = (int(next_start[0]), int(next_start[1]))
+            # from where the profiles put the axes now (the E/W still cruising: the
+            # prediction is the rest-to-rest one, as the estimate's; polls take up the rest)
+            self._pos = (last_ns, int(round(row.ew_steps_at(self._now() - t_pred0))))
+            if self._dev(move_axes, self.axes, list(ends)):
+                commanded = [self._now()] * 2
+            else:
+                commanded = []
+                for a, e in zip(self.axes, ends):
+                    self._dev(a.move_to, e)
+                    commanded.append(self._now())
+            self._wait_standing(ends, self._predicted_end(ends, commanded))
+        else:
+            ends = (last_ns, int(row.end_ew))
+            self._wait_standing(ends, t_c + total)
+        if streaming:
+            tr.extend(self._dev(self.truth.read_stream))
+            self._dev(self.truth.stop_stream)
+        t_end = self._now()
+        standing = self._dev(read_encoders, self.encoders)
+        self._pos = ends
+        return self._row_records(row, frames, t_start, t_end, t_pred0, speed,
+                                 (np.array(enc_t), np.array(enc_ns), np.array(enc_ew)),
+                                 _truth_arrays(tr) if streaming else None, standing)
+
+    def _wait_standing(self, targets, t_pred_end: float) -> None:
+        """Poll both axes until they stand at ``targets`` (a fault or a timeout raises)."""
+        standing = Standing()
+
+        def arrived():
+            sts = self._dev(axis_statuses, self.axes)
+            for ax, st in zip(self.axes, sts):
+                if st.fault:
+                    raise DeviceFault(_name(ax), f"axis reports fault {st.fault!r}", "status")
+            if all(not s.moving and s.position == t for s, t in zip(sts, targets)):
+                return self._now()
+            if standing.for_s(any(s.moving for s in sts), self._now()) > self.opt.arrive_timeout_s:
+                ax, st, tgt = next((a, s, t) for a, s, t in zip(self.axes, sts, targets)
+                                   if s.position != t)
+                raise DeviceFault(_name(ax), f"stopped at {st.position} steps, not at the "
+                                  f"commanded {tgt}, with no fault reported", "move_to")
+            return None
+
+        def timeout():
+            raise DeviceTimeout(_name(self.axes[1]), f"sweep row not done after "
+                                f"{self.opt.move_timeout_s:g} s", "move_to")
+
+        left = t_pred_end - self._now()
+        if left > 0:
+            self._sleep(left)
+        wait_for(arrived, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s,
+                 start=self._now(), timeout_s=self.opt.move_timeout_s, on_timeout=timeout,
+                 between=self._stop_now)
+
+    # -- the row's frames ------------------------------------------------------------------
+    def _row_records(self, row, frames, t_start, t_end, t_pred0, speed, enc, truth, standing):
+        sc = self.scales
+        mirror = self.scene.mirror
+        emc = self._enc_minus_cmd
+        etrack = sw.encoder_track(row, t_pred0, mirror, enc[0], enc[1], enc[2], sc, emc)
+        t_row0 = _crossing(etrack, row, t_pred0)
+        etrack = sw.encoder_track(row, t_row0, mirror, enc[0], enc[1], enc[2], sc, emc)
+        ttrack = sw.truth_track(row, t_row0, *truth) if truth is not None else None
+        self._publish(ev.RowSwept(t_end, first_of(frames, row).repeat, row.row, t_row0, row.rate,
+                                  row.direction, row.ew0, row.ns, enc, truth))
+        # lost steps, standing at the row's end
+        lost = self._lost_steps(self._pos, standing)
+        thr = self.scene.lost_steps.threshold_counts
+        if max(abs(x) for x in lost) > thr:
+            from bench.run.motion import LostStepsAbort
+            msg = (f"row {row.row}: encoders differ from commanded steps by {lost[0]:.0f} (ns) / "
+                   f"{lost[1]:.0f} (ew) counts after the sweep, threshold {thr}")
+            self._event("lost_steps", msg)
+            raise LostStepsAbort(msg)
+        recs = []
+        prev_read = t_start
+        n = len(row.frames)
+        for j, fi in enumerate(row.frames):
+            fr = frames[fi]
+            w_open, w_close = (t_row0 + w for w in row.windows[j])
+            t_mid = t_row0 + row.centres[j]
+            a_cmd = row.ew_steps_at(t_mid - t_row0 + (t_row0 - t_pred0))
+            b_cmd = row.beta_at_alpha(a_cmd)
+            counts = sw.interp_at(t_mid, enc[0], enc[1], enc[2])
+            tru = sw.interp_at(t_mid, truth[0], truth[1], truth[2]) if truth is not None else None
+            rec = {
+                "repeat": int(fr.repeat), "idx": int(fr.index), "kind": fr.kind,
+                "target_ew": float(fr.ew), "target_ns": float(fr.ns),
+                "cmd_beta": sc.step_angle(0, b_cmd), "cmd_alpha": sc.step_angle(1, a_cmd),
+                "cmd_steps_ns": int(round(b_cmd)), "cmd_steps_ew": int(round(a_cmd)),
+                "lost_steps_ns": float(lost[0]), "lost_steps_ew": float(lost[1]),
+                "settle_s": float(w_close - w_open),
+                "t_start": float(prev_read), "t_moved": float(w_open),
+                "t_read": float(t_end if j == n - 1 else w_close), "wall_time": time.time(),
+            }
+            ok = counts is not None
+            if counts is not None:
+                c_ns, c_ew = int(round(counts[0])), int(round(counts[1]))
+                eb, ea = sc.count_angle(0, counts[0]), sc.count_angle(1, counts[1])
+                rec.update({"enc_counts_ns": c_ns, "enc_counts_ew": c_ew,
+                            "enc_beta": eb, "enc_alpha": ea})
+                rec.update(compare_frame(
+                    mirror, target_ew=fr.ew, target_ns=fr.ns, cmd_beta=rec["cmd_beta"],
+                    cmd_alpha=rec["cmd_alpha"], enc_beta=eb, enc_alpha=ea,
+                    truth=None if tru is None else (tru[0], tru[1]), sub_lon=self.scene.sub_lon,
+                    mounting=getattr(self.cfg, "mounting", None), encoder_minus_commanded=emc))
+            for prefix, track in (("enc", etrack), ("truth", ttrack)):
+                figs = sw.window_figures(track, w_open, w_close) if track is not None else None
+                if figs is None:
+                    if prefix == "enc":
+                        ok = False
+                    continue
+                for key, val in figs.items():
+                    rec[f"{prefix}_{key}"] = val
+            rec["settle_ok"] = int(ok)
+            recs.append(rec)
+            prev_read = rec["t_read"]
+        return recs
+
+
+class _Settled:
+    """A frame seen by the settle rule as one that settles (a row's run-up start)."""
+
+    __slots__ = ("index", "repeat", "settle")
+
+    def __init__(self, fr):
+        self.index, self.repeat, self.settle = fr.index, fr.repeat, True
+
+
+def first_of(frames, row):
+    return frames[row.frames[0]]
+
+
+def _truth_arrays(lines) -> tuple:
+    if not lines:
+        return (np.empty(0), np.empty(0), np.empty(0))
+    return (np.array([r.t for r in lines], float), np.array([r.x for r in lines], float),
+            np.array([r.y for r in lines], float))
+
+
+def _crossing(track, row, fallback: float) -> float:
+    """When the track's along-scan position crossed the row start (``ew0``), interpolated;
+    ``fallback`` when it does not cross it."""
+    pos = (track.ew - row.ew0) * row.direction
+    idx = np.nonzero((pos[:-1] < 0.0) & (pos[1:] >= 0.0))[0]
+    if idx.size == 0:
+        return fallback
+    i = int(idx[-1])
+    p0, p1 = pos[i], pos[i + 1]
+    f = -p0 / (p1 - p0) if p1 != p0 else 0.0
+    t = float(track.t[i] + f * (track.t[i + 1] - track.t[i]))
+    return t if math.isfinite(t) else fallback
+
+
+def _name(dev) -> str:
+    return str(getattr(dev, "name", type(dev).__name__))

@@ -1,0 +1,380 @@
+"""Continuous E/W sweeps (``[scan] pattern = "sweep"``): rows of a plan as fly scans.
+
+A row is a constant-rate sweep along a line of constant N/S optical angle, from the leading
+edge of its first frame (``ew0``) to the trailing edge of its last (``ew1``), at the scene's
+optical rate. The E/W axis runs one move at a set speed (:meth:`drivers.base.Axis.move_to`
+with ``speed``): it accelerates over the run-up before ``ew0`` (the ramp ``v²/2a`` plus
+:data:`RUNUP_CRUISE_S` of cruise, for the mirror's ringing after the ramp to decay), cruises
+through the row and decelerates over the run-down past ``ew1``. Its speed is the row's mean
+mechanical rate, ``|α(ew1) − α(ew0)| / T``: the model's α along the line is not exactly
+linear in ew, so the optical rate wanders by what that costs (it shows as along-scan error).
+
+Moving the E/W axis alone traces a straight optical line only in x45 mode. Elsewhere
+(planar, y45, a general or calibrated gimbal) the N/S angle β that holds the line changes
+along the row (the model's inverse along it, :attr:`Row.path_beta`), and the N/S axis is
+streamed with it: re-targeted at every sample tick to where the line will be one tick later,
+at the speed that gets it there (:mod:`bench.run.flyscan`). A drive that cannot take a speed
+(``supports_speed`` False) cannot sweep: the planner refuses the row rather than draw a
+different curve.
+
+Frames are windows of the row: frame j's window is ``integration_s`` long and centred on
+the time the ideal line crosses the frame's centre. Rows alternate direction (the plan's
+serpentine order); between rows both axes step to the next row's run-up start and settle by
+the scene's settle rule.
+
+Checked before the first move (InputError naming the scene key): a rate above what the E/W
+axis can do, a run-up or run-down beyond a soft limit, a ``sample_hz`` that the links cannot
+carry (the encoders' batched read, and the N/S set-point when it is streamed, must fit in one
+sample period: :mod:`bench.scene.buscost`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.errors import InputError
+from bench.scene import grid
+from bench.scene.scene_schema import RATE_DEFAULT_SHARE
+
+RUNUP_CRUISE_S = 0.02      # cruise before the row (and after it) beyond the ramp, s
+PATH_STEP = math.radians(0.02)  # optical spacing of the line's inverse samples (rad)
+TICK_LOAD_MAX = 0.8        # a sample tick's transactions may fill this share of its period
+_DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Row:
+    """One E/W row of a sweep plan. Optical angles in rad, mechanical in steps, times in s
+    from the row's start (the ideal line at ``ew0``)."""
+
+    repeat: int
+    row: int
+    frames: tuple[int, ...]          # indices into plan.frames, in sweep order
+    direction: int                   # +1: ew increasing, -1: decreasing
+    ns: float                        # the line's N/S optical angle
+    ew0: float                       # row start (first frame's leading edge)
+    ew1: float                       # row end (last frame's trailing edge)
+    rate: float                      # optical rad/s (> 0)
+    speed: float                     # E/W steps/s through the row
+    accel: float                     # E/W steps/s² (the rig's)
+    runup: float                     # E/W steps from the run-up start to ew0 (and ew1 to the end)
+    start: tuple[int, int]           # run-up start pose (ns, ew) steps
+    end_ew: int                      # run-down end, E/W steps
+    alpha0: float                    # E/W steps at ew0 (float)
+    path_ew: np.ndarray = field(repr=False)      # optical ew samples along the line
+    path_beta: np.ndarray = field(repr=False)    # N/S steps holding the line there (float)
+    path_alpha: np.ndarray = field(repr=False)   # E/W steps there (float)
+    windows: tuple[tuple[float, float], ...] = ()  # per frame (t_open, t_close) from row start
+    centres: tuple[float, ...] = ()  # per frame, time the line crosses its centre
+
+    @property
+    def duration(self) -> float:
+        """Time from ew0 to ew1 (s)."""
+        return abs(self.ew1 - self.ew0) / self.rate
+
+    @property
+    def streams_ns(self) -> bool:
+        """True when the N/S axis must move along the row to hold the line (>= 1 step)."""
+        lo, hi = sorted((self.start[1], self.end_ew))
+        inside = (self.path_alpha >= lo) & (self.path_alpha <= hi)
+        return bool(inside.any() and np.ptp(self.path_beta[inside]) >= 1.0)
+
+    @property
+    def lead_s(self) -> float:
+        """From the E/W command (standing at the run-up start) to the row start."""
+        return self.runup / self.speed + self.speed / (2.0 * self.accel)
+
+    @property
+    def total_s(self) -> float:
+        """From the E/W command to rest at the run-down end."""
+        return 2.0 * self.lead_s + self.duration
+
+    def ideal_ew(self, t):
+        """The ideal line's E/W optical angle at ``t`` s from the row start."""
+        return self.ew0 + self.direction * self.rate * np.asarray(t, dtype=float)
+
+    def ew_steps_at(self, t: float) -> float:
+        """Where the E/W axis's profile puts it ``t`` s from the row start (steps, float):
+        ramp, cruise, ramp, from the run-up start."""
+        s = 1.0 if self.end_ew >= self.start[1] else -1.0
+        v, a = self.speed, self.accel
+        tc = t + self.lead_s                    # from the command
+        ramp = v / a
+        total = self.total_s
+        if tc <= 0.0:
+            d = 0.0
+        elif tc < ramp:
+            d = 0.5 * a * tc * tc
+        elif tc <= total - ramp:
+            d = 0.5 * v * ramp + v * (tc - ramp)
+        elif tc < total:
+            left = total - tc
+            d = abs(self.end_ew - self.start[1]) - 0.5 * a * left * left
+        else:
+            d = abs(self.end_ew - self.start[1])
+        return self.start[1] + s * d
+
+    def beta_at_alpha(self, alpha_steps: float) -> float:
+        """N/S steps holding the line where the E/W axis is at ``alpha_steps``."""
+        a, b = self.path_alpha, self.path_beta
+        if a[-1] < a[0]:
+            a, b = a[::-1], b[::-1]
+        return float(np.interp(alpha_steps, a, b))
+
+
+def _rows_of(plan) -> list[tuple[int, int, list[int]]]:
+    """(repeat, row, frame indices) of each E/W row in plan order (image frames only)."""
+    out: list[tuple[int, int, list[int]]] = []
+    for i, f in enumerate(plan.frames):
+        if f.kind != "image":
+            continue
+        if out and out[-1][0] == f.repeat and out[-1][1] == f.row and out[-1][2][-1] == i - 1:
+            out[-1][2].append(i)
+        else:
+            out.append((f.repeat, f.row, [i]))
+    return out
+
+
+def default_rate(plan) -> float:
+    """Optical rad/s of a sweep scene without ``rate_deg_s``: :data:`RATE_DEFAULT_SHARE` of
+    the fastest the E/W axis can sweep the plan's rows (the steepest dα/dew of them)."""
+    rig = plan.rig
+    ax = rig.axes["ew"]
+    slope = 0.0
+    for _rep, _row, idx in _rows_of(plan):
+        fr = [plan.frames[i] for i in idx]
+        if len(fr) > 1 and fr[-1].ew != fr[0].ew:
+            slope = max(slope, abs((fr[-1].alpha - fr[0].alpha) / (fr[-1].ew - fr[0].ew)))
+    if slope == 0.0:
+        slope = 0.5            # single-frame rows: the planar mirror's nominal half angle
+    return RATE_DEFAULT_SHARE * ax.max_speed / ax.steps_per_rad / slope
+
+
+def scene_rate(plan) -> float:
+    """The plan's sweep rate, optical rad/s (the scene's, or :func:`default_rate`)."""
+    r = getattr(plan.scene, "rate", None)
+    return float(r) if r is not None else default_rate(plan)
+
+
+def integration_s(plan, rate: float) -> float:
+    """A frame's window (s): the scene's ``frame.integration_s``, else one frame width's
+    crossing time."""
+    v = getattr(plan.scene, "integration_s", None)
+    return float(v) if v is not None else plan.scene.frame_ew / rate
+
+
+def plan_rows(plan) -> list[Row]:
+    """The rows of a sweep plan, checked against the rig (InputError naming the scene key)."""
+    scene, rig = plan.scene, plan.rig
+    rate = scene_rate(plan)
+    win = integration_s(plan, rate)
+    ew_ax, ns_ax = rig.axes["ew"], rig.axes["ns"]
+    rows = []
+    for rep, row_i, idx in _rows_of(plan):
+        fr = [plan.frames[i] for i in idx]
+        d = 1 if (len(fr) < 2 or fr[-1].ew >= fr[0].ew) else -1
+        if len(fr) == 1:    # one frame: run the row's parity direction (even rows eastwards)
+            d = 1 if row_i % 2 == 0 else -1
+        ns = fr[0].ns
+        ew0 = fr[0].ew - d * scene.frame_ew / 2.0
+        ew1 = fr[-1].ew + d * scene.frame_ew / 2.0
+        T = abs(ew1 - ew0) / rate
+        # the line, generously beyond both ends (the run-up is found on it below)
+        span = abs(ew1 - ew0)
+        ext = max(4.0 * _DEG, span)
+        n = int(math.ceil((span + 2 * ext) / PATH_STEP)) + 1
+        pew = ew0 - d * ext + d * np.linspace(0.0, span + 2 * ext, n)
+        b, a = grid.inverse_chain(scene.mirror, pew, np.full(n, ns), (fr[0].beta, fr[0].alpha))
+        ok = np.isfinite(b) & np.isfinite(a)
+        pb, pa = _steps(ns_ax, b[ok]), _steps(ew_ax, a[ok])
+        pew = pew[ok]
+        a0 = float(np.interp(0.0, d * (pew - ew0), pa))
+        a1 = float(np.interp(0.0, d * (pew - ew1), pa))
+        speed = abs(a1 - a0) / T if T > 0 else 0.0
+        key = f"{scene.path}:scan.rate_deg_s"
+        if speed > ew_ax.max_speed:
+            raise InputError(
+                f"rate {math.degrees(rate):.4g} optical deg/s needs the E/W axis at {speed:.0f} "
+                f"steps/s on row {row_i} (ns {math.degrees(ns):.3f} deg), above its max_speed "
+                f"{ew_ax.max_speed:g} steps/s", key)
+        accel = float(ew_ax.accel)
+        runup = speed * speed / (2.0 * accel) + speed * RUNUP_CRUISE_S
+        s = 1.0 if a1 >= a0 else -1.0
+        a_start, a_end = a0 - s * runup, a1 + s * runup
+        lo, hi = (_steps(ew_ax, lim) for lim in ew_ax.soft_limits)
+        lo, hi = min(lo, hi), max(lo, hi)
+        for what, val in (("run-up", a_start), ("run-down", a_end)):
+            if not lo <= val <= hi:
+                raise InputError(
+                    f"row {row_i} (ns {math.degrees(ns):.3f} deg): its {what} at "
+                    f"{math.degrees(rate):.4g} deg/s needs the E/W axis at {val:.0f} steps, "
+                    f"beyond its soft limits [{lo:.0f}, {hi:.0f}]", key)
+        pa_sorted = pa if pa[-1] >= pa[0] else pa[::-1]
+        pb_sorted = pb if pa[-1] >= pa[0] else pb[::-1]
+        if not (pa_sorted[0] <= min(a_start, a_end) and max(a_start, a_end) <= pa_sorted[-1]):
+            raise InputError(f"row {row_i} (ns {math.degrees(ns):.3f} deg): the line is out of "
+                             f"the mirror's reach over the run-up or run-down", key)
+        inside = (pa_sorted >= min(a_start, a_end)) & (pa_sorted <= max(a_start, a_end))
+        nlo, nhi = (_steps(ns_ax, lim) for lim in ns_ax.soft_limits)
+        if np.any(pb_sorted[inside] < min(nlo, nhi)) or np.any(pb_sorted[inside] > max(nlo, nhi)):
+            raise InputError(f"row {row_i} (ns {math.degrees(ns):.3f} deg): holding the line "
+                             f"needs the N/S axis beyond its soft limits", key)
+        b_start = float(np.interp(a_start, pa_sorted, pb_sorted))
+        centres = tuple(abs(f.ew - ew0) / rate for f in fr)
+        windows = tuple((c - win / 2.0, c + win / 2.0) for c in centres)
+        rows.append(Row(rep, row_i, tuple(idx), d, ns, ew0, ew1, rate, speed, accel, runup,
+                        (int(round(b_start)), int(round(a_start))), int(round(a_end)), a0,
+                        pew, pb, pa, windows, centres))
+    return rows
+
+
+def _steps(ax, angle):
+    """Mechanical angle (rad) -> steps as floats (the axis's own to_steps rounds)."""
+    return (np.asarray(angle, dtype=float) - ax.home) * ax.steps_per_rad
+
+
+def check_sampling(plan, rows: list[Row]) -> None:
+    """InputError (``scan.sample_hz``) when a sample tick's transactions do not fit in its
+    period on a link: the batched encoder read, plus the N/S set-point when it is streamed
+    on the same kind of link (:class:`bench.scene.buscost.BusCost`)."""
+    from bench.scene.buscost import BusCost
+
+    scene, rig = plan.scene, plan.rig
+    hz = float(scene.sample_hz)
+    period = 1.0 / hz
+    cost = BusCost(rig)
+    read_s = cost.encoder_read()
+    streams = any(r.streams_ns for r in rows)
+    cmd_s = cost.move_commands((rows[0].start[0], rows[0].start[1]))[0] if streams and rows else 0.0
+    shared = _axis_shares_encoder_link(rig)
+    tick = read_s + (cmd_s if shared else 0.0)
+    worst = max(read_s, cmd_s if not shared else tick)
+    if worst > TICK_LOAD_MAX * period:
+        most = TICK_LOAD_MAX / worst
+        raise InputError(f"sample_hz {hz:g} needs {worst * 1e3:.2f} ms of bus a tick (encoder "
+                         f"reads{' and the N/S set-point' if streams else ''}), more than "
+                         f"{TICK_LOAD_MAX:.0%} of its {period * 1e3:.2f} ms period; the rig's links "
+                         f"carry at most {most:.0f} samples/s", f"{scene.path}:scan.sample_hz")
+
+
+def _axis_shares_encoder_link(rig) -> bool:
+    """True when the N/S drive and the encoders talk on the same kind of link (same bus)."""
+    ns = rig.axes["ns"].driver
+    enc = {e.driver for e in rig.encoders.values()}
+    return (ns == "modbus-drive" and "modbus-encoder" in enc) or (ns == "cia402" and "cia406" in enc)
+
+
+def stepped_fallback(rig_obj) -> str | None:
+    """Why an open rig cannot sweep continuously (an axis whose driver cannot set a move's
+    speed: ``supports_speed`` False), or None when it can. The engine then steps the rows
+    frame to frame, reading each frame on arrival, and says so in a warning."""
+    for role in ("ew", "ns"):
+        ax = rig_obj.axes[role]
+        if not getattr(ax, "supports_speed", False):
+            why = getattr(ax, "speed_unsupported_why", None) or "its driver cannot set a move's speed"
+            return (f"the {role} axis ({type(ax).__name__}) cannot sweep: {why}; the rows are "
+                    f"stepped frame to frame (each frame read on arrival, no settle inside a "
+                    f"row), not swept at a constant rate")
+    return None
+
+
+# -- the estimate ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Pose:
+    """A pose the estimate's step-stare model visits (bench.scene.estimate takes frames)."""
+
+    steps_ns: int
+    steps_ew: int
+    settle: bool
+    ew: float = 0.0
+    ns: float = 0.0
+    kind: str = "image"
+
+
+def schedule(plan, rows: list[Row]) -> list[tuple[str, object]]:
+    """The run's order: ("frame", f) for the step-stare frames (space looks), ("row", r) at
+    each row's first frame (the engine's order, bench.run.engine)."""
+    row_of = {i: r for r in rows for i in r.frames}
+    out: list[tuple[str, object]] = []
+    seen: set[int] = set()
+    for i, f in enumerate(plan.frames):
+        r = row_of.get(i)
+        if r is None:
+            out.append(("frame", f))
+        elif id(r) not in seen:
+            seen.add(id(r))
+            out.append(("row", r))
+    return out
+
+
+def row_loop_s(row: Row, period: float) -> float:
+    """From the E/W command to the sample loop's end: the last tick after the last window
+    closed plus one period (:mod:`bench.run.flyscan`)."""
+    last = row.lead_s + max(w[1] for w in row.windows) + period
+    return math.floor(last / period + 1e-9) * period
+
+
+def cut_pose(row: Row, period: float) -> tuple[int, int]:
+    """Where the axes are when the turnaround is commanded (ns, ew steps)."""
+    t = row_loop_s(row, period) - row.lead_s
+    a = row.ew_steps_at(t)
+    return int(round(row.beta_at_alpha(a))), int(round(a))
+
+
+def estimate_sweep(plan, rows: list[Row], pace):
+    """The sweep's duration estimate as an :class:`bench.scene.estimate.Estimate`: the engine's
+    timeline per row (the run-up start reached and settled, the E/W command, the sample loop
+    to one period past the last window, the turnaround to the next row's run-up start, the
+    run-down's end after the last row), the stepped parts by the step-stare model
+    (:func:`bench.scene.estimate.estimate` over the poses visited, so slews, settles and the
+    mirror's ringing are the same model), the sample loop by its ticks, and the bus time of
+    the row's own transactions (command, reads, N/S set-points, polls)."""
+    import dataclasses
+
+    from bench.scene.buscost import BusCost
+    from bench.scene.estimate import _legs_time, estimate
+
+    scene, rig = plan.scene, plan.rig
+    period = 1.0 / float(scene.sample_hz)
+    cost = BusCost(rig)
+    enc_s = cost.encoder_read()
+    seq: list = []
+    minus = plus = plus_bus = 0.0
+    items = schedule(plan, rows)
+    for n, (kind, item) in enumerate(items):
+        if kind == "frame":
+            seq.append(item)
+            continue
+        row = item
+        assert isinstance(row, Row)
+        a = _Pose(row.start[0], row.start[1], True, row.ew0, row.ns)
+        last = not (n + 1 < len(items) and items[n + 1][0] == "row")
+        b_steps = (row.start[0] if not row.streams_ns else int(round(row.path_beta[-1])),
+                   row.end_ew) if last else cut_pose(row, period)
+        b = _Pose(b_steps[0], b_steps[1], False, row.ew1, row.ns)
+        # what the step-stare model will count for a -> b (a move, a read on arrival, a
+        # truth read), replaced by the row's own timeline
+        leg = (b.steps_ns - a.steps_ns, b.steps_ew - a.steps_ew)
+        t_seen, _bus = _legs_time([leg], rig, None, pace, [(cost.move_commands(b_steps),
+                                                           cost.status_poll(b_steps))])
+        t_truth = cost.truth_read(row.ew1, row.ns) if rig.truth is not None else 0.0
+        # no truth read at a run-up start (the stream starts there) nor at the cut
+        minus += t_seen + enc_s + 2.0 * t_truth
+        ticks = row_loop_s(row, period) / period
+        cmd_ew = cost.move_commands(row.start)[-1]
+        cmd_ns = cost.move_commands(row.start)[0] if row.streams_ns else 0.0
+        own_bus = cmd_ew + enc_s                      # the command; the standing read
+        if last:
+            own = row.total_s + cost.status_poll(b_steps)
+        else:
+            own = row_loop_s(row, period) + enc_s + cmd_ns
+        plus += own + cmd_ew + enc_s
+        plus_bus += own_bus + ticks * 0.0
+        seq += [a, b]
+    base = estimate(seq, dataclasses.replace(scene, pattern="serpentine"), rig, pace)
+    motion = base.slew_s - minus + plus - plus_bus
+    return dataclasses.replace(base, slew_s=float(motion), bus_s=float(base.bus_s + plus_bus),
+                               overhead_s=len(plan.frames) * rig.frame_overhead_s)
