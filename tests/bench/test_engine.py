@@ -406,7 +406,7 @@ def test_progress_bar_on_a_tty(tmp_path):
     assert text.count("\n") == 1  # one line, repainted in place
 
 
-def test_sweep_rows_are_read_on_arrival(tmp_path):
+def test_sweep_rows_are_stepped_and_read_on_arrival_where_axes_cannot_take_a_speed(tmp_path):
     path = scene_file(tmp_path).read_text().replace('name = "box"', 'name = "box"\n[scan]\npattern = "sweep"')
     (tmp_path / "box.toml").write_text(path)
     scene = load_scene(tmp_path / "box.toml")
@@ -418,8 +418,11 @@ def test_sweep_rows_are_read_on_arrival(tmp_path):
         res = Engine(scene, plan, rig, log, scene_text=path, rig_text="double",
                      options=EngineOptions(control_dir=tmp_path)).run()
         frames = log.frames(res.run_id)
+        warn = [e["message"] for e in log.events(res.run_id, "warning")]
     for f, fl in zip(frames, flags):
         assert f["settle_s"] == (pytest.approx(0.01, abs=1e-9) if fl else 0.0)
+    # the double's axes have no speed (supports_speed): the engine says it steps the rows
+    assert len(warn) == 1 and "cannot sweep" in warn[0] and "stepped frame to frame" in warn[0]
 
 
 def test_retried_requests_become_retry_events(tmp_path):

@@ -159,7 +159,7 @@ def test_encoder_settle_estimate_prints_its_spread(capsys):
     assert "note:" not in out
 
 
-def test_sweep_plan_says_its_estimate_is_not_yet_reliable(capsys, tmp_path):
+def test_sweep_plan_prints_its_rows_after_the_estimate(capsys, tmp_path):
     p = tmp_path / "sweep.toml"
     p.write_text('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -3\n'
                  'ew_max_deg = 3\nns_min_deg = -2\nns_max_deg = 2\n[frame]\new_deg = 2\n'
@@ -169,10 +169,11 @@ def test_sweep_plan_says_its_estimate_is_not_yet_reliable(capsys, tmp_path):
     lines = out.splitlines()
     i = next(i for i, ln in enumerate(lines) if ln.startswith("estimated duration: "))
     assert lines[i + 1].startswith("bus time: ")
-    assert lines[i + 2] == ("note: a sweep estimate is not yet reliable: it counts cruising "
-                            "through each row, the engine steps a sweep frame to frame")
+    assert lines[i + 2].startswith("sweep: 3 rows at 20.250 deg/s optical (default: 0.9 x the "
+                                   "E/W axis's max speed)")
+    assert "note:" not in out
     code, out, _ = run(capsys, str(p), "--json")
-    assert json.loads(out)["estimate_note"].startswith("a sweep estimate is not yet reliable")
+    assert json.loads(out)["estimate_note"] is None
 
 
 def test_settle_timeouts_expected_are_said(capsys, tmp_path):
