@@ -195,7 +195,7 @@ def test_general_gimbal(tmp_path):
 @pytest.mark.parametrize("name,kind,repeats", [
     ("full_disk", "full_disk", 1), ("sector", "sector", 1), ("point", "point", 20),
     ("calibration_grid", "grid", 2), ("full_disk_positive", "full_disk", 1),
-    ("calibration_grid_positive", "grid", 2)])
+    ("calibration_grid_positive", "grid", 2), ("sector_sweep", "sector", 1)])
 def test_shipped_scenes_load(name, kind, repeats):
     sc = load_scene(ROOT / "scenes" / f"{name}.toml")
     assert sc.name == name and sc.region.kind == kind and sc.repeats == repeats
@@ -205,7 +205,7 @@ def test_shipped_scenes_load(name, kind, repeats):
 def test_every_shipped_scene_is_in_the_list_above():
     shipped = {p.stem for p in (ROOT / "scenes").glob("*.toml")}
     assert shipped == {"full_disk", "sector", "point", "calibration_grid", "full_disk_positive",
-                       "calibration_grid_positive"}
+                       "calibration_grid_positive", "sector_sweep"}
 
 
 def test_full_disk_scene_numbers():

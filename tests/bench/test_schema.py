@@ -27,7 +27,7 @@ ACCEPTANCE = sorted((ROOT / "acceptance").rglob("*.toml"))
 
 
 def test_the_shipped_files_are_all_found():
-    assert len(SCENES) == 6 and len(RIGS) == 4 and len(PROFILES) == 4
+    assert len(SCENES) == 7 and len(RIGS) == 4 and len(PROFILES) == 4
     assert ACCEPTANCE == []  # acceptance/ ships no TOML file; one would be added below
 
 
