@@ -319,6 +319,13 @@ SWEEP_SECTIONS = {"cross_scan_urad": "cross_urad", "along_scan_urad": "along_ura
                   "smear_urad": "smear_urad"}
 
 
+def sweep_source(frames: Sequence[Mapping]) -> str:
+    """Which stream the sweep figures are judged on: 'truth' when any frame has the truth
+    sensor's window figures (its stream), else 'encoder' (a truth sensor that cannot stream,
+    read on the space looks only, leaves the sweep to the encoders)."""
+    return "truth" if any(f.get("truth_cross_urad") is not None for f in frames) else "encoder"
+
+
 def sweep_figure(frame: Mapping, figure: str, src: str):
     """A sweep frame's window figure (``cross_urad``, ``along_urad``, ``smear_urad``) of the
     judged source: the truth sensor's when the run is judged on it, else the encoders'."""
@@ -401,8 +408,10 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
     out["scan_time_s"] = float(sum(done)) if done else None
     if any(f.get("enc_cross_urad") is not None or f.get("truth_cross_urad") is not None
            for f in frames):   # a continuous sweep: its window figures, judged source
+        sw = sweep_source(frames)
+        out["sweep_source"] = sw
         for section, figure in SWEEP_SECTIONS.items():
-            out[section] = stats((sweep_figure(f, figure, src) for f in frames), want=want)
+            out[section] = stats((sweep_figure(f, figure, sw) for f in frames), want=want)
     if ground:
         gcol = "truth_ground_km" if src == "truth" else "enc_ground_km"
         out["ground_km"] = stats((f.get(gcol) for f in frames), want=("n", "max", "rms", "p9973"))

@@ -84,13 +84,12 @@ def _schedule(frames, todo, rows, done):
     return out
 
 
-def _next_row_start(schedule, row):
-    """The run-up start of the row right after ``row`` in the schedule (None: a frame or the
-    end comes next)."""
+def _next_row(schedule, row):
+    """The row right after ``row`` in the schedule (None: a frame or the end comes next)."""
     for i, (kind, item) in enumerate(schedule):
         if item is row:
             if i + 1 < len(schedule) and schedule[i + 1][0] == "row":
-                return schedule[i + 1][1].start
+                return schedule[i + 1][1]
             return None
     return None
 
@@ -294,7 +293,7 @@ class Engine(FrameCycle, SweepCycle):
                     recs = [(rec, samples, err)]
                     t_prev = None
                 else:           # a continuous-sweep row: its frames not logged before
-                    got = self._sweep_row(item, frames, t_prev, _next_row_start(schedule, item))
+                    got = self._sweep_row(item, frames, t_prev, _next_row(schedule, item))
                     t_prev = got[-1]["t_read"]
                     recs = [(r, [], r.get("truth_err_urad", r.get("enc_err_urad"))) for r in got
                             if (r["repeat"], r["idx"]) not in done]

@@ -62,6 +62,7 @@ class SweepCycle:
     scales: Any
     _enc_minus_cmd: tuple[float, float]
     _pos: tuple[int, int] | None
+    _baseline: tuple[float, float]
 
     # provided by the engine / FrameCycle
     def _dev(self, fn, *args):  # pragma: no cover - the engine's
@@ -95,32 +96,53 @@ class SweepCycle:
         raise NotImplementedError
 
     # -- one row ---------------------------------------------------------------------------
-    def _sweep_row(self, row, frames, t_prev: float | None, next_start=None):
+    def _row_speed(self, row) -> float:
+        """The E/W speed the drive will run for the row (its speed units' resolution)."""
+        q = getattr(self.axes[1], "quantize_speed", None)
+        return float(q(row.speed)) if q is not None else float(row.speed)
+
+    def _sweep_row(self, row, frames, t_prev: float | None, nxt=None):
         """Sweep one row; returns the records of its frames (all of them, in sweep order).
-        ``next_start``: the next row's run-up start (ns, ew steps), which both axes head for
-        as soon as the row's last window has closed (the turnaround overlaps the run-down)."""
+        ``nxt``: the row that follows (None: a step-stare frame or the end). When the run-down
+        leaves it room, the turnaround is one E/W move into ``nxt`` (decelerate, reverse, run
+        up: :func:`bench.scene.sweep.flying_profile`) while the N/S axis steps to its line,
+        and ``nxt`` starts from that move; else both axes go to its run-up start and settle."""
+        from bench.scene import sweep as plan_sweep
+
         ns_ax, ew_ax = self.axes
         first = frames[row.frames[0]]
         t_start = self._now() if t_prev is None else t_prev
-        if self._pos == tuple(row.start):    # the last row's turnaround brought them here
-            t_moved = self._now()
-        else:
-            t_moved = self._approach(row.start)
-        self._settle(_Settled(first), t_moved)
-        streaming = self.truth is not None and getattr(self.truth, "streams", False)
-        if streaming:
-            self._dev(self.truth.start_stream)
-        speed = float(row.speed)
-        q = getattr(ew_ax, "quantize_speed", None)
-        if q is not None:
-            speed = float(q(speed))
-        t_b = self._now()
-        self._dev(ew_ax.move_to, int(row.end_ew), speed)
-        t_c = 0.5 * (t_b + self._now())   # the drive started while its command was on the bus
-        lead = row.runup / speed + speed / (2.0 * row.accel)
-        t_pred0 = t_c + lead
-        total = 2.0 * lead + row.duration
         period = 1.0 / float(self.scene.sample_hz)
+        fly = getattr(self, "_flying", None)
+        self._flying = None
+        settle_note = None
+        if fly is not None and fly[0] is row:   # reversing from the last row's run-down end
+            _row, t_free, from_ew, last_ns, t_ns_arrive = fly
+            left = t_free - self._now()
+            if left > 0:
+                self._sleep(left)
+            speed = self._row_speed(row)
+            t_b = self._now()
+            self._dev(ew_ax.move_to, int(row.end_ew), speed)
+            t_c = 0.5 * (t_b + self._now())
+            prof = plan_sweep.Profile(t_c, from_ew, 0.0, row.end_ew, speed, row.accel)
+            ns_from = math.inf             # N/S: its step, then it follows the line (below)
+        else:
+            if self._pos == tuple(row.start):
+                t_moved = self._now()
+            else:
+                t_moved = self._approach(row.start)
+            self._settle(_Settled(first), t_moved)
+            self._stream(True)
+            speed = self._row_speed(row)
+            t_b = self._now()
+            self._dev(ew_ax.move_to, int(row.end_ew), speed)
+            t_c = 0.5 * (t_b + self._now())   # the drive started while its command was on the bus
+            prof = plan_sweep.standing_profile(row, t_c, speed)
+            last_ns, ns_from, t_ns_arrive = row.start[0], -math.inf, None
+        t_pred0 = prof.time_at(row.alpha0)
+        if t_pred0 is None:
+            t_pred0 = t_c + row.lead_s
         enc_t: list[float] = []
         enc_ns: list[int] = []
         enc_ew: list[int] = []
@@ -128,23 +150,25 @@ class SweepCycle:
         ns_streams = row.streams_ns
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
-        last_ns = row.start[0]
         t_last_window = t_pred0 + max(w[1] for w in row.windows)
+        streaming = self._streaming
         k = 0
         while True:
             self._stop_now()
             rd = self._dev(read_encoders, self.encoders)
-            enc_t.append(0.5 * (rd[0].t + rd[1].t))
+            enc_t.append(rd[1].t)            # the E/W encoder's sampling time (its angle leads)
             enc_ns.append(int(rd[0].counts))
             enc_ew.append(int(rd[1].counts))
             if streaming:
                 tr.extend(self._dev(self.truth.read_stream))
             k += 1
             t_k = t_c + k * period
-            if ns_streams:
+            now = self._now()
+            if ns_from == math.inf and self._ns_arrived(last_ns, rd, enc_ns, t_pred0, now):
+                ns_from = t_ns_arrive = now  # the step is seen done by its encoder
+            if ns_streams and now >= ns_from:
                 # where the line will be when the next tick's command goes out, from now
-                rel = self._now() + period - t_pred0
-                beta_next = row.beta_at_alpha(row.ew_steps_at(rel))
+                beta_next = row.beta_at_alpha(prof.x_at(now + period))
                 tgt = int(round(beta_next))
                 if tgt != last_ns:
                     v = min(ns_cfg.max_speed, max(ns_min, abs(tgt - last_ns) / period))
@@ -155,11 +179,27 @@ class SweepCycle:
             left = t_k - self._now()
             if left > 0:
                 self._sleep(left)
-        if next_start is not None:          # the turnaround starts with the run-down
-            ends = (int(next_start[0]), int(next_start[1]))
-            # from where the profiles put the axes now (the E/W still cruising: the
-            # prediction is the rest-to-rest one, as the estimate's; polls take up the rest)
-            self._pos = (last_ns, int(round(row.ew_steps_at(self._now() - t_pred0))))
+        if t_ns_arrive is not None:
+            settle_note = self._flying_settled(row, t_ns_arrive, t_pred0, enc_t, enc_ns)
+        if nxt is not None and plan_sweep.reverses_into(row, nxt):
+            # the turnaround: the N/S step to the next line now, while the E/W runs down;
+            # the next row reverses from the run-down's end (commanded when it is reached)
+            # the N/S step goes to the next line where the E/W will be when it has settled;
+            # the E/W reverses when its run-down ends, or later: so that the row starts once
+            # the step has ended and settled (the settle rule's hold, one period to spare)
+            t_b = self._now()
+            t_go, b0, t_arr = plan_sweep.turnaround(row, nxt, last_ns, t_b, prof.t0 + prof.duration,
+                                                    self._row_speed(nxt), self.scales.move_s,
+                                                    self._settle_hold(), period)
+            self._dev(ns_ax.move_to, b0)
+            self._flying = (nxt, t_go, float(row.end_ew), b0, t_arr)
+            ends = None
+            self._pos = None
+        elif nxt is not None:                # both axes to the next run-up start, standing
+            ends = (int(nxt.start[0]), int(nxt.start[1]))
+            # from where the profile puts the E/W axis now (still moving: the prediction is
+            # the rest-to-rest one, as the estimate's; polls take up the rest)
+            self._pos = (last_ns, int(round(prof.x_at(self._now()))))
             if self._dev(move_axes, self.axes, list(ends)):
                 commanded = [self._now()] * 2
             else:
@@ -170,16 +210,75 @@ class SweepCycle:
             self._wait_standing(ends, self._predicted_end(ends, commanded))
         else:
             ends = (last_ns, int(row.end_ew))
-            self._wait_standing(ends, t_c + total)
+            self._wait_standing(ends, prof.t0 + prof.duration)
         if streaming:
             tr.extend(self._dev(self.truth.read_stream))
-            self._dev(self.truth.stop_stream)
+        if self._flying is None:
+            self._stream(False)
         t_end = self._now()
-        standing = self._dev(read_encoders, self.encoders)
-        self._pos = ends
-        return self._row_records(row, frames, t_start, t_end, t_pred0, speed,
+        standing = None
+        if ends is not None:
+            standing = self._dev(read_encoders, self.encoders)
+            self._pos = ends
+        if settle_note is not None:
+            self._event("settle_timeout", settle_note)
+        return self._row_records(row, frames, t_start, t_end, t_pred0, prof,
                                  (np.array(enc_t), np.array(enc_ns), np.array(enc_ew)),
-                                 _truth_arrays(tr) if streaming else None, standing)
+                                 _truth_arrays(tr) if streaming else None, standing,
+                                 settle_note is None)
+
+    @property
+    def _streaming(self) -> bool:
+        return bool(getattr(self, "_stream_on", False))
+
+    def _stream(self, on: bool) -> None:
+        """Start or stop the truth sensor's continuous output (when its driver streams)."""
+        if self.truth is None or not getattr(self.truth, "streams", False):
+            return
+        if on and not self._streaming:
+            self._dev(self.truth.start_stream)
+            self._stream_on = True
+        elif not on and self._streaming:
+            self._dev(self.truth.stop_stream)
+            self._stream_on = False
+
+    def _settle_hold(self) -> float:
+        """How long before a row's start a flying turnaround's N/S step must end: the settle
+        rule's dwell, and for the encoder rule its stable samples too."""
+        st = self.scene.settle
+        hold = float(st.dwell_s)
+        if st.kind == "encoder":
+            hold += max(2, self.opt.stable_samples) / float(self.scene.sample_hz)
+        return hold
+
+    def _ns_arrived(self, target: int, readings, counts_ns, t_row0: float, now: float) -> bool:
+        """After a flying turnaround's N/S step: True once the N/S encoder has stopped moving
+        (two samples within the settle rule's counts, at least two steps' worth) near the
+        target (within half the lost-step threshold: the gear's backlash is inside it), or
+        at the row's start whatever it reads (the settle check then flags the frame)."""
+        if now >= t_row0:
+            return True
+        if len(counts_ns) < 2:
+            return False
+        sc = self.scales
+        off = abs((sc.count_angle(0, readings[0].counts) - sc.step_angle(0, target))
+                  * sc.counts[0][1] - self._baseline[0])
+        st = self.scene.settle
+        still = max(float(getattr(st, "counts", 0) or 0), 2.0 * sc.counts[0][1] / sc.steps[0][0])
+        return (abs(counts_ns[-1] - counts_ns[-2]) <= still
+                and off <= 0.5 * self.scene.lost_steps.threshold_counts)
+
+    def _flying_settled(self, row, t_arrive, t_row0, t, counts_ns) -> str | None:
+        """After a flying turnaround the N/S axis follows the line as soon as its step ends,
+        so the encoder-stable part of a settle rule cannot be applied (what is left of the
+        step's ringing shows in the row's cross-scan error); its dwell is: None when the step
+        ended ``dwell_s`` before the row started, else the settle_timeout event's text."""
+        st = self.scene.settle
+        if t_arrive + st.dwell_s <= t_row0:
+            return None
+        return (f"row {row.row}: the N/S step (a flying turnaround) ended "
+                f"{(t_row0 - t_arrive) * 1e3:.1f} ms before the row started, less than the "
+                f"settle dwell {st.dwell_s:g} s; its first frame flagged")
 
     def _wait_standing(self, targets, t_pred_end: float) -> None:
         """Poll both axes until they stand at ``targets`` (a fault or a timeout raises)."""
@@ -211,7 +310,8 @@ class SweepCycle:
                  between=self._stop_now)
 
     # -- the row's frames ------------------------------------------------------------------
-    def _row_records(self, row, frames, t_start, t_end, t_pred0, speed, enc, truth, standing):
+    def _row_records(self, row, frames, t_start, t_end, t_pred0, prof, enc, truth, standing,
+                     settled=True):
         sc = self.scales
         mirror = self.scene.mirror
         emc = self._enc_minus_cmd
@@ -221,8 +321,8 @@ class SweepCycle:
         ttrack = sw.truth_track(row, t_row0, *truth) if truth is not None else None
         self._publish(ev.RowSwept(t_end, first_of(frames, row).repeat, row.row, t_row0, row.rate,
                                   row.direction, row.ew0, row.ns, enc, truth))
-        # lost steps, standing at the row's end
-        lost = self._lost_steps(self._pos, standing)
+        # lost steps, standing at the row's end (a flying turnaround: at the next standing end)
+        lost = self._lost_steps(self._pos, standing) if standing is not None else (0.0, 0.0)
         thr = self.scene.lost_steps.threshold_counts
         if max(abs(x) for x in lost) > thr:
             from bench.run.motion import LostStepsAbort
@@ -237,7 +337,7 @@ class SweepCycle:
             fr = frames[fi]
             w_open, w_close = (t_row0 + w for w in row.windows[j])
             t_mid = t_row0 + row.centres[j]
-            a_cmd = row.ew_steps_at(t_mid - t_row0 + (t_row0 - t_pred0))
+            a_cmd = prof.x_at(t_mid - t_row0 + t_pred0)
             b_cmd = row.beta_at_alpha(a_cmd)
             counts = sw.interp_at(t_mid, enc[0], enc[1], enc[2])
             tru = sw.interp_at(t_mid, truth[0], truth[1], truth[2]) if truth is not None else None
@@ -270,7 +370,7 @@ class SweepCycle:
                     continue
                 for key, val in figs.items():
                     rec[f"{prefix}_{key}"] = val
-            rec["settle_ok"] = int(ok)
+            rec["settle_ok"] = int(ok and (settled or j > 0))
             recs.append(rec)
             prev_read = rec["t_read"]
         return recs

@@ -124,6 +124,84 @@ class Row:
         return float(np.interp(alpha_steps, a, b))
 
 
+class Profile:
+    """An axis's motion from a known state: constant-acceleration phases from ``(t0, x0, v0)``
+    to rest at a target, as a drive runs a move at a set speed (re-targeted from any velocity:
+    a move against the velocity first decelerates to rest). Steps, s."""
+
+    def __init__(self, t0: float, x0: float, v0: float, target: float, vmax: float, accel: float):
+        self.t0, self.x0, self.v0 = float(t0), float(x0), float(v0)
+        phases: list[tuple[float, float]] = []
+        x, v, a = float(x0), float(v0), float(accel)
+        d = target - x
+        if v != 0.0:
+            sv = 1.0 if v > 0 else -1.0
+            stop = v * v / (2.0 * a)
+            if (d > 0) != (sv > 0) or abs(d) < stop * (1.0 - 1e-12):
+                phases.append((abs(v) / a, -sv * a))
+                x += sv * stop
+                v = 0.0
+                d = target - x
+        if d != 0.0:
+            sd = 1.0 if d > 0 else -1.0
+            u0 = max(0.0, sd * v)
+            dist = abs(d)
+            if u0 > vmax:                     # too fast: down to vmax, cruise, ramp down
+                d1 = (u0 * u0 - vmax * vmax) / (2.0 * a)
+                phases += [((u0 - vmax) / a, -sd * a),
+                           (max(0.0, dist - d1 - vmax * vmax / (2 * a)) / vmax, 0.0),
+                           (vmax / a, -sd * a)]
+            elif (vmax * vmax - u0 * u0) / (2 * a) + vmax * vmax / (2 * a) <= dist:
+                d_acc = (vmax * vmax - u0 * u0) / (2 * a)
+                phases += [((vmax - u0) / a, sd * a),
+                           ((dist - d_acc - vmax * vmax / (2 * a)) / vmax, 0.0),
+                           (vmax / a, -sd * a)]
+            else:
+                vp = math.sqrt(a * dist + 0.5 * u0 * u0)
+                phases += [((vp - u0) / a, sd * a), (vp / a, -sd * a)]
+        self.phases = [(dur, acc) for dur, acc in phases if dur > 0.0]
+        self.duration = sum(p[0] for p in self.phases)
+
+    def state_at(self, t: float) -> tuple[float, float]:
+        """(position, velocity) at clock time ``t``."""
+        tau = t - self.t0
+        x, v = self.x0, self.v0
+        if tau <= 0.0:
+            return x, v
+        for dur, acc in self.phases:
+            h = min(tau, dur)
+            x += v * h + 0.5 * acc * h * h
+            v += acc * h
+            tau -= h
+            if tau <= 0.0:
+                return x, v
+        return x, 0.0
+
+    def x_at(self, t: float) -> float:
+        return self.state_at(t)[0]
+
+    def time_at(self, x_cross: float) -> float | None:
+        """The first clock time the axis passes ``x_cross`` (None: it never does)."""
+        t, x, v = self.t0, self.x0, self.v0
+        for dur, acc in self.phases:
+            x1 = x + v * dur + 0.5 * acc * dur * dur
+            if (x - x_cross) * (x1 - x_cross) <= 0.0 and x1 != x:
+                if acc == 0.0:
+                    h = (x_cross - x) / v
+                else:                          # x + v h + a h^2 / 2 = x_cross, 0 <= h <= dur
+                    disc = max(0.0, v * v + 2.0 * acc * (x_cross - x))
+                    roots = [(-v + sgn * math.sqrt(disc)) / acc for sgn in (1.0, -1.0)]
+                    ok = [r for r in roots if -1e-12 <= r <= dur + 1e-12]
+                    if not ok:
+                        h = None
+                    else:
+                        h = min(ok)
+                if h is not None:
+                    return t + max(0.0, h)
+            t, x, v = t + dur, x1, v + acc * dur
+        return None
+
+
 def _rows_of(plan) -> list[tuple[int, int, list[int]]]:
     """(repeat, row, frame indices) of each E/W row in plan order (image frames only)."""
     out: list[tuple[int, int, list[int]]] = []
@@ -227,7 +305,65 @@ def plan_rows(plan) -> list[Row]:
         rows.append(Row(rep, row_i, tuple(idx), d, ns, ew0, ew1, rate, speed, accel, runup,
                         (int(round(b_start)), int(round(a_start))), int(round(a_end)), a0,
                         pew, pb, pa, windows, centres))
-    return rows
+    return _extend_rundowns(rows, (lo, hi))
+
+
+def _extend_rundowns(rows: list[Row], limits) -> list[Row]:
+    """A row followed by one running the other way ends its run-down far enough out that the
+    axis, reversing there, still has the next row's whole run-up before its start (rows of
+    different lengths: the next may start beyond this one's end), within the soft limits;
+    the turnaround is then one move (:func:`flying_profile`)."""
+    import dataclasses
+
+    out = list(rows)
+    for i in range(len(rows) - 1):
+        r, n = rows[i], rows[i + 1]
+        if r.direction == n.direction or r.repeat != n.repeat:
+            continue
+        s = 1.0 if r.end_ew >= r.alpha0 else -1.0          # this row's mechanical direction
+        need = n.alpha0 + s * n.runup                      # the next run-up's far end
+        if (need - r.end_ew) * s <= 0.0:
+            continue
+        end = int(math.ceil(need) if s > 0 else math.floor(need))
+        if limits[0] <= end <= limits[1]:
+            out[i] = dataclasses.replace(r, end_ew=end)
+    return out
+
+
+def standing_profile(row: Row, t_cmd: float, speed: float | None = None) -> Profile:
+    """The E/W profile of a row started standing at its run-up start, commanded at ``t_cmd``."""
+    return Profile(t_cmd, row.start[1], 0.0, row.end_ew, row.speed if speed is None else speed,
+                   row.accel)
+
+
+def reverses_into(prev: Row, row: Row) -> bool:
+    """True when ``row`` can start where ``prev``'s run-down ends: the rows run opposite ways
+    and that point leaves ``row``'s whole run-up before its start (:func:`_extend_rundowns`
+    sees to it within the soft limits). The turnaround is then the N/S step, commanded as
+    ``prev``'s last window closes, while the E/W axis runs down; the E/W axis reverses from
+    rest at once, with no settle wait (the N/S settle is judged on the samples before the
+    row's start: :mod:`bench.run.flyscan`)."""
+    if prev.direction == row.direction or prev.repeat != row.repeat:
+        return False
+    s = 1.0 if row.end_ew >= row.alpha0 else -1.0
+    return (row.alpha0 - prev.end_ew) * s >= row.runup - 0.5
+
+
+def turnaround(prev: Row, row: Row, ns_from: float, t_cut: float, t_free: float, speed: float,
+               ns_move_s, hold: float, period: float) -> tuple[float, int, float]:
+    """A flying turnaround's schedule, from the cut (``prev``'s last window closed, the N/S
+    at ``ns_from`` steps): ``(t_go, beta0, t_arrive)``: when the E/W axis reverses (when its
+    run-down ends at ``t_free``, or later, so that ``row`` starts ``hold`` + one period after
+    the N/S step ends), the N/S step's target (the line where the E/W will be then) and when
+    it ends. ``ns_move_s(i, dsteps)``: the N/S rest-to-rest move time."""
+    lead = Profile(0.0, prev.end_ew, 0.0, row.end_ew, speed, row.accel).time_at(row.alpha0) or 0.0
+    b = row.beta_at_alpha(prev.end_ew)
+    t_arr = t_cut + ns_move_s(0, b - ns_from)
+    t_go = max(t_free, t_arr + hold + period - lead)
+    x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_arr)
+    b0 = int(round(row.beta_at_alpha(x)))
+    t_arr = t_cut + ns_move_s(0, b0 - ns_from)
+    return max(t_free, t_arr + hold + period - lead), b0, t_arr
 
 
 def _steps(ax, angle):
@@ -310,70 +446,100 @@ def schedule(plan, rows: list[Row]) -> list[tuple[str, object]]:
     return out
 
 
-def row_loop_s(row: Row, period: float) -> float:
+def row_loop_s(row: Row, period: float, lead: float | None = None) -> float:
     """From the E/W command to the sample loop's end: the last tick after the last window
-    closed plus one period (:mod:`bench.run.flyscan`)."""
-    last = row.lead_s + max(w[1] for w in row.windows) + period
+    closed plus one period (:mod:`bench.run.flyscan`); ``lead``: command to row start."""
+    last = (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows) + period
     return math.floor(last / period + 1e-9) * period
 
 
-def cut_pose(row: Row, period: float) -> tuple[int, int]:
-    """Where the axes are when the turnaround is commanded (ns, ew steps)."""
-    t = row_loop_s(row, period) - row.lead_s
-    a = row.ew_steps_at(t)
-    return int(round(row.beta_at_alpha(a))), int(round(a))
-
-
 def estimate_sweep(plan, rows: list[Row], pace):
-    """The sweep's duration estimate as an :class:`bench.scene.estimate.Estimate`: the engine's
-    timeline per row (the run-up start reached and settled, the E/W command, the sample loop
-    to one period past the last window, the turnaround to the next row's run-up start, the
-    run-down's end after the last row), the stepped parts by the step-stare model
-    (:func:`bench.scene.estimate.estimate` over the poses visited, so slews, settles and the
-    mirror's ringing are the same model), the sample loop by its ticks, and the bus time of
-    the row's own transactions (command, reads, N/S set-points, polls)."""
+    """The sweep's duration estimate as an :class:`bench.scene.estimate.Estimate`, on the
+    engine's timeline (:mod:`bench.run.flyscan`). A row entered standing: the step-stare
+    model (:func:`bench.scene.estimate.estimate` over the poses visited: the same slews,
+    settles and mirror ringing) takes the axes to its run-up start and settles them; then
+    the E/W command and the sample loop, to one period past the last window. A row entered
+    by reversing from the last one's run-down (:func:`reverses_into`): the wait for that
+    run-down's end, the command, the loop. After a row: the standing turnaround (again the
+    step-stare model, from where the loop ended), or nothing (the next reverses into it), or
+    the run-down's end and a poll (the last row)."""
     import dataclasses
 
     from bench.scene.buscost import BusCost
     from bench.scene.estimate import _legs_time, estimate
+    from bench.scene.motion import move_time
 
     scene, rig = plan.scene, plan.rig
     period = 1.0 / float(scene.sample_hz)
     cost = BusCost(rig)
     enc_s = cost.encoder_read()
+    t_truth = cost.truth_read(0.0, 0.0) if rig.truth is not None else 0.0
+    items = schedule(plan, rows)
     seq: list = []
     minus = plus = plus_bus = 0.0
-    items = schedule(plan, rows)
+    prev: Row | None = None
+    free_after_cut = 0.0      # from the last row's loop end to its run-down's end
+    prev_cut_alpha = 0.0      # where the last row's loop ended (E/W steps)
+    ax_ns = rig.axes["ns"]
+    st = scene.settle
+    hold = float(st.dwell_s) + (max(2, pace.stable_samples) * period if st.kind == "encoder" else 0.0)
+
+    def leg_into(b: _Pose) -> float:
+        """What the step-stare model counts for its move into ``b`` (and the read there)."""
+        a = seq[-1] if seq else _Pose(0, 0, True)
+        leg = (b.steps_ns - a.steps_ns, b.steps_ew - a.steps_ew)
+        t_seen, _ = _legs_time([leg], rig, None, pace, [(cost.move_commands((b.steps_ns, b.steps_ew)),
+                                                         cost.status_poll((b.steps_ns, b.steps_ew)))])
+        return t_seen + enc_s + t_truth
+
     for n, (kind, item) in enumerate(items):
         if kind == "frame":
             seq.append(item)
+            prev = None
             continue
         row = item
         assert isinstance(row, Row)
-        a = _Pose(row.start[0], row.start[1], True, row.ew0, row.ns)
-        last = not (n + 1 < len(items) and items[n + 1][0] == "row")
-        b_steps = (row.start[0] if not row.streams_ns else int(round(row.path_beta[-1])),
-                   row.end_ew) if last else cut_pose(row, period)
-        b = _Pose(b_steps[0], b_steps[1], False, row.ew1, row.ns)
-        # what the step-stare model will count for a -> b (a move, a read on arrival, a
-        # truth read), replaced by the row's own timeline
-        leg = (b.steps_ns - a.steps_ns, b.steps_ew - a.steps_ew)
-        t_seen, _bus = _legs_time([leg], rig, None, pace, [(cost.move_commands(b_steps),
-                                                           cost.status_poll(b_steps))])
-        t_truth = cost.truth_read(row.ew1, row.ns) if rig.truth is not None else 0.0
-        # no truth read at a run-up start (the stream starts there) nor at the cut
-        minus += t_seen + enc_s + 2.0 * t_truth
-        ticks = row_loop_s(row, period) / period
+        flying = prev is not None and reverses_into(prev, row)
+        start_ew = prev.end_ew if flying and prev is not None else row.start[1]
+        prof = Profile(0.0, start_ew, 0.0, row.end_ew, row.speed, row.accel)
+        t0 = prof.time_at(row.alpha0)
+        lead = t0 if t0 is not None else row.lead_s
+        loop = row_loop_s(row, period, lead)
         cmd_ew = cost.move_commands(row.start)[-1]
-        cmd_ns = cost.move_commands(row.start)[0] if row.streams_ns else 0.0
-        own_bus = cmd_ew + enc_s                      # the command; the standing read
-        if last:
-            own = row.total_s + cost.status_poll(b_steps)
+        nxt = items[n + 1][1] if n + 1 < len(items) and items[n + 1][0] == "row" else None
+        nxt_flying = isinstance(nxt, Row) and reverses_into(row, nxt)
+        if flying and prev is not None:
+            b_prev = prev.beta_at_alpha(prev_cut_alpha)
+            t_go, _b0, _t = turnaround(prev, row, b_prev, 0.0, free_after_cut, row.speed,
+                                       lambda i, d: float(move_time(d, ax_ns.max_speed, ax_ns.accel)),
+                                       hold, period)
+            plus += t_go
         else:
-            own = row_loop_s(row, period) + enc_s + cmd_ns
-        plus += own + cmd_ew + enc_s
-        plus_bus += own_bus + ticks * 0.0
-        seq += [a, b]
+            seq.append(_Pose(row.start[0], row.start[1], True, row.ew0, row.ns))
+            minus += t_truth            # the stream starts there: no truth reading
+        plus += cmd_ew + loop
+        plus_bus += cmd_ew
+        if nxt_flying:
+            plus += cost.move_commands(row.start)[0]          # the N/S step's command
+        elif nxt is not None:           # standing turnaround from where the loop ended
+            t = loop - lead
+            a_cut = prof.x_at(t0 + t if t0 is not None else loop)
+            b = _Pose(int(round(row.beta_at_alpha(a_cut))), int(round(a_cut)), False, row.ew1, row.ns)
+            minus += leg_into(b)
+            seq.append(b)
+            plus += enc_s
+            plus_bus += enc_s
+        else:                           # the last of a run of rows: its run-down's end
+            b = _Pose(int(round(row.path_beta[-1] if row.streams_ns else row.start[0])),
+                      int(row.end_ew), False, row.ew1, row.ns)
+            minus += leg_into(b)
+            seq.append(b)
+            poll = cost.status_poll((b.steps_ns, b.steps_ew))
+            plus += max(0.0, prof.duration - loop) + poll + enc_s
+            plus_bus += poll + enc_s
+        free_after_cut = max(0.0, prof.duration - loop)
+        prev_cut_alpha = prof.x_at(loop)
+        prev = row
     base = estimate(seq, dataclasses.replace(scene, pattern="serpentine"), rig, pace)
     motion = base.slew_s - minus + plus - plus_bus
     return dataclasses.replace(base, slew_s=float(motion), bus_s=float(base.bus_s + plus_bus),

@@ -1,0 +1,141 @@
+"""Sweep benchmark: continuous E/W swaths (fly scans) against step-stare, on each simulated rig.
+
+For the full disk (``scenes/full_disk.toml``), the shipped sector (``scenes/sector.toml``) and
+``--random N`` random geodetic sectors of 1° × 1° frames that the repository does not ship
+(drawn with a fixed seed, ``--seed``, on the visible disk), each is run twice on the simulated
+rig: as the step-stare scene it is, and as a sweep (the same scene with ``pattern = "sweep"``
+and the default rate: the same frames, the same settle rule at each row's start). Both scan
+times (summary ``scan_time_s``, simulated seconds) are printed with their ratio, the pointing
+error of both (RMS and max of the judged source: the truth sensor where the rig has one), and
+the sweep's cross-scan, along-scan and smear maxima.
+
+Target (issue 12): on any sector of 1° × 1° frames, the sweep takes at most 0.6× the
+step-stare time, on every simulated rig. The full disk (2° × 2° frames) is printed without a
+target. Exit status 0 when every sector meets it, 1 otherwise.
+
+    .venv/bin/python benchmarks/sweep_bench.py [--rigs rigs/sim.toml ...] [--random 6] [--seed 1]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import platform
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TARGET = 0.6
+SECTOR = """name = "{name}"
+[mirror]
+mode = "planar"
+[region]
+kind = "sector"
+sub_lon_deg = 104.7
+lat_min_deg = {lat0:.2f}
+lat_max_deg = {lat1:.2f}
+lon_min_deg = {lon0:.2f}
+lon_max_deg = {lon1:.2f}
+[frame]
+ew_deg = 1.0
+ns_deg = 1.0
+overlap = 0.1
+[settle]
+kind = "encoder"
+counts = 20
+dwell_s = 0.005
+timeout_s = 0.5
+"""
+
+
+def random_sectors(n: int, seed: int, folder: Path) -> list[Path]:
+    """``n`` sector scenes of 1° frames, 6-20° of latitude and longitude, centred within 45°
+    of the sub-satellite point (on the visible disk, away from the limb)."""
+    import random
+
+    rng = random.Random(seed)
+    out = []
+    for i in range(n):
+        dlat, dlon = rng.uniform(6, 20), rng.uniform(6, 20)
+        lat = rng.uniform(-40 + dlat / 2, 40 - dlat / 2)
+        lon = 104.7 + rng.uniform(-40 + dlon / 2, 40 - dlon / 2)
+        p = folder / f"random{i}.toml"
+        p.write_text(SECTOR.format(name=f"random{i}", lat0=lat - dlat / 2, lat1=lat + dlat / 2,
+                                   lon0=lon - dlon / 2, lon1=lon + dlon / 2))
+        out.append(p)
+    return out
+
+
+def run_pair(scene_path: Path, rig: str, out: Path) -> dict:
+    from bench.run.session import run_scene
+    from bench.scene.config import load_scene
+
+    scene = load_scene(scene_path)
+    step = run_scene(scene_path, rig_path=rig, out_dir=out / "step", scene=scene)
+    swept = dataclasses.replace(scene, pattern="sweep")
+    fly = run_scene(scene_path, rig_path=rig, out_dir=out / "sweep", scene=swept,
+                    label="pattern=sweep")
+    for r in (step, fly):
+        if r.status != "completed":
+            raise SystemExit(f"{scene_path.name} on {rig}: run {r.status}: {r.reason}")
+    return {"frames": len(scene_frames(step)), "step": step.summary, "sweep": fly.summary}
+
+
+def scene_frames(res) -> range:
+    return range(res.summary.get("frames", 0))
+
+
+def _num(v, spec: str) -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def fmt_err(s: dict) -> str:
+    p = s.get("pointing_urad") or {}
+    return f"{_num(p.get('rms'), '6.1f')}/{_num(p.get('max'), '6.1f')}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rigs", nargs="+", default=[str(ROOT / "rigs" / f"{r}.toml")
+                                                  for r in ("sim", "sim-serial", "sim-can")])
+    ap.add_argument("--random", type=int, default=6, help="random sectors (default 6)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, Python "
+          f"{platform.python_version()}, {platform.system()} {platform.release()}")
+    print("scan times are simulated seconds (summary scan_time_s); errors RMS/max µrad of the "
+          "judged source; sweep: cross/along/smear max µrad")
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        cases = [("full disk (2° frames)", ROOT / "scenes" / "full_disk.toml", False),
+                 ("sector.toml", ROOT / "scenes" / "sector.toml", True)]
+        cases += [(p.stem, p, True) for p in random_sectors(args.random, args.seed, folder)]
+        for rig in args.rigs:
+            name = Path(rig).stem
+            print(f"\nrig {name}:")
+            print(f"  {'scene':<22} {'frames':>6} {'step-stare s':>12} {'sweep s':>8} {'ratio':>6}"
+                  f"  {'step err':>13}  {'sweep err':>13}  {'cross/along/smear':>19}")
+            for label, path, judged in cases:
+                r = run_pair(path, rig, folder / name / path.stem)
+                t0, t1 = r["step"]["scan_time_s"], r["sweep"]["scan_time_s"]
+                ratio = t1 / t0
+                sw = r["sweep"]
+                fig = "/".join(_num((sw.get(k) or {}).get("max"), ".0f")
+                               for k in ("cross_scan_urad", "along_scan_urad", "smear_urad"))
+                verdict = ""
+                if judged:
+                    verdict = "PASS" if ratio <= TARGET else "FAIL"
+                    ok &= ratio <= TARGET
+                print(f"  {label:<22} {r['frames']:>6} {t0:>12.2f} {t1:>8.2f} {ratio:>6.3f}  "
+                      f"{fmt_err(r['step']):>13}  {fmt_err(sw):>13}  {fig:>19} {verdict}")
+    print(f"\nsweep within {TARGET}x of step-stare on every 1° x 1° sector and rig: "
+          f"{'PASS' if ok else 'FAIL'}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
