@@ -49,13 +49,18 @@ class Track:
 
 
 def encoder_track(row, t_row0: float, mirror, t, counts_ns, counts_ew, scales,
-                  enc_minus_cmd=(0.0, 0.0)) -> Track:
-    """The encoders' track: counts through the rig's scales and the model (encoder frame)."""
+                  enc_minus_cmd=(0.0, 0.0), t_ns=None) -> Track:
+    """The encoders' track at the E/W encoder's sampling times ``t``: counts through the rig's
+    scales and the model (encoder frame). ``t_ns``: the N/S encoder's own sampling times
+    (each device samples when its request reaches it): its counts are interpolated to ``t``."""
     t = np.asarray(t, dtype=float)
     if t.size == 0:
         return _track(row, t_row0, t, np.empty(0), np.empty(0))
     (z0, c0), (z1, c1) = scales.counts
-    beta = (np.asarray(counts_ns, dtype=float) - z0) / c0 - enc_minus_cmd[0]
+    cn = np.asarray(counts_ns, dtype=float)
+    if t_ns is not None and len(t_ns) == t.size and t.size > 1:
+        cn = np.interp(t, np.asarray(t_ns, dtype=float), cn)
+    beta = (cn - z0) / c0 - enc_minus_cmd[0]
     alpha = (np.asarray(counts_ew, dtype=float) - z1) / c1 - enc_minus_cmd[1]
     los = mirror.forward(beta, alpha).los
     ew, ns = model.scan_angles(los)

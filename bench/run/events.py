@@ -83,7 +83,8 @@ class FrameCompared(Event):
 class RowSwept(Event):
     """A continuous-sweep row captured (:mod:`bench.run.flyscan`): its sample streams, which
     the run log commits (table ``sweep_rows``) before the row's frames. ``t_row0`` is the
-    rig-clock time the row started (the trigger), ``enc``: (t, counts_ns, counts_ew) arrays,
+    rig-clock time the row started (the trigger), ``enc``: (t, counts_ns, counts_ew, t_ns)
+    arrays (``t`` the E/W encoder's sampling times, ``t_ns`` the N/S encoder's),
     ``truth``: (t, x, y) arrays (rad) or None."""
 
     repeat: int

@@ -48,6 +48,7 @@ from drivers.base import axis_statuses, move_axes, read_encoders
 from drivers.errors import DeviceFault, DeviceTimeout
 
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
+NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
 
 
 class SweepCycle:
@@ -117,16 +118,16 @@ class SweepCycle:
         self._flying = None
         settle_note = None
         if fly is not None and fly[0] is row:   # reversing from the last row's run-down end
-            _row, t_free, from_ew, last_ns, t_ns_arrive = fly
-            left = t_free - self._now()
-            if left > 0:
-                self._sleep(left)
+            _row, t_go, from_ew, last_ns, _t_pred_arrive = fly
+            # sampled while the E/W runs down and the N/S steps, until the E/W reverses
+            pre = self._sample_until(t_go, period, last_ns)
             speed = self._row_speed(row)
             t_b = self._now()
             self._dev(ew_ax.move_to, int(row.end_ew), speed)
             t_c = 0.5 * (t_b + self._now())
             prof = plan_sweep.Profile(t_c, from_ew, 0.0, row.end_ew, speed, row.accel)
-            ns_from = math.inf             # N/S: its step, then it follows the line (below)
+            t_ns_arrive = pre[4]
+            ns_from = t_c if t_ns_arrive is not None else math.inf   # then it follows the line
         else:
             if self._pos == tuple(row.start):
                 t_moved = self._now()
@@ -140,23 +141,29 @@ class SweepCycle:
             t_c = 0.5 * (t_b + self._now())   # the drive started while its command was on the bus
             prof = plan_sweep.standing_profile(row, t_c, speed)
             last_ns, ns_from, t_ns_arrive = row.start[0], -math.inf, None
+            pre = ([], [], [], [], None)
         t_pred0 = prof.time_at(row.alpha0)
         if t_pred0 is None:
             t_pred0 = t_c + row.lead_s
-        enc_t: list[float] = []
-        enc_ns: list[int] = []
-        enc_ew: list[int] = []
-        tr: list = []
+        enc_t: list[float] = pre[0]
+        enc_tn: list[float] = pre[1]
+        enc_ns: list[int] = pre[2]
+        enc_ew: list[int] = pre[3]
+        flying = fly is not None and fly[0] is row
+        tr: list = list(getattr(self, "_pending_truth", []))
+        self._pending_truth = []
         ns_streams = row.streams_ns
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
         t_last_window = t_pred0 + max(w[1] for w in row.windows)
         streaming = self._streaming
+        ns_delay = 0.0
         k = 0
         while True:
             self._stop_now()
             rd = self._dev(read_encoders, self.encoders)
-            enc_t.append(rd[1].t)            # the E/W encoder's sampling time (its angle leads)
+            enc_t.append(rd[1].t)            # each encoder's sampling instant
+            enc_tn.append(rd[0].t)
             enc_ns.append(int(rd[0].counts))
             enc_ew.append(int(rd[1].counts))
             if streaming:
@@ -165,22 +172,35 @@ class SweepCycle:
             t_k = t_c + k * period
             now = self._now()
             if ns_from == math.inf and self._ns_arrived(last_ns, rd, enc_ns, t_pred0, now):
-                ns_from = t_ns_arrive = now  # the step is seen done by its encoder
+                ns_from = now                # the step is seen done by its encoder
+                t_ns_arrive = now if t_ns_arrive is None else t_ns_arrive
             if ns_streams and now >= ns_from:
-                # where the line will be when the next tick's command goes out, from now
-                beta_next = row.beta_at_alpha(prof.x_at(now + period))
-                tgt = int(round(beta_next))
-                if tgt != last_ns:
-                    v = min(ns_cfg.max_speed, max(ns_min, abs(tgt - last_ns) / period))
+                # a position loop at the tick rate: close the gap between where the encoder
+                # says the N/S axis is and where the line will be one period after this
+                # command takes effect (its link's delay, as the last command took), at the
+                # speed that does it in one period; the set-point leads by the distance the
+                # drive would brake over, so that it cruises into the next command
+                t_eff = now + ns_delay
+                line = row.beta_at_alpha(prof.x_at(t_eff))
+                here = self._ns_steps(rd[0].counts) + (line - row.beta_at_alpha(prof.x_at(rd[0].t)))
+                step = row.beta_at_alpha(prof.x_at(t_eff + period)) - line   # the line's advance
+                move = step + NS_LOOP_GAIN * (line - here)                    # and half the lag
+                v = min(ns_cfg.max_speed, max(ns_min, abs(move) / period))
+                ahead = v * v / (2.0 * ns_cfg.accel) * (1.0 if move >= 0 else -1.0)
+                tgt = int(round(here + move + ahead))
+                if tgt != last_ns or abs(move) >= 1.0:
+                    t_b = self._now()
                     self._dev(ns_ax.move_to, tgt, v)
+                    ns_delay = 0.5 * (self._now() - t_b)
                     last_ns = tgt
             if t_k > t_last_window + period:
                 break
             left = t_k - self._now()
             if left > 0:
                 self._sleep(left)
-        if t_ns_arrive is not None:
-            settle_note = self._flying_settled(row, t_ns_arrive, t_pred0, enc_t, enc_ns)
+        if flying:
+            settle_note = self._flying_settled(row, t_ns_arrive, t_pred0, prof,
+                                               (enc_t, enc_ns, enc_ew, enc_tn))
         if nxt is not None and plan_sweep.reverses_into(row, nxt):
             # the turnaround: the N/S step to the next line now, while the E/W runs down;
             # the next row reverses from the run-down's end (commanded when it is reached)
@@ -223,7 +243,8 @@ class SweepCycle:
         if settle_note is not None:
             self._event("settle_timeout", settle_note)
         return self._row_records(row, frames, t_start, t_end, t_pred0, prof,
-                                 (np.array(enc_t), np.array(enc_ns), np.array(enc_ew)),
+                                 (np.array(enc_t), np.array(enc_ns), np.array(enc_ew),
+                                  np.array(enc_tn)),
                                  _truth_arrays(tr) if streaming else None, standing,
                                  settle_note is None)
 
@@ -241,6 +262,13 @@ class SweepCycle:
         elif not on and self._streaming:
             self._dev(self.truth.stop_stream)
             self._stream_on = False
+
+    def _ns_steps(self, counts) -> float:
+        """The N/S axis's position in steps from its encoder (less the baseline after homing)."""
+        sc = self.scales
+        spr, home = sc.steps[0]
+        cps = sc.counts[0][1] / spr
+        return (sc.count_angle(0, counts) - home) * spr - self._baseline[0] / cps
 
     def _settle_hold(self) -> float:
         """How long before a row's start a flying turnaround's N/S step must end: the settle
@@ -268,17 +296,54 @@ class SweepCycle:
         return (abs(counts_ns[-1] - counts_ns[-2]) <= still
                 and off <= 0.5 * self.scene.lost_steps.threshold_counts)
 
-    def _flying_settled(self, row, t_arrive, t_row0, t, counts_ns) -> str | None:
-        """After a flying turnaround the N/S axis follows the line as soon as its step ends,
-        so the encoder-stable part of a settle rule cannot be applied (what is left of the
-        step's ringing shows in the row's cross-scan error); its dwell is: None when the step
-        ended ``dwell_s`` before the row started, else the settle_timeout event's text."""
+    def _sample_until(self, t_end: float, period: float, ns_target: int):
+        """Encoder samples every ``period`` until ``t_end`` (a flying turnaround's wait):
+        ``(t_ew, t_ns, counts_ns, counts_ew, t_arrived)``, the last the time the N/S step was
+        seen done (None: not yet)."""
+        te: list[float] = []
+        tn: list[float] = []
+        cn: list[int] = []
+        ce: list[int] = []
+        arrived = None
+        while True:
+            self._stop_now()
+            rd = self._dev(read_encoders, self.encoders)
+            te.append(rd[1].t)
+            tn.append(rd[0].t)
+            cn.append(int(rd[0].counts))
+            ce.append(int(rd[1].counts))
+            if arrived is None and self._ns_arrived(ns_target, rd, cn, math.inf, self._now()):
+                arrived = self._now()
+            if self._streaming:
+                if not hasattr(self, "_pending_truth"):
+                    self._pending_truth = []
+                self._pending_truth.extend(self._dev(self.truth.read_stream))
+            left = t_end - self._now()
+            if left <= 0:
+                return te, tn, cn, ce, arrived
+            self._sleep(min(period, left))
+
+    def _flying_settled(self, row, t_arrive, t_row0, prof, enc) -> str | None:
+        """After a flying turnaround the N/S axis follows the line from the E/W's reversal,
+        so the settle rule is judged on its tracking: the dwell from the step's end to the
+        row's start, and for the encoder rule the N/S encoder's deviation from the line (at
+        the profile's E/W position) within ``counts`` over the last samples before the start.
+        None when settled, else the settle_timeout event's text."""
         st = self.scene.settle
-        if t_arrive + st.dwell_s <= t_row0:
+        if t_arrive is None or t_arrive + st.dwell_s > t_row0:
+            return (f"row {row.row}: the N/S step (a flying turnaround) was not done "
+                    f"{st.dwell_s:g} s before the row started; its first frame flagged")
+        if st.kind != "encoder":
             return None
-        return (f"row {row.row}: the N/S step (a flying turnaround) ended "
-                f"{(t_row0 - t_arrive) * 1e3:.1f} ms before the row started, less than the "
-                f"settle dwell {st.dwell_s:g} s; its first frame flagged")
+        t_ew, cn, _ce, t_ns = (np.asarray(x, dtype=float) for x in enc)
+        sel = np.nonzero(t_ns <= t_row0)[0][-max(2, self.opt.stable_samples):]
+        cps = self.scales.counts[0][1] / self.scales.steps[0][0]
+        dev = [(self._ns_steps(cn[i]) - row.beta_at_alpha(prof.x_at(t_ns[i]))) * cps for i in sel]
+        if len(dev) >= 2 and max(dev) - min(dev) <= st.counts:
+            return None
+        return (f"row {row.row}: the N/S axis (a flying turnaround) did not hold the line "
+                f"within {st.counts} counts over its samples before the row started; its "
+                f"first frame flagged")
 
     def _wait_standing(self, targets, t_pred_end: float) -> None:
         """Poll both axes until they stand at ``targets`` (a fault or a timeout raises)."""
@@ -315,9 +380,9 @@ class SweepCycle:
         sc = self.scales
         mirror = self.scene.mirror
         emc = self._enc_minus_cmd
-        etrack = sw.encoder_track(row, t_pred0, mirror, enc[0], enc[1], enc[2], sc, emc)
+        etrack = sw.encoder_track(row, t_pred0, mirror, enc[0], enc[1], enc[2], sc, emc, enc[3])
         t_row0 = _crossing(etrack, row, t_pred0)
-        etrack = sw.encoder_track(row, t_row0, mirror, enc[0], enc[1], enc[2], sc, emc)
+        etrack = sw.encoder_track(row, t_row0, mirror, enc[0], enc[1], enc[2], sc, emc, enc[3])
         ttrack = sw.truth_track(row, t_row0, *truth) if truth is not None else None
         self._publish(ev.RowSwept(t_end, first_of(frames, row).repeat, row.row, t_row0, row.rate,
                                   row.direction, row.ew0, row.ns, enc, truth))
@@ -339,7 +404,7 @@ class SweepCycle:
             t_mid = t_row0 + row.centres[j]
             a_cmd = prof.x_at(t_mid - t_row0 + t_pred0)
             b_cmd = row.beta_at_alpha(a_cmd)
-            counts = sw.interp_at(t_mid, enc[0], enc[1], enc[2])
+            counts = sw.interp_at(t_mid, enc[0], _ns_at_ew_times(enc), enc[2])
             tru = sw.interp_at(t_mid, truth[0], truth[1], truth[2]) if truth is not None else None
             rec = {
                 "repeat": int(fr.repeat), "idx": int(fr.index), "kind": fr.kind,
@@ -387,6 +452,12 @@ class _Settled:
 
 def first_of(frames, row):
     return frames[row.frames[0]]
+
+
+def _ns_at_ew_times(enc):
+    """The N/S counts interpolated to the E/W encoder's sampling times."""
+    t, cn, _ce, tn = enc
+    return np.interp(t, tn, cn) if len(t) > 1 else np.asarray(cn, dtype=float)
 
 
 def _truth_arrays(lines) -> tuple:

@@ -359,11 +359,12 @@ def turnaround(prev: Row, row: Row, ns_from: float, t_cut: float, t_free: float,
     lead = Profile(0.0, prev.end_ew, 0.0, row.end_ew, speed, row.accel).time_at(row.alpha0) or 0.0
     b = row.beta_at_alpha(prev.end_ew)
     t_arr = t_cut + ns_move_s(0, b - ns_from)
-    t_go = max(t_free, t_arr + hold + period - lead)
+    t_go = max(t_free, t_arr + hold + 2.0 * period - lead)
     x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_arr)
     b0 = int(round(row.beta_at_alpha(x)))
     t_arr = t_cut + ns_move_s(0, b0 - ns_from)
-    return max(t_free, t_arr + hold + period - lead), b0, t_arr
+    # the step is seen done at a sample tick (up to a period late); then the hold
+    return max(t_free, t_arr + hold + 2.0 * period - lead), b0, t_arr
 
 
 def _steps(ax, angle):

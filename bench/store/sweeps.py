@@ -1,6 +1,7 @@
 """The sample streams of continuous sweeps in the run log (schema 3): one row of table
 ``sweep_rows`` per E/W row swept, its streams packed (little-endian float64 blobs: the
-encoder stream as t, counts_ns, counts_ew triples; the truth stream as t, x, y), so that a
+encoder stream as t, counts_ns, counts_ew, t_ns rows: ``t`` is the E/W encoder's sampling
+time, ``t_ns`` the N/S encoder's, each its device's instant; the truth stream as t, x, y), so that a
 full disk's log stays small and is written in one INSERT a row. A row re-swept after a resume
 is a new ``pass`` of it; both are kept (nothing logged is lost), the report uses the last.
 
@@ -88,7 +89,7 @@ class SweepRecords:
     @guarded(lambda run_id, *a, **k: f"reading the sweep rows of run {run_id}")
     def sweep_rows(self, run_id: int, last_pass: bool = True) -> list[dict]:
         """The run's swept rows in order: ``{repeat, row, pass, t_row0, rate, direction, ew0,
-        ns, enc: (t, counts_ns, counts_ew), truth: (t, x, y) | None}``; with ``last_pass`` only
+        ns, enc: (t, counts_ns, counts_ew, t_ns), truth: (t, x, y) | None}``; with ``last_pass`` only
         each row's last pass."""
         try:
             rows = self._conn.execute(
@@ -101,7 +102,7 @@ class SweepRecords:
         out = []
         for r in rows:
             out.append({"repeat": r[0], "row": r[1], "pass": r[2], "t_row0": r[3], "rate": r[4],
-                        "direction": r[5], "ew0": r[6], "ns": r[7], "enc": unpack(r[9], r[8]),
+                        "direction": r[5], "ew0": r[6], "ns": r[7], "enc": unpack(r[9], r[8], 4),
                         "truth": unpack(r[11], r[10])})
         if last_pass:
             last = {}

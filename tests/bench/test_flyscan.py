@@ -51,7 +51,8 @@ def test_a_sweep_cruises_each_row_at_its_rate_and_logs_every_frame_once(tmp_path
     cfg = load_rig(rig_path(rig))
     cps = cfg.encoders["ew"].counts_per_rad / cfg.axes["ew"].steps_per_rad   # counts per step
     for r, s in zip(rows, streams):
-        t, _cn, ce = s["enc"]
+        t, _cn, ce, t_ns = s["enc"]
+        assert np.all(np.diff(t_ns) > 0)
         assert np.all(np.diff(t) > 0)
         # inside the row the E/W encoder runs at the row's speed (the drive's, 1 %)
         inside = (t > s["t_row0"] + 0.01) & (t < s["t_row0"] + r.duration - 0.01)
@@ -180,7 +181,7 @@ def test_the_sweep_streams_are_small_in_the_log(tmp_path):
     with RunLog(tmp_path / "o" / "runlog.sqlite") as log:
         rows = log._conn.execute("SELECT n_enc, length(enc) FROM sweep_rows WHERE run_id = ?",
                                  (res.run_id,)).fetchall()
-    assert rows and all(size == 24 * n for n, size in rows)   # 3 float64 a sample, no more
+    assert rows and all(size == 32 * n for n, size in rows)   # 4 float64 a sample, no more
 
 
 def test_sweep_defaults_are_the_documented_ones(tmp_path):
