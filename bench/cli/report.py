@@ -15,7 +15,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="DIR", default=None,
                    help="report folder (default: <log folder>/report-<RUN>)")
     p.add_argument("--plots", metavar="LIST", default=None,
-                   help="comma-separated plots to draw: quiver,time,histogram,trace "
+                   help="comma-separated plots to draw: quiver,time,histogram,trace,sweep "
                         "(default: all; 'none' for none)")
     p.set_defaults(func=handle)
 

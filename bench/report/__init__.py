@@ -5,21 +5,25 @@ per-frame criterion (``max_urad``, ``max_rotation_urad``, ``max_frame_time_s``) 
 :func:`bench.analysis.verdict.judge_frames`, the one function the CSV, the page and the pytest plugin
 use; RMS and the 99.73rd percentile stay run-level.
 
-Files (format :data:`FORMAT`; summary.json has ``"format": 2`` and frames.csv starts with the
-line ``# scanbench frames.csv format 2 ...``, read it with :func:`read_frames_csv`):
+Files (format :data:`FORMAT`; summary.json has ``"format": 3`` and frames.csv starts with the
+line ``# scanbench frames.csv format 3 ...``, read it with :func:`read_frames_csv`):
   summary.json  run, rig, scene, statistics, run verdict, per-frame verdict summary (failing
                 count and first ids), event counts, the bus counts (``"bus"``:
                 transactions, wire seconds, per link), the bus trace files, files
   frames.csv    one row per logged frame: per-criterion verdicts, then every logged value;
                 every column name ends in its unit (rad, deg, urad = µrad, s, counts,
                 steps, km, unitvec = a unit vector's component), angles in degrees beside
-                radians; ``frame_id`` is ``repeat/index``
+                radians; ``frame_id`` is ``repeat/index``; a sweep's window figures
+                ``enc_/truth_`` ``along_urad``, ``cross_urad``, ``smear_urad`` (format 3)
 Plots (matplotlib, Agg backend, imported only when a plot is asked for):
   quiver     pointing-error arrows over the field (E/W, N/S components, µrad)
   time       pointing error against scan time, with the criteria limits and resume marks
   histogram  distribution of the judged pointing error, with the limits and max / RMS / 99.73 %
   trace      targets, encoder and truth positions with the errors magnified at a stated
              scale, the region (Earth disk, sector, box) outline, in scan angles (deg)
+  sweep      continuous sweeps only: per row, cross- and along-scan error at every sample
+             against time from the row's start, frame windows shaded, turnarounds marked
+             (:mod:`bench.report.sweeps`; summary.json's ``sweep`` and the page's Sweep section)
 Only what was asked is computed: statistics the scene's criteria do not need are not
 computed, a plot not asked for is not drawn, ground errors only for geostationary scenes.
 

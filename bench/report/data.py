@@ -83,6 +83,7 @@ class ReportData:
     resumes: list = field(default_factory=list)  # frame index of the first frame after each resume
     bus: dict | None = None       # the run's bus counts (bench.store.bus), None if not logged
     traces: list = field(default_factory=list)   # the bus trace files its links wrote
+    sweep: list = field(default_factory=list)    # its swept rows' streams (RunLog.sweep_rows)
 
     @property
     def criteria(self):
@@ -131,7 +132,7 @@ def collect(log: RunLog, run_id: int) -> ReportData:
             f"criteria not judged: the logged scene no longer loads ({scene_error})",))
     return ReportData(run, frames, events, scene, scene_error, rig_of_run(run), summary, verdict,
                       judge_frames(frames, criteria, resumed), _resumes(frames, events),
-                      log.bus(run_id), log.traces(run_id))
+                      log.bus(run_id), log.traces(run_id), log.sweep_rows(run_id))
 
 
 def _resumes(frames, events) -> list[int]:

@@ -14,8 +14,10 @@ import numpy as np
 from bench.analysis.verdict import FRAME_CRITERIA
 from bench.errors import InputError
 from bench.report.data import DEG as _DEG, ReportData, calibration_of_run, utc
+from bench.report.sweeps import sweep_info
 
-FORMAT = 2  # of summary.json and frames.csv (1: the run log's column names, no units)
+FORMAT = 3  # of summary.json and frames.csv (1: the run log's column names, no units; 2: no
+            # sweep window columns)
 CSV_HEADER = (f"# scanbench frames.csv format {FORMAT}: one row per logged frame; units in the "
               "column names (rad, deg, urad = microradian, s, counts, steps, km, unitvec = unit-"
               "vector component); check_* columns: pass, fail, n/a (criterion does not apply), "
@@ -49,6 +51,9 @@ def summary_doc(data: ReportData, files: dict) -> dict:
         # schema 2, or a run that ended before its counts were logged)
         "bus": data.bus,
         "traces": data.traces,
+        # a continuous sweep's settings (None: the run swept nothing); its window figures'
+        # statistics are the summary's cross_scan_urad, along_scan_urad and smear_urad
+        "sweep": sweep_info(data),
         "files": files,
     }
 
@@ -101,6 +106,9 @@ CSV_COLUMNS: tuple = (
     *((n, _v(n)) for n in ("enc_err_urad", "enc_err_ew_urad", "enc_err_ns_urad",
                            "truth_err_urad", "truth_err_ew_urad", "truth_err_ns_urad",
                            "enc_ground_km", "truth_ground_km", "rotation_err_urad")),
+    # continuous sweeps: each frame window's figures (bench.analysis.sweep), empty otherwise
+    *((f"{w}_{n}_urad", _v(f"{w}_{n}_urad")) for w in ("enc", "truth")
+      for n in ("along", "cross", "smear")),
     ("lost_ns_counts", _v("lost_steps_ns")), ("lost_ew_counts", _v("lost_steps_ew")),
     ("frame_time_s", lambda f, fv: fv.time_s),
     ("frame_role", lambda f, fv: "step" if fv.step else "slew"),

@@ -71,6 +71,38 @@ def _bus_html(doc: dict, out) -> str:
     return "<h2>Bus</h2>" + body
 
 
+SWEEP_ROWS = (("cross_scan_urad", "Cross-scan error (largest in each window; judged by max_cross_scan_urad)"),
+              ("along_scan_urad", "Along-scan error (at each window's opening; max_along_scan_urad)"),
+              ("smear_urad", "Smear (peak-to-peak within each window; max_smear_urad)"))
+
+
+def _sweep_html(doc: dict) -> str:
+    """The Sweep section of a continuous sweep's page: its rate, sample rate and window, and
+    the statistics of the frames' window figures ('' for a run that swept nothing)."""
+    e = html.escape
+    info, s = doc.get("sweep"), doc["summary"]
+    if info is None:
+        return ""
+    win = info["window_s"]
+    win_txt = "n/a" if win is None else f"{win * 1e3:.4g} ms" + (
+        " (frame.integration_s)" if info["window_fixed"] else " (one frame width's crossing time)")
+    rows = "".join(
+        f"<tr><th scope=row>{e(label)}</th><td>µrad</td>" + "".join(
+            f"<td>{e(_fmt((s.get(key) or {}).get(k)))}</td>" for k in ("n", "max", "rms", "p9973"))
+        + "</tr>" for key, label in SWEEP_ROWS)
+    src = "truth sensor" if s.get("source") == "truth" else "encoders"
+    return (f'<h2>Sweep</h2><table id="sweep-settings">'
+            f"<tr><th scope=row>Scan rate</th><td>{info['rate_deg_s']:.4g} optical deg/s</td></tr>"
+            f"<tr><th scope=row>Sample rate</th><td>{e(_fmt(info['sample_hz'], ' Hz'))}</td></tr>"
+            f"<tr><th scope=row>Frame window</th><td>{e(win_txt)}</td></tr>"
+            f"<tr><th scope=row>Rows swept</th><td>{info['rows']}</td></tr></table>"
+            '<table id="sweep-statistics"><tr><th></th><th>unit</th><th>n</th><th>max</th>'
+            f"<th>RMS</th><th>99.73 %</th></tr>{rows}</table>"
+            f"<p><small>Window figures of the {e(src)} (the judged source) against the ideal "
+            "constant-rate line, over the logged frames; per sample along each row in the sweep "
+            "plot below.</small></p>")
+
+
 def page_html(doc: dict, data: ReportData, drawn: dict, captions: dict, out=None) -> str:
     """index.html for the summary ``doc`` of ``data``, with the plots ``drawn`` and their
     captions; ``out``: the report's folder (trace files are linked relative to it)."""
@@ -142,6 +174,7 @@ for it) or no data.</small></p>
 <table id="times"><tr><th>times (s, rig clock)</th><th>n</th><th>max</th><th>mean</th></tr>{times}</table>
 <p>Scan time {e(_fmt(s.get('scan_time_s'), ' s'))} (sum of frame times); frames flagged by the settle rule: {s['settle_flagged']}.
 Files: <a href="summary.json">summary.json</a>, <a href="frames.csv">frames.csv</a> (format {FORMAT}).</p>
+{_sweep_html(doc)}
 {_bus_html(doc, out)}
 <h2>Plots</h2>{imgs or '<p>none asked for</p>'}
 <h2>Events</h2><table id="events"><tr><th>t (s)</th><th>kind</th><th>message</th></tr>{ev}</table>

@@ -11,8 +11,9 @@ import numpy as np
 from bench.analysis.verdict import FAIL, NA, PASS
 from bench.errors import InputError
 from bench.report.data import DEG as _DEG, ReportData
+from bench.report.sweeps import figure_sweep
 
-PLOTS = ("quiver", "time", "histogram", "trace")
+PLOTS = ("quiver", "time", "histogram", "trace", "sweep")  # sweep: continuous sweeps only
 OFF_SCALE = 4.0  # a limit more than this many times the largest error is noted, not drawn
 
 
@@ -347,7 +348,8 @@ def figure_quiver(plt, data: ReportData):
 
 
 FIGURES = {"quiver": (figure_quiver, "quiver.png"), "time": (figure_time, "error_time.png"),
-           "histogram": (figure_histogram, "histogram.png"), "trace": (figure_trace, "trace.png")}
+           "histogram": (figure_histogram, "histogram.png"), "trace": (figure_trace, "trace.png"),
+           "sweep": (figure_sweep, "sweep_rows.png")}
 
 
 def draw_plots(out: Path, data: ReportData, plots) -> tuple[dict, dict]:
@@ -364,7 +366,10 @@ def draw_plots(out: Path, data: ReportData, plots) -> tuple[dict, dict]:
             if name not in plots:
                 continue
             build, fname = FIGURES[name]
-            fig, captions[name] = build(plt, data)
+            built = build(plt, data)
+            if built is None:   # nothing to draw (the sweep plot of a run that swept nothing)
+                continue
+            fig, captions[name] = built
             drawn[name] = _save(fig, out / fname)
             plt.close(fig)
     finally:

@@ -43,8 +43,8 @@ def test_report_files_and_numbers(logged):
     assert saved["scene"]["region"] == "box"
     assert doc["files"] == {"summary": "summary.json", "frames": "frames.csv", "quiver": "quiver.png",
                             "time": "error_time.png", "histogram": "histogram.png", "trace": "trace.png"}
-    assert saved["format"] == 2
-    assert (out / "frames.csv").read_text().startswith("# scanbench frames.csv format 2: ")
+    assert saved["format"] == 3
+    assert (out / "frames.csv").read_text().startswith("# scanbench frames.csv format 3: ")
     rows = read_frames_csv(out / "frames.csv")
     assert list(rows[0]) == list(CSV_COLUMN_NAMES)
     assert len(rows) == 15
@@ -362,8 +362,9 @@ def test_all_plots_of_a_run_whose_scene_no_longer_loads(tmp_path):
 
 def test_read_frames_csv_refuses_another_format(tmp_path):
     (tmp_path / "old.csv").write_text("repeat,idx\n0,1\n")
-    with pytest.raises(InputError, match=r"not a format-2 frames.csv \(no format line\)"):
+    with pytest.raises(InputError, match=r"not a format-3 frames.csv \(no format line\)"):
         read_frames_csv(tmp_path / "old.csv")
-    (tmp_path / "new.csv").write_text("# scanbench frames.csv format 3: ...\nrepeat\n")
-    with pytest.raises(InputError, match=r"\(format 3\)"):
-        read_frames_csv(tmp_path / "new.csv")
+    for other in (2, 4):   # format 2 lacks the sweep columns
+        (tmp_path / "new.csv").write_text(f"# scanbench frames.csv format {other}: ...\nrepeat\n")
+        with pytest.raises(InputError, match=rf"\(format {other}\)"):
+            read_frames_csv(tmp_path / "new.csv")
