@@ -23,10 +23,16 @@ A run whose log failed (disk full, I/O error, read-only: a storage fault) has ``
 its ``reason`` names the log file and SQLite's reason, and the JUnit properties say so
 (``exit_code``, ``run_status``, ``run_reason``); when the log cannot even be read back, the
 frame verdicts are empty and ``log_error`` (also a property) says why.
+A continuous sweep's result also has ``sweep`` (``{"rate_deg_s", "rows"}`` from its log, None
+for a run that swept nothing) and its statistics (``summary["cross_scan_urad"]``,
+``["along_scan_urad"]``, ``["smear_urad"]``); the JUnit properties carry them as
+``cross_scan_max_urad``, ``cross_scan_rms_urad``, ``along_scan_max_urad``, ...,
+``smear_max_urad``, ``smear_rms_urad``, ``sweep_rate_deg_s`` and ``sweep_rows``.
 Runs are logged in ``--bench-out DIR`` (default: a session temporary folder).
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -45,7 +51,7 @@ class SceneResult:
     every frame's verdict against the scene's per-frame criteria."""
 
     def __init__(self, result, frame_verdicts, log_error: str | None = None, events=(),
-                 retries: int = 0, bus: dict | None = None, traces=()):
+                 retries: int = 0, bus: dict | None = None, traces=(), sweep: dict | None = None):
         self.result = result
         self.frame_verdicts = frame_verdicts
         self.log_error = log_error  # why the frames could not be read back (storage fault)
@@ -56,9 +62,12 @@ class SceneResult:
         # and the bus trace files its links wrote
         self.bus = bus
         self.traces = list(traces)
+        # a continuous sweep's rate and rows from its log (None: the run swept nothing)
+        self.sweep = sweep
 
     def __getattr__(self, name):  # only for names this class does not have
-        if name in ("result", "frame_verdicts", "log_error", "events", "retries", "bus", "traces"):
+        if name in ("result", "frame_verdicts", "log_error", "events", "retries", "bus", "traces",
+                    "sweep"):
             raise AttributeError(name)
         return getattr(self.result, name)
 
@@ -113,13 +122,17 @@ def _frame_verdicts(result, scene_path, scene=None):
             frames = log.frames(result.run_id)
             resumed = [e["wall_time"] for e in log.events(result.run_id, "resumed")]
             bus, traces = log.bus(result.run_id), log.traces(result.run_id)
+            swept = log.sweep_rows(result.run_id)
     except (StorageFault, RunLogError, sqlite3.OperationalError) as exc:
         # the log's storage failed, or the log is damaged, after the run
         fault = exc if isinstance(exc, RunLogError) else storage_fault(result.log_path, exc)
         if fault is None:
             raise
-        return judge_frames([], criteria), str(fault), None, []
-    return judge_frames(frames, criteria, resumed), None, bus, traces
+        return judge_frames([], criteria), str(fault), None, [], None
+    sweep = None
+    if swept:  # a continuous sweep: its optical rate (every row's) and how many rows
+        sweep = {"rate_deg_s": math.degrees(float(swept[0]["rate"])), "rows": len(swept)}
+    return judge_frames(frames, criteria, resumed), None, bus, traces, sweep
 
 
 class EventRecorder:
@@ -168,9 +181,9 @@ class BenchRig:
         displays = [recorder, *kw.pop("displays", ())]
         result = _run(scene_path, rig_cfg=self.config, out_dir=self.out_dir, resume=resume,
                       displays=displays, **kw)
-        verdicts, log_error, bus, traces = _frame_verdicts(result, scene_path, kw.get("scene"))
+        verdicts, log_error, bus, traces, sweep = _frame_verdicts(result, scene_path, kw.get("scene"))
         return SceneResult(result, verdicts, log_error, events=recorder.seen,
-                           retries=recorder.retries, bus=bus, traces=traces)
+                           retries=recorder.retries, bus=bus, traces=traces, sweep=sweep)
 
     def open(self):
         """The open rig (context manager): devices for scripts that drive them directly."""
@@ -215,6 +228,9 @@ def run_scene_fixture(rig, request):
         record_property("judged_on", s.get("source"))
         for name, value in _statistics(s):
             record_property(name, value)
+        if result.sweep is not None:
+            record_property("sweep_rate_deg_s", f"{result.sweep['rate_deg_s']:.6g}")
+            record_property("sweep_rows", result.sweep["rows"])
         fv = result.frame_verdicts
         record_property("retries", result.retries)
         record_property("failing_frames", result.failing_count)
@@ -259,6 +275,10 @@ def _statistics(s: dict):
                                   ("encoder_urad", "encoder", "urad"),
                                   ("rotation_urad", "rotation", "urad"),
                                   ("ground_km", "ground", "km"),
+                                  # continuous sweeps: the frame windows' figures
+                                  ("cross_scan_urad", "cross_scan", "urad"),
+                                  ("along_scan_urad", "along_scan", "urad"),
+                                  ("smear_urad", "smear", "urad"),
                                   ("frame_time_s", "frame_time", "s"),
                                   ("slew_s", "slew", "s")):
         st = s.get(section) or {}
