@@ -1,10 +1,22 @@
-"""``bench sweep SCENE --settle 0,0.05,0.1,0.2 [--rig FILE] [--out DIR]``: error against run time.
+"""``bench sweep SCENE --settle 0,0.05,0.1,0.2 | --rate 2,5,10,20 [--rig FILE] [--out DIR]``:
+error against run time.
 
-Runs the scene once per settle time (a fixed dwell of that many seconds after each move,
-replacing the scene's settle rule), then prints a table of pointing error (max, RMS,
-99.73 %) against scan duration and draws it to ``<out>/sweep-<stem>.png`` (with the numbers
-in ``<out>/sweep-<stem>.csv``). Every run is logged in ``<out>/runlog.sqlite`` as usual.
-Exit codes: 0 every run completed, 2 bad input, 3 device fault, 130 stopped.
+``--settle``: runs the scene once per settle time (a fixed dwell of that many seconds after
+each move, replacing the scene's settle rule), then prints a table of pointing error (max,
+RMS, 99.73 %) against scan duration and draws it to ``<out>/sweep-<stem>.png`` (with the
+numbers in ``<out>/sweep-<stem>.csv``).
+
+``--rate`` (continuous sweeps, ``scan.pattern = "sweep"``; a step-stare scene is refused):
+runs the scene once per scan rate (optical deg/s, replacing ``scan.rate_deg_s``), then prints
+cross-scan error, along-scan error and smear (max and RMS over the frame windows) against scan
+duration, and writes ``<out>/sweep-rate-<stem>.csv`` and ``.png``. The frame window follows
+the rate (one frame width's crossing time) unless the scene fixes ``frame.integration_s``:
+then every rate integrates that long, as the one detector would. Every rate is planned
+against the rig before the first run, so a rate the axis cannot do is the plan's InputError
+(exit 2) before anything moves. ``--rate`` and ``--settle`` are mutually exclusive.
+
+Every run is logged in ``<out>/runlog.sqlite`` as usual. Exit codes: 0 every run completed,
+2 bad input, 3 device fault, 130 stopped.
 """
 from __future__ import annotations
 
@@ -14,15 +26,19 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from bench.cli.sweep_rate import output_paths
 from bench.errors import EXIT_STORAGE, StorageFault
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "sweep", help="run a scene at several settle times: pointing error against scan duration")
+        "sweep", help="run a scene at several settle times or scan rates: error against scan duration")
     p.add_argument("scene", metavar="SCENE", help="scene TOML file")
-    p.add_argument("--settle", metavar="LIST", required=True,
+    p.add_argument("--settle", metavar="LIST", default=None,
                    help="comma-separated settle (dwell) times in seconds, e.g. 0,0.05,0.1,0.2")
+    p.add_argument("--rate", metavar="LIST", default=None,
+                   help="comma-separated scan rates of a sweep scene, optical deg/s, e.g. "
+                        "2,5,10,20 (not with --settle)")
     p.add_argument("--rig", metavar="FILE", default=None,
                    help="rig TOML file (default: the built-in simulated rig)")
     p.add_argument("--out", metavar="DIR", default="runs",
@@ -83,20 +99,6 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
     return scene, results
 
 
-def output_paths(scene, out_dir) -> tuple[Path, Path]:
-    """``<out>/sweep-<stem>.csv`` and ``.png``; InputError naming the scene's output.stem if
-    either is a symlink leading outside the output folder (scene names must not write there)."""
-    from bench.errors import InputError
-
-    out = Path(out_dir)
-    paths = (out / f"sweep-{scene.output_stem}.csv", out / f"sweep-{scene.output_stem}.png")
-    for p in paths:
-        if p.is_symlink() and not p.resolve().is_relative_to(out.resolve()):
-            raise InputError(f"{p.name} in the output folder is a symlink to {p.resolve()}, "
-                             "outside the output folder; remove it", f"{scene.path}:output.stem")
-    return paths
-
-
 def _rows(results):
     for s, r in results:
         p = r.summary.get("pointing_urad") or {}
@@ -147,7 +149,16 @@ def write_outputs(scene, results, out_dir) -> tuple[Path, Path]:
 
 def handle(args) -> int:
     from bench.cli.exits import exit_code
+    from bench.errors import InputError
 
+    if args.rate is not None and args.settle is not None:
+        raise InputError("--rate and --settle are mutually exclusive: give one", "--rate")
+    if args.rate is not None:
+        from bench.cli.sweep_rate import handle_rate
+
+        return handle_rate(args)
+    if args.settle is None:
+        raise InputError("give --settle LIST (seconds) or --rate LIST (optical deg/s)", "bench sweep")
     settles = parse_settle(args.settle)
     scene, results = sweep(args.scene, settles, rig_path=args.rig, out_dir=args.out,
                            progress=sys.stderr, announce=lambda s: print(s, flush=True),

@@ -80,9 +80,10 @@ def test_sweep_bad_input_exits_2(tmp_path, capsys):
     scene.write_text(BOX)
     assert main(["sweep", str(scene), "--settle", "0,fast", "--out", str(tmp_path)]) == 2
     assert capsys.readouterr().err == "bench: --settle: not a number of seconds: 'fast' (expected e.g. 0,0.05,0.1)\n"
-    with pytest.raises(SystemExit) as exc:
-        main(["sweep", str(scene)])
-    assert exc.value.code == 2
+    # neither --settle nor --rate: one line naming both, exit 2
+    assert main(["sweep", str(scene)]) == 2
+    assert capsys.readouterr().err == ("bench: bench sweep: give --settle LIST (seconds) or --rate "
+                                       "LIST (optical deg/s)\n")
 
 
 def test_sweep_stopped_before_its_first_frame_exits_130_without_a_traceback(tmp_path, capsys,
