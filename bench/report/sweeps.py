@@ -7,8 +7,9 @@ against time from the row's start, frame windows shaded, turnarounds marked, lim
 A row's track needs the rig's encoder scales (the logged rig text) and the scene's mirror
 (the logged scene text); when either no longer loads, the row has no encoder track and the
 plot says so. Frames belong to the row of their repeat whose line they lie on (the frame's
-target N/S angle is the row's ``ns``), so a frame logged by an earlier pass of a re-swept
-row (a resume) is still shaded, on the last pass's clock when its window falls within it.
+target N/S angle is the row's ``ns``). A row's frames are logged once its pass is done (a row
+stopped mid-sweep logs none and is re-swept on resume), so they share the clock of the pass
+the log keeps last; a window outside that pass's streams is not drawn.
 """
 from __future__ import annotations
 
@@ -89,7 +90,8 @@ def row_tracks(data: ReportData) -> list[RowTracks]:
                 and f.get("t_moved") is not None and f.get("settle_s") is not None]
         for f in mine:
             o = float(f["t_moved"]) - row.t_row0
-            rt.windows.append((o, o + float(f["settle_s"])))
+            if span[0] <= o <= span[1]:
+                rt.windows.append((o, o + float(f["settle_s"])))
         if mine and scene is not None:
             last = max(mine, key=lambda f: row.direction * f["target_ew"])
             ew1 = last["target_ew"] + row.direction * scene.frame_ew / 2.0
