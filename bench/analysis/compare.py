@@ -319,6 +319,14 @@ SWEEP_SECTIONS = {"cross_scan_urad": "cross_urad", "along_scan_urad": "along_ura
                   "smear_urad": "smear_urad"}
 
 
+def sweep_source(frames: Sequence[Mapping]) -> str:
+    """Whose window figures a sweep is judged on: 'truth' when the truth sensor streamed along
+    the rows (any frame has its figures), else 'encoder' -- not :func:`pointing_source`, which
+    is 'truth' as soon as it read a step-stare frame (a space look) of a run whose truth sensor
+    does not stream, and would leave the sweep figures without data."""
+    return "truth" if any(f.get("truth_cross_urad") is not None for f in frames) else "encoder"
+
+
 def sweep_figure(frame: Mapping, figure: str, src: str):
     """A sweep frame's window figure (``cross_urad``, ``along_urad``, ``smear_urad``) of the
     judged source: the truth sensor's when the run is judged on it, else the encoders'."""
@@ -401,8 +409,12 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
     out["scan_time_s"] = float(sum(done)) if done else None
     if any(f.get("enc_cross_urad") is not None or f.get("truth_cross_urad") is not None
            for f in frames):   # a continuous sweep: its window figures, judged source
+        # the truth sensor's when it streamed along the rows; not merely because it read the
+        # step-stare frames (space looks) of a run whose truth sensor does not stream
+        ssrc = sweep_source(frames)
+        out["sweep_source"] = ssrc
         for section, figure in SWEEP_SECTIONS.items():
-            out[section] = stats((sweep_figure(f, figure, src) for f in frames), want=want)
+            out[section] = stats((sweep_figure(f, figure, ssrc) for f in frames), want=want)
     if ground:
         gcol = "truth_ground_km" if src == "truth" else "enc_ground_km"
         out["ground_km"] = stats((f.get(gcol) for f in frames), want=("n", "max", "rms", "p9973"))

@@ -220,9 +220,10 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
     ``slew_s``), unless the run has no frame steps at all. A frame with no value for a
     criterion is ``n/a`` for it (the run-level check fails only when no frame has data)."""
     from bench.analysis.compare import (SWEEP_SECTIONS, frame_steps, frame_time_judged, frame_times,
-                                        pointing_source, sweep_figure)
+                                        pointing_source, sweep_figure, sweep_source)
 
     src = pointing_source(frames)
+    ssrc = sweep_source(frames)
     col = "truth_err_urad" if src == "truth" else "enc_err_urad"
     limits = {n: float(getattr(criteria, n)) for n in FRAME_CRITERIA
               if criteria is not None and getattr(criteria, n, None) is not None}
@@ -236,7 +237,7 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
         for name, section in (("max_cross_scan_urad", "cross_scan_urad"),
                               ("max_along_scan_urad", "along_scan_urad"),
                               ("max_smear_urad", "smear_urad")):
-            values[name] = _abs(sweep_figure(f, SWEEP_SECTIONS[section], src))
+            values[name] = _abs(sweep_figure(f, SWEEP_SECTIONS[section], ssrc))
         checks = []
         for name, limit in limits.items():
             v = values[name]

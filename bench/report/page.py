@@ -90,7 +90,7 @@ def _sweep_html(doc: dict) -> str:
         f"<tr><th scope=row>{e(label)}</th><td>µrad</td>" + "".join(
             f"<td>{e(_fmt((s.get(key) or {}).get(k)))}</td>" for k in ("n", "max", "rms", "p9973"))
         + "</tr>" for key, label in SWEEP_ROWS)
-    src = "truth sensor" if s.get("source") == "truth" else "encoders"
+    src = "truth sensor" if s.get("sweep_source", s.get("source")) == "truth" else "encoders"
     return (f'<h2>Sweep</h2><table id="sweep-settings">'
             f"<tr><th scope=row>Scan rate</th><td>{info['rate_deg_s']:.4g} optical deg/s</td></tr>"
             f"<tr><th scope=row>Sample rate</th><td>{e(_fmt(info['sample_hz'], ' Hz'))}</td></tr>"

@@ -150,3 +150,28 @@ def test_a_step_stare_run_draws_no_sweep_plot(tmp_path):
     assert "sweep" not in doc["files"] and doc["sweep"] is None
     assert not (tmp_path / "rep" / "sweep_rows.png").exists()
     assert "<h2>Sweep</h2>" not in (tmp_path / "rep" / "index.html").read_text()
+
+
+def test_a_truth_sensor_that_read_only_the_space_looks_leaves_the_sweep_on_the_encoders():
+    # a sweep with space looks on a rig whose truth sensor does not stream: the space looks
+    # have truth errors (the run is judged on the truth sensor), the rows' windows only the
+    # encoders' figures, which the sweep statistics and frame checks must then use
+    from types import SimpleNamespace
+
+    from bench.analysis.compare import summarize
+    from bench.analysis.verdict import judge_frames
+
+    look = {"repeat": 0, "idx": 0, "kind": "space", "truth_err_urad": 5.0, "enc_err_urad": 6.0}
+    rows = [{"repeat": 0, "idx": i, "kind": "image", "enc_err_urad": 10.0, "enc_cross_urad": c,
+             "enc_along_urad": -a, "enc_smear_urad": 3.0} for i, (c, a) in enumerate(((40.0, 2.0), (90.0, 7.0)), 1)]
+    s = summarize([look, *rows])
+    assert s["source"] == "truth" and s["sweep_source"] == "encoder"
+    assert s["cross_scan_urad"]["n"] == 2 and s["cross_scan_urad"]["max"] == 90.0
+    assert s["along_scan_urad"]["max"] == 7.0
+    crit = SimpleNamespace(max_cross_scan_urad=50.0)
+    fv = judge_frames([look, *rows], crit)
+    assert [fv.frames[i].check("max_cross_scan_urad").result for i in range(3)] == ["n/a", "pass", "fail"]
+    # with the truth sensor's figures in the windows, those are judged
+    rows[1]["truth_cross_urad"] = 20.0
+    assert summarize([look, *rows])["sweep_source"] == "truth"
+    assert judge_frames([look, *rows], crit).frames[2].check("max_cross_scan_urad").result == "pass"
