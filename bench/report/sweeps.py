@@ -165,11 +165,11 @@ def figure_sweep(plt, data: ReportData):
                 ax.text(0.5, 0.5, "no track: the logged rig or scene no longer loads",
                         transform=ax.transAxes, ha="center", va="center", fontsize=8)
             lim = getattr(crit, key, None) if crit is not None else None
+            off = ""
             if lim is not None:
-                if top > 0 and lim > OFF_SCALE * top:
+                if top > 0 and lim > OFF_SCALE * top:   # noted in the title, off the data
                     note = f"{key} {lim:g} µrad: off the scale"
-                    ax.text(0.99, 0.95, note, transform=ax.transAxes, ha="right", va="top",
-                            fontsize=7, color="tab:red", gid=f"off-scale:{key}")
+                    off = f"; limit {lim:g} µrad off the scale"
                     if note not in notes:
                         notes.append(note)
                 else:
@@ -186,7 +186,10 @@ def figure_sweep(plt, data: ReportData):
                 ax.set_ylim(y0 - pad, y1 + pad)
             ax.set_ylabel(f"{label} (µrad)", fontsize=8)
             ax.set_title(f"repeat {r.repeat} row {r.row} ({'E' if r.direction > 0 else 'W'}-ward, "
-                         f"N/S {r.ns * _DEG:.2f}°): {label}", fontsize=8)
+                         f"N/S {r.ns * _DEG:.2f}°): {label}{off}", fontsize=8,
+                         color="tab:red" if off else "black")
+            if off:
+                ax.title.set_gid(f"off-scale:{key}")
             ax.tick_params(labelsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("time from the row's start (s, rig clock)")

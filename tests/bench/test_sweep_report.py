@@ -127,7 +127,7 @@ def test_the_sweep_plot_has_two_panels_per_row_with_windows_turnarounds_and_limi
             assert len(track.get_xdata()) > 20
             limit = "max_cross_scan_urad" if ax.get_gid().endswith("cross") else "max_along_scan_urad"
             drawn = sorted(ln.get_ydata()[0] for ln in ax.lines if ln.get_gid() == f"limit:{limit}")
-            noted = [t for t in ax.texts if t.get_gid() == f"off-scale:{limit}"]
+            noted = ax.title.get_gid() == f"off-scale:{limit}" and "off the scale" in ax.get_title()
             assert (drawn == ([-250.0, 250.0] if "cross" in limit else [-60.0, 60.0])) != bool(noted)
             assert "µrad" in ax.get_ylabel()
         # row 0's cross-scan error (~75 µrad) puts its limit on the scale
