@@ -320,9 +320,10 @@ SWEEP_SECTIONS = {"cross_scan_urad": "cross_urad", "along_scan_urad": "along_ura
 
 
 def sweep_source(frames: Sequence[Mapping]) -> str:
-    """Which stream the sweep figures are judged on: 'truth' when any frame has the truth
-    sensor's window figures (its stream), else 'encoder' (a truth sensor that cannot stream,
-    read on the space looks only, leaves the sweep to the encoders)."""
+    """Whose window figures a sweep is judged on: 'truth' when the truth sensor streamed along
+    the rows (any frame has its figures), else 'encoder' -- not :func:`pointing_source`, which
+    is 'truth' as soon as it read a step-stare frame (a space look) of a run whose truth sensor
+    does not stream, and would leave the sweep figures without data."""
     return "truth" if any(f.get("truth_cross_urad") is not None for f in frames) else "encoder"
 
 
@@ -408,10 +409,12 @@ def summarize(frames: Sequence[Mapping], *, ground: bool = False,
     out["scan_time_s"] = float(sum(done)) if done else None
     if any(f.get("enc_cross_urad") is not None or f.get("truth_cross_urad") is not None
            for f in frames):   # a continuous sweep: its window figures, judged source
-        sw = sweep_source(frames)
-        out["sweep_source"] = sw
+        # the truth sensor's when it streamed along the rows; not merely because it read the
+        # step-stare frames (space looks) of a run whose truth sensor does not stream
+        ssrc = sweep_source(frames)
+        out["sweep_source"] = ssrc
         for section, figure in SWEEP_SECTIONS.items():
-            out[section] = stats((sweep_figure(f, figure, sw) for f in frames), want=want)
+            out[section] = stats((sweep_figure(f, figure, ssrc) for f in frames), want=want)
     if ground:
         gcol = "truth_ground_km" if src == "truth" else "enc_ground_km"
         out["ground_km"] = stats((f.get(gcol) for f in frames), want=("n", "max", "rms", "p9973"))

@@ -223,7 +223,7 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
                                         pointing_source, sweep_figure, sweep_source)
 
     src = pointing_source(frames)
-    sw_src = sweep_source(frames)
+    ssrc = sweep_source(frames)
     col = "truth_err_urad" if src == "truth" else "enc_err_urad"
     limits = {n: float(getattr(criteria, n)) for n in FRAME_CRITERIA
               if criteria is not None and getattr(criteria, n, None) is not None}
@@ -237,7 +237,7 @@ def judge_frames(frames, criteria, resumed=()) -> FrameVerdicts:
         for name, section in (("max_cross_scan_urad", "cross_scan_urad"),
                               ("max_along_scan_urad", "along_scan_urad"),
                               ("max_smear_urad", "smear_urad")):
-            values[name] = _abs(sweep_figure(f, SWEEP_SECTIONS[section], sw_src))
+            values[name] = _abs(sweep_figure(f, SWEEP_SECTIONS[section], ssrc))
         checks = []
         for name, limit in limits.items():
             v = values[name]
