@@ -76,8 +76,8 @@ def row_tracks(data: ReportData) -> list[RowTracks]:
                         int(d["direction"]), float(d["ew0"]), float(d["ns"]))
         enc = None
         if d["enc"] is not None and scales is not None and mirror is not None:
-            t, c_ns, c_ew = d["enc"]
-            enc = sw.encoder_track(row, row.t_row0, mirror, t, c_ns, c_ew, scales, emc)
+            t, c_ns, c_ew, t_ns = d["enc"]
+            enc = sw.encoder_track(row, row.t_row0, mirror, t, c_ns, c_ew, scales, emc, t_ns)
         truth = sw.truth_track(row, row.t_row0, *d["truth"]) if d.get("truth") is not None else None
         ts = [tr.t for tr in (enc, truth) if tr is not None and tr.t.size]
         if not ts and d["enc"] is not None and d["enc"][0].size:

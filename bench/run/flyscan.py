@@ -49,6 +49,7 @@ from drivers.errors import DeviceFault, DeviceTimeout
 
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
 NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
+TRUTH_TAIL_S = 0.2           # at most this long for the truth stream to pass a row's last window
 
 
 class SweepCycle:
@@ -118,9 +119,10 @@ class SweepCycle:
         self._flying = None
         settle_note = None
         if fly is not None and fly[0] is row:   # reversing from the last row's run-down end
-            _row, t_go, from_ew, last_ns, _t_pred_arrive = fly
-            # sampled while the E/W runs down and the N/S steps, until the E/W reverses
-            pre = self._sample_until(t_go, period, last_ns)
+            _row, t_go, from_ew, last_ns, pre = fly
+            left = t_go - self._now()       # (a pause in between: the axes stood since)
+            if left > 0:
+                self._sleep(left)
             speed = self._row_speed(row)
             t_b = self._now()
             self._dev(ew_ax.move_to, int(row.end_ew), speed)
@@ -129,12 +131,12 @@ class SweepCycle:
             t_ns_arrive = pre[4]
             ns_from = t_c if t_ns_arrive is not None else math.inf   # then it follows the line
         else:
+            self._stream(True)              # lines before the row: its first window is bracketed
             if self._pos == tuple(row.start):
                 t_moved = self._now()
             else:
                 t_moved = self._approach(row.start)
             self._settle(_Settled(first), t_moved)
-            self._stream(True)
             speed = self._row_speed(row)
             t_b = self._now()
             self._dev(ew_ax.move_to, int(row.end_ew), speed)
@@ -151,7 +153,6 @@ class SweepCycle:
         enc_ew: list[int] = pre[3]
         flying = fly is not None and fly[0] is row
         tr: list = list(getattr(self, "_pending_truth", []))
-        self._pending_truth = []
         ns_streams = row.streams_ns
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
@@ -212,7 +213,10 @@ class SweepCycle:
                                                     self._row_speed(nxt), self.scales.move_s,
                                                     self._settle_hold(), period)
             self._dev(ns_ax.move_to, b0)
-            self._flying = (nxt, t_go, float(row.end_ew), b0, t_arr)
+            # sampled while the E/W runs down and the N/S steps, until the E/W reverses: the
+            # next row's first samples, and this row's truth stream to its last window's end
+            pre = self._sample_until(t_go, period, b0)
+            self._flying = (nxt, t_go, float(row.end_ew), b0, pre)
             ends = None
             self._pos = None
         elif nxt is not None:                # both axes to the next run-up start, standing
@@ -233,7 +237,15 @@ class SweepCycle:
             self._wait_standing(ends, prof.t0 + prof.duration)
         if streaming:
             tr.extend(self._dev(self.truth.read_stream))
-        if self._flying is None:
+        if self._flying is not None:        # the turnaround's truth lines: both rows see them
+            tr.extend(self._pending_truth)
+        else:
+            if streaming:                   # the stream past the last window's close
+                t_wait = self._now() + TRUTH_TAIL_S
+                while (not tr or tr[-1].t < t_last_window) and self._now() < t_wait:
+                    self._sleep(period)
+                    tr.extend(self._dev(self.truth.read_stream))
+            self._pending_truth = []
             self._stream(False)
         t_end = self._now()
         standing = None
@@ -304,6 +316,8 @@ class SweepCycle:
         tn: list[float] = []
         cn: list[int] = []
         ce: list[int] = []
+        got: list = []
+        self._pending_truth = got
         arrived = None
         while True:
             self._stop_now()
@@ -315,9 +329,7 @@ class SweepCycle:
             if arrived is None and self._ns_arrived(ns_target, rd, cn, math.inf, self._now()):
                 arrived = self._now()
             if self._streaming:
-                if not hasattr(self, "_pending_truth"):
-                    self._pending_truth = []
-                self._pending_truth.extend(self._dev(self.truth.read_stream))
+                got.extend(self._dev(self.truth.read_stream))
             left = t_end - self._now()
             if left <= 0:
                 return te, tn, cn, ce, arrived

@@ -18,6 +18,7 @@ from bench.scene.config import GEO_RADIUS_KM, EARTH_A_KM, load_rig, load_scene, 
 from bench.errors import InputError
 from bench.scene.grid import plan_grid
 from bench.scene.motion import move_time
+from bench.scene import sweep as sw
 from bench.scene.planner import make_plan, region_geometry
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -404,8 +405,11 @@ def test_sweep_settles_only_at_row_starts_and_is_faster(tmp_path, rig):
     rows = [f.row for f in sweep.frames]
     assert [f.settle for f in sweep.frames] == [i == 0 or rows[i] != rows[i - 1] for i in range(len(rows))]
     assert sum(f.settle for f in sweep.frames) == len(set(rows)) == 5
-    assert sweep.settle_s == pytest.approx(5 * 0.05) and step.settle_s == pytest.approx(len(rows) * 0.05)
-    assert sweep.slew_s < step.slew_s
+    # one standing settle, before the first row; every other row is entered by a flying
+    # turnaround, whose dwell is held inside the turnaround (bench.scene.sweep.turnaround)
+    assert sweep.settle_s == pytest.approx(0.05) and step.settle_s == pytest.approx(len(rows) * 0.05)
+    assert all(sw.reverses_into(a, b) for a, b in zip(sweep.rows, sweep.rows[1:]))
+    assert sweep.estimated_duration_s < 0.6 * step.estimated_duration_s
 
 
 # ----------------------------------------------------------------------------- limits

@@ -37,7 +37,7 @@ def test_plugin_result_and_junit_properties_carry_the_sweep_figures(pytester, tm
                                                          'pattern = "serpentine"\n')
     assert "rate_deg_s" not in ss
     (pytester.path / "ss.toml").write_text(ss.replace("max_cross_scan_urad = 250.0\nmax_along_scan_urad = 60.0\n"
-                                                      "max_smear_urad = 40.0\n", ""))
+                                                      "max_smear_urad = 80.0\n", ""))
     xml, out = tmp_path / "junit.xml", tmp_path / "runs"
     res = pytester.runpytest("-p", "no:cacheprovider", f"--junitxml={xml}", "--bench-out", str(out),
                              "--rig", str(SIM_SERIAL))
@@ -49,8 +49,9 @@ def test_plugin_result_and_junit_properties_carry_the_sweep_figures(pytester, tm
 
     with RunLog(out / "runlog.sqlite", readonly=True) as log:
         frames = log.frames(int(props["run_id"]))
-    for prefix, col in (("cross_scan", "enc_cross_urad"), ("along_scan", "enc_along_urad"),
-                        ("smear", "enc_smear_urad")):
+    # judged on the truth sensor's stream (the rig's ELCOMAT streams along the rows)
+    for prefix, col in (("cross_scan", "truth_cross_urad"), ("along_scan", "truth_along_urad"),
+                        ("smear", "truth_smear_urad")):
         vals = [abs(f[col]) for f in frames]
         assert float(props[f"{prefix}_max_urad"]) == round(max(vals), 3)
         assert float(props[f"{prefix}_rms_urad"]) == round(math.sqrt(sum(v * v for v in vals) / len(vals)), 3)

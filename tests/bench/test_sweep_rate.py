@@ -43,8 +43,9 @@ def test_rate_sweep_table_csv_and_plot(tmp_path, capsys):
             # crossing time at it (the scene does not fix frame.integration_s)
             assert {round(r["rate"], 12) for r in log.sweep_rows(run_id)} == {round(math.radians(rate), 12)}
             assert all(f["settle_s"] == pytest.approx(1.0 / rate, rel=1e-9) for f in frames)
-            for short, col in (("cross", "enc_cross_urad"), ("along", "enc_along_urad"),
-                               ("smear", "enc_smear_urad")):
+            # judged on the truth sensor's stream (the rig's ELCOMAT streams)
+            for short, col in (("cross", "truth_cross_urad"), ("along", "truth_along_urad"),
+                               ("smear", "truth_smear_urad")):
                 vals = [abs(f[col]) for f in frames]
                 assert float(row[f"{short}_max_urad"]) == pytest.approx(max(vals), rel=1e-12)
                 assert float(row[f"{short}_rms_urad"]) == pytest.approx(

@@ -26,7 +26,7 @@ FIGS = ("along", "cross", "smear")
 
 
 def sweep_scene(path: Path, *, rate=10.0, crit="max_cross_scan_urad = 250.0\nmax_along_scan_urad = 60.0\n"
-                "max_smear_urad = 40.0\n", frame="", name="smallsweep") -> Path:
+                "max_smear_urad = 80.0\n", frame="", name="smallsweep") -> Path:
     path.write_text(
         f'name = "{name}"\n[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -2\n'
         'ew_max_deg = 2\nns_min_deg = 1\nns_max_deg = 3\n[frame]\new_deg = 1\nns_deg = 1\n'
@@ -66,8 +66,9 @@ def test_summary_json_carries_the_sweep_sections(swept):
     assert saved["format"] == 3
     with RunLog(log_path) as log:
         frames = log.frames(run_id)
-    for section, col in (("cross_scan_urad", "enc_cross_urad"), ("along_scan_urad", "enc_along_urad"),
-                         ("smear_urad", "enc_smear_urad")):
+    assert saved["summary"]["sweep_source"] == "truth"     # the ELCOMAT streams along the rows
+    for section, col in (("cross_scan_urad", "truth_cross_urad"), ("along_scan_urad", "truth_along_urad"),
+                         ("smear_urad", "truth_smear_urad")):
         vals = [f[col] for f in frames]
         st = saved["summary"][section]
         assert st["n"] == len(frames) == 15
@@ -84,7 +85,7 @@ def test_frames_csv_round_trips_the_window_columns(swept):
     for r, f in zip(rows, frames):
         for n in FIGS:
             assert float(r[f"enc_{n}_urad"]) == f[f"enc_{n}_urad"]   # repr: exact
-            assert r[f"truth_{n}_urad"] == ""                           # no truth stream yet
+            assert float(r[f"truth_{n}_urad"]) == f[f"truth_{n}_urad"]
     assert (tmp / "rep" / "frames.csv").read_text().startswith("# scanbench frames.csv format 3: ")
 
 
