@@ -31,6 +31,7 @@ run ends ``failed`` where the log can record it, and the exception propagates.
 """
 from __future__ import annotations
 
+import math
 import signal
 import sqlite3
 import sys
@@ -98,6 +99,7 @@ def _next_row(schedule, row):
 # run aborted (exit 130); none may kill the process with the axes moving.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 S = RunState
+SPEED_OFF_WARN = 0.001   # a sweep's E/W speed this far off the rate asked is warned about
 
 
 @dataclass
@@ -379,6 +381,14 @@ class Engine(FrameCycle, SweepCycle):
         if why is not None:
             self.start_events.append(("warning", why))
             return None
+        q = getattr(self.axes[1], "quantize_speed", None)
+        if q is not None and rows:
+            off = max(abs(float(q(r.speed)) / r.speed - 1.0) for r in rows)
+            if off > SPEED_OFF_WARN:
+                self.start_events.append(("warning", (
+                    f"the E/W drive runs the rows up to {100 * off:.2f} % off the rate asked "
+                    f"({math.degrees(rows[0].rate):g} deg/s; its speed resolution): the along-scan "
+                    f"error grows by as much along each row")))
         return rows
 
     def _lost_displays(self) -> list[str]:

@@ -45,7 +45,7 @@ from bench.analysis.compare import compare_frame
 from bench.run import events as ev
 from bench.run.wait import Standing, wait_for
 from drivers.base import axis_statuses, move_axes, read_encoders
-from drivers.errors import DeviceFault, DeviceTimeout
+from drivers.errors import ConfigurationError, DeviceFault, DeviceTimeout
 
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
 NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
@@ -156,6 +156,7 @@ class SweepCycle:
         ns_streams = row.streams_ns
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
+        ns_floor = self._slowest_speed(ns_ax, ns_min) if ns_streams else ns_min
         t_last_window = t_pred0 + max(w[1] for w in row.windows)
         streaming = self._streaming
         ns_delay = 0.0
@@ -187,6 +188,8 @@ class SweepCycle:
                 step = row.beta_at_alpha(prof.x_at(t_eff + period)) - line   # the line's advance
                 move = step + NS_LOOP_GAIN * (line - here)                    # and half the lag
                 v = min(ns_cfg.max_speed, max(ns_min, abs(move) / period))
+                if v < ns_floor:
+                    v = ns_floor
                 ahead = v * v / (2.0 * ns_cfg.accel) * (1.0 if move >= 0 else -1.0)
                 tgt = int(round(here + move + ahead))
                 if tgt != last_ns or abs(move) >= 1.0:
@@ -274,6 +277,21 @@ class SweepCycle:
         elif not on and self._streaming:
             self._dev(self.truth.stop_stream)
             self._stream_on = False
+
+    def _slowest_speed(self, ax, want: float) -> float:
+        """The slowest speed at or above ``want`` that the drive can set (a drive whose speed
+        comes in coarse units refuses less than one: Leadshine's whole rpm)."""
+        q = getattr(ax, "quantize_speed", None)
+        if q is None:
+            return want
+        v = want
+        for _ in range(20):
+            try:
+                q(v)
+                return v
+            except ConfigurationError:
+                v *= 1.5
+        return v
 
     def _ns_steps(self, counts) -> float:
         """The N/S axis's position in steps from its encoder (less the baseline after homing)."""

@@ -489,8 +489,9 @@ def estimate_sweep(plan, rows: list[Row], pace):
         """What the step-stare model counts for its move into ``b`` (and the read there)."""
         a = seq[-1] if seq else _Pose(0, 0, True)
         leg = (b.steps_ns - a.steps_ns, b.steps_ew - a.steps_ew)
-        t_seen, _ = _legs_time([leg], rig, None, pace, [(cost.move_commands((b.steps_ns, b.steps_ew)),
-                                                         cost.status_poll((b.steps_ns, b.steps_ew)))])
+        end = (b.steps_ns, b.steps_ew)
+        t_seen, _ = _legs_time([leg], rig, None, pace, [(cost.move_commands(end),
+                                                         cost.status_poll(end), cost.move_starts(end))])
         return t_seen + enc_s + t_truth
 
     for n, (kind, item) in enumerate(items):

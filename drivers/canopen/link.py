@@ -227,6 +227,9 @@ class CanLink(Link, BatchedReads, BatchedMoves):
         left = self._wire_free - self.clock.now()
         if left > 0:
             self.clock.sleep(left)
+        settle = getattr(self.clock, "settle", None)   # a simulated clock: the emulator has
+        if settle is not None:                         # acted on them (timebase.clock)
+            settle()
 
     def trace_writer(self, path: str, device: str):
         return CanTraceWriter(path, self.name)

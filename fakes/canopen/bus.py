@@ -72,8 +72,10 @@ class WireNetwork(canopen.Network):
         self.frames_charged = 0
         self.busy_until = float("-inf")
         self._timeline = threading.Lock()
-        # before canopen's own listener: charge first
+        self.in_hand = 0        # frames taken off the bus and not yet handled by every listener
+        # before canopen's own listener: charge first; after it: the frame is handled
         self.listeners.insert(0, cast(Any, _Charger(self)))
+        self.listeners.append(cast(Any, _Handled(self)))
 
     def charge(self, can_id: int, data: bytes, remote: bool = False, request: bool = False) -> float:
         """Move the clock on by the frame's wire time (and, first, ``latency_s`` for a
@@ -108,6 +110,39 @@ class WireNetwork(canopen.Network):
         super().send_message(can_id, data, remote)
 
 
+class _Handled(can.Listener):
+    """The last listener: the frame has been handled by the nodes (see ``WireNetwork.settled``)."""
+
+    def __init__(self, network: WireNetwork):
+        self.network = network
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.network.in_hand -= 1
+
+    def stop(self) -> None:
+        pass
+
+
+def settled(network: WireNetwork, bus, limit_s: float = 2.0) -> None:
+    """Return (real time, bounded) once every frame sent to the rig so far has been handled: the
+    simulated clock's settler (timebase.clock ``settle``). A frame nobody answers (an RPDO) acts
+    at its own time on the rig's clock (``Plant.at``), which only holds if no other emulator
+    thread (the ELCOMAT's stream) reads the plant past that time first: the sender settles."""
+    queue = getattr(bus, "queue", None)
+    if queue is None:
+        return
+    end = time.monotonic() + limit_s
+    quiet = 0
+    while time.monotonic() < end:
+        if queue.qsize() == 0 and network.in_hand <= 0:
+            quiet += 1
+            if quiet >= 2:      # twice, apart: not caught between a recv and its first listener
+                return
+        else:
+            quiet = 0
+        time.sleep(0.0001)
+
+
 class _Charger(can.Listener):
     """Charges every frame the rig's bus receives (remote frames too; error frames are not
     frames of the protocol and extended identifiers are not CANopen's), or puts it on the
@@ -117,6 +152,7 @@ class _Charger(can.Listener):
         self.network = network
 
     def on_message_received(self, msg: can.Message) -> None:
+        self.network.in_hand += 1
         if msg.is_error_frame or msg.is_extended_id or msg.dlc > 8:
             return
         try:

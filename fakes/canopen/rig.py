@@ -11,7 +11,7 @@ import tty
 
 import can
 
-from fakes.canopen.bus import DEFAULT_BITRATE, DEFAULT_LATENCY_S, Producer, WireNetwork
+from fakes.canopen.bus import DEFAULT_BITRATE, DEFAULT_LATENCY_S, Producer, WireNetwork, settled
 from fakes.canopen.cia402 import Cia402Slave
 from fakes.canopen.cia406 import Cia406Slave
 from fakes.canopen.node import _Slave
@@ -69,6 +69,10 @@ class CanopenRig:
                 self.network.connect(interface=interface, channel=channel, bitrate=bitrate, **bus_kwargs)
             else:
                 self.network.connect()
+            add = getattr(self.clock, "add_settler", None)
+            if add is not None and getattr(self.network.bus, "queue", None) is not None:
+                self._settler = lambda: settled(self.network, self.network.bus)
+                add(self._settler)
             self.producer = Producer(self.clock, self.slaves.values())
             for slave in self.slaves.values():
                 slave.producer = self.producer
@@ -91,6 +95,10 @@ class CanopenRig:
 
     def close(self) -> None:
         """Stop the producer thread, every slave, the Notifier thread and the bus."""
+        remove = getattr(self.clock, "remove_settler", None)
+        if remove is not None and getattr(self, "_settler", None) is not None:
+            remove(self._settler)
+            self._settler = None
         if self.producer is not None:
             self.producer.close()
             self.producer = None

@@ -18,7 +18,7 @@ from bench.scene.planner import make_plan
 from bench.store.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[2]
-RIGS = ["sim-serial"]   # the rigs whose axes take a move's speed (all three once they do)
+RIGS = ["sim", "sim-serial", "sim-can"]   # Modbus TCP, Zaber + RTU, CANopen
 SMALL = ('[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -2\new_max_deg = 2\n'
          'ns_min_deg = 1\nns_max_deg = 4\n[frame]\new_deg = 1\nns_deg = 1\n'
          '[scan]\npattern = "sweep"\nrate_deg_s = 15\nsample_hz = 50\n'
