@@ -52,14 +52,14 @@ timeout_s = 0.5
 
 
 def random_sectors(n: int, seed: int, folder: Path) -> list[Path]:
-    """``n`` sector scenes of 1° frames, 6-20° of latitude and longitude, centred within 45°
+    """``n`` sector scenes of 1° frames, 15-45° of latitude and longitude, centred within 45°
     of the sub-satellite point (on the visible disk, away from the limb)."""
     import random
 
     rng = random.Random(seed)
     out = []
     for i in range(n):
-        dlat, dlon = rng.uniform(6, 20), rng.uniform(6, 20)
+        dlat, dlon = rng.uniform(15, 45), rng.uniform(15, 45)
         lat = rng.uniform(-40 + dlat / 2, 40 - dlat / 2)
         lon = 104.7 + rng.uniform(-40 + dlon / 2, 40 - dlon / 2)
         p = folder / f"random{i}.toml"

@@ -197,7 +197,7 @@ class SweepCycle:
                     self._dev(ns_ax.move_to, tgt, v)
                     ns_delay = 0.5 * (self._now() - t_b)
                     last_ns = tgt
-            if t_k > t_last_window + period:
+            if t_k - period >= t_last_window:   # this tick's read was at or after the close
                 break
             left = t_k - self._now()
             if left > 0:

@@ -448,10 +448,10 @@ def schedule(plan, rows: list[Row]) -> list[tuple[str, object]]:
 
 
 def row_loop_s(row: Row, period: float, lead: float | None = None) -> float:
-    """From the E/W command to the sample loop's end: the last tick after the last window
-    closed plus one period (:mod:`bench.run.flyscan`); ``lead``: command to row start."""
-    last = (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows) + period
-    return math.floor(last / period + 1e-9) * period
+    """From the E/W command to the sample loop's end: the first tick at or after the last
+    window's close (:mod:`bench.run.flyscan`); ``lead``: command to row start."""
+    last = (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows)
+    return math.ceil(last / period - 1e-9) * period
 
 
 def estimate_sweep(plan, rows: list[Row], pace):
