@@ -387,8 +387,8 @@ class Engine(FrameCycle, SweepCycle):
             if off > SPEED_OFF_WARN:
                 self.start_events.append(("warning", (
                     f"the E/W drive runs the rows up to {100 * off:.2f} % off the rate asked "
-                    f"({math.degrees(rows[0].rate):g} deg/s; its speed resolution): the along-scan "
-                    f"error grows by as much along each row")))
+                    f"({math.degrees(rows[0].rate):g} deg/s; its speed resolution): each row's "
+                    f"windows follow the rate it runs (logged per row)")))
         return rows
 
     def _lost_displays(self) -> list[str]:

@@ -157,7 +157,8 @@ class SweepCycle:
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
         ns_floor = self._slowest_speed(ns_ax, ns_min) if ns_streams else ns_min
-        t_last_window = t_pred0 + max(w[1] for w in row.windows)
+        run = plan_sweep.at_speed(row, prof_speed(prof, row))   # the row as the drive runs it
+        t_last_window = t_pred0 + max(w[1] for w in run.windows)
         streaming = self._streaming
         ns_delay = 0.0
         k = 0
@@ -257,7 +258,7 @@ class SweepCycle:
             self._pos = ends
         if settle_note is not None:
             self._event("settle_timeout", settle_note)
-        return self._row_records(row, frames, t_start, t_end, t_pred0, prof,
+        return self._row_records(run, frames, t_start, t_end, t_pred0, prof,
                                  (np.array(enc_t), np.array(enc_ns), np.array(enc_ew),
                                   np.array(enc_tn)),
                                  _truth_arrays(tr) if streaming else None, standing,
@@ -478,6 +479,12 @@ class _Settled:
 
     def __init__(self, fr):
         self.index, self.repeat, self.settle = fr.index, fr.repeat, True
+
+
+def prof_speed(prof, row) -> float:
+    """The cruise speed of a row's E/W profile (its speed as the drive runs it)."""
+    return max((abs(prof.state_at(prof.t0 + sum(p[0] for p in prof.phases[:i + 1]))[1])
+                for i in range(len(prof.phases))), default=row.speed) or row.speed
 
 
 def first_of(frames, row):

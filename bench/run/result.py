@@ -91,6 +91,12 @@ class RunResult:
         enc = self.summary.get("encoder_urad") or {}
         # beside the truth sensor's figure, what the encoders say (through the model)
         also = f" (encoders: rms {fmt(enc.get('rms'))})" if src == "truth" else ""
+        sweep = ""
+        if "cross_scan_urad" in self.summary:   # a continuous sweep: its window figures too
+            mx = lambda k: fmt((self.summary.get(k) or {}).get("max"))  # noqa: E731
+            sweep = (f"; sweep ({self.summary.get('sweep_source', src)}) max cross-scan "
+                     f"{mx('cross_scan_urad')}, along-scan {mx('along_scan_urad')}, smear "
+                     f"{mx('smear_urad')} µrad")
         return (f"run {self.run_id} {self.status}: {self.frames_logged}/{self.frames_planned} frames, "
                 f"{src} pointing error max {fmt(p.get('max'))} "
-                f"rms {fmt(p.get('rms'))} µrad{also}; {self.verdict.line()}")
+                f"rms {fmt(p.get('rms'))} µrad{also}{sweep}; {self.verdict.line()}")

@@ -330,6 +330,22 @@ def _extend_rundowns(rows: list[Row], limits) -> list[Row]:
     return out
 
 
+def at_speed(row: Row, speed: float) -> Row:
+    """``row`` as the E/W drive runs it at ``speed`` steps/s (its speed units' resolution):
+    the optical rate scaled by ``speed / row.speed``, the windows (their length kept) centred
+    where that line crosses the frames' centres. The ideal line of the along-scan error is
+    then the one the drive can run; the engine warns how far it is from the rate asked."""
+    import dataclasses
+
+    if speed == row.speed:
+        return row
+    rate = row.rate * speed / row.speed
+    centres = tuple(c * row.rate / rate for c in row.centres)
+    half = tuple(0.5 * (w[1] - w[0]) for w in row.windows)
+    return dataclasses.replace(row, rate=rate, speed=speed, centres=centres,
+                               windows=tuple((c - h, c + h) for c, h in zip(centres, half)))
+
+
 def standing_profile(row: Row, t_cmd: float, speed: float | None = None) -> Profile:
     """The E/W profile of a row started standing at its run-up start, commanded at ``t_cmd``."""
     return Profile(t_cmd, row.start[1], 0.0, row.end_ew, row.speed if speed is None else speed,

@@ -193,3 +193,30 @@ def test_sweep_defaults_are_the_documented_ones(tmp_path):
     assert sc.rate is None and sc.sample_hz == 50.0 and sc.integration_s is None
     rate = sweep.scene_rate(plan)
     assert sweep.integration_s(plan, rate) == pytest.approx(sc.frame_ew / rate)
+
+
+def test_a_drive_with_coarse_speed_units_runs_its_rows_at_its_own_rate_and_says_so(tmp_path):
+    # the default rig's Leadshine drives set a move's speed in whole rpm (213.3 steps/s): the
+    # row runs at the rate that speed gives, its windows follow it, and the run says so
+    from drivers.modbus.devices import ModbusAxis
+
+    scene = small_scene(tmp_path)
+    cfg = load_rig(rig_path("sim"))
+    plan = make_plan(load_scene(scene), cfg)
+    res = run_scene(scene, rig_path=rig_path("sim"), out_dir=tmp_path / "out")
+    assert res.status == "completed", res.reason
+    with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
+        warn = [e["message"] for e in log.events(res.run_id, "warning")]
+        streams = log.sweep_rows(res.run_id)
+    assert len(warn) == 1 and "off the rate asked" in warn[0] and "its speed resolution" in warn[0]
+    params = dict(cfg.axes["ew"].params)
+    for r, s in zip(plan.rows, streams):
+        q = ModbusAxis.speed_for(params, r.speed, name="axis.ew")
+        assert q != r.speed
+        assert s["rate"] == pytest.approx(r.rate * q / r.speed, rel=1e-12)
+    # the along-scan error is the mirror's against the line the drive runs, not the rounding
+    # (0.2 % of a row: 100-300 µrad at its end); the encoders' track, whose crossing of the
+    # row's start is the trigger
+    with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
+        along = [abs(f["enc_along_urad"]) for f in log.frames(res.run_id)]
+    assert max(along) < 10.0
