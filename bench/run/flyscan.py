@@ -65,6 +65,7 @@ class SweepCycle:
     _enc_minus_cmd: tuple[float, float]
     _pos: tuple[int, int] | None
     _baseline: tuple[float, float]
+    _pending_truth: list
 
     # provided by the engine / FrameCycle
     def _dev(self, fn, *args):  # pragma: no cover - the engine's

@@ -8,6 +8,7 @@ import os
 import select
 import threading
 import tty
+from typing import Callable
 
 import can
 
@@ -71,7 +72,8 @@ class CanopenRig:
                 self.network.connect()
             add = getattr(self.clock, "add_settler", None)
             if add is not None and getattr(self.network.bus, "queue", None) is not None:
-                self._settler = lambda: settled(self.network, self.network.bus)
+                self._settler: Callable[[], None] | None = \
+                    lambda: settled(self.network, self.network.bus)
                 add(self._settler)
             self.producer = Producer(self.clock, self.slaves.values())
             for slave in self.slaves.values():

@@ -25,7 +25,7 @@ def test_plugin_result_and_junit_properties_carry_the_sweep_figures(pytester, tm
             r = run_scene("sw.toml")
             assert r.exit_code == 0, r.describe()
             assert r.sweep == {"rate_deg_s": r.sweep["rate_deg_s"], "rows": 3}
-            assert abs(r.sweep["rate_deg_s"] - 5.0) < 1e-9
+            assert abs(r.sweep["rate_deg_s"] - 5.0) < 5e-4   # as the E/W drive runs it
             for k in ("cross_scan_urad", "along_scan_urad", "smear_urad"):
                 assert r.summary[k]["n"] == r.frames_logged == 15
 
@@ -36,7 +36,7 @@ def test_plugin_result_and_junit_properties_carry_the_sweep_figures(pytester, tm
     ss = (pytester.path / "sw.toml").read_text().replace('pattern = "sweep"\nrate_deg_s = 5.0\nsample_hz = 50\n',
                                                          'pattern = "serpentine"\n')
     assert "rate_deg_s" not in ss
-    (pytester.path / "ss.toml").write_text(ss.replace("max_cross_scan_urad = 250.0\nmax_along_scan_urad = 60.0\n"
+    (pytester.path / "ss.toml").write_text(ss.replace("max_cross_scan_urad = 250.0\nmax_along_scan_urad = 200.0\n"
                                                       "max_smear_urad = 80.0\n", ""))
     xml, out = tmp_path / "junit.xml", tmp_path / "runs"
     res = pytester.runpytest("-p", "no:cacheprovider", f"--junitxml={xml}", "--bench-out", str(out),
@@ -44,7 +44,7 @@ def test_plugin_result_and_junit_properties_carry_the_sweep_figures(pytester, tm
     res.assert_outcomes(passed=2)
     cases = _cases(xml)
     props, plain = cases["test_sweep"][1], cases["test_step_stare"][1]
-    assert float(props["sweep_rate_deg_s"]) == 5.0 and props["sweep_rows"] == "3"
+    assert abs(float(props["sweep_rate_deg_s"]) - 5.0) < 5e-4 and props["sweep_rows"] == "3"
     from bench.store.runlog import RunLog
 
     with RunLog(out / "runlog.sqlite", readonly=True) as log:

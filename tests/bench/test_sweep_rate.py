@@ -41,7 +41,9 @@ def test_rate_sweep_table_csv_and_plot(tmp_path, capsys):
             frames = log.frames(run_id)
             # the logged row ran at the rate asked, and each window is one frame width's
             # crossing time at it (the scene does not fix frame.integration_s)
-            assert {round(r["rate"], 12) for r in log.sweep_rows(run_id)} == {round(math.radians(rate), 12)}
+            # at the rate asked, as the E/W drive can run it (Zaber: 0.61 µsteps/s resolution)
+            assert all(r["rate"] == pytest.approx(math.radians(rate), rel=1e-4)
+                       for r in log.sweep_rows(run_id))
             assert all(f["settle_s"] == pytest.approx(1.0 / rate, rel=1e-9) for f in frames)
             # judged on the truth sensor's stream (the rig's ELCOMAT streams)
             for short, col in (("cross", "truth_cross_urad"), ("along", "truth_along_urad"),

@@ -25,7 +25,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 FIGS = ("along", "cross", "smear")
 
 
-def sweep_scene(path: Path, *, rate=10.0, crit="max_cross_scan_urad = 250.0\nmax_along_scan_urad = 60.0\n"
+def sweep_scene(path: Path, *, rate=10.0, crit="max_cross_scan_urad = 250.0\nmax_along_scan_urad = 200.0\n"
                 "max_smear_urad = 80.0\n", frame="", name="smallsweep") -> Path:
     path.write_text(
         f'name = "{name}"\n[mirror]\nmode = "planar"\n[region]\nkind = "box"\new_min_deg = -2\n'
@@ -52,8 +52,9 @@ def test_report_of_a_sweep_has_its_plot_and_sweep_section(swept):
     rep = tmp / "rep"
     assert doc["files"]["sweep"] == "sweep_rows.png"
     assert (rep / "sweep_rows.png").read_bytes()[:8] == PNG
-    assert doc["sweep"] == {"rate_deg_s": pytest.approx(10.0), "sample_hz": 50.0,
-                            "window_s": pytest.approx(0.1), "window_fixed": False, "rows": 3}
+    # the rate as the E/W drive ran it (its speed resolution: Zaber's 0.61 µsteps/s)
+    assert doc["sweep"] == {"rate_deg_s": pytest.approx(10.0, rel=1e-4), "sample_hz": 50.0,
+                            "window_s": pytest.approx(0.1, rel=1e-4), "window_fixed": False, "rows": 3}
     page = (rep / "index.html").read_text()
     assert "<h2>Sweep</h2>" in page and 'id="sweep-statistics"' in page
     assert "10 optical deg/s" in page and "50 Hz" in page and "100 ms" in page

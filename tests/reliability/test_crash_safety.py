@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from bench.store.runlog import FRAME_COLUMNS
+from bench.store.schema import SWEEP_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENE = Path(__file__).resolve().parent / "scenes" / "crash_box.toml"
@@ -25,8 +26,9 @@ SEED = 20261212
 MIN_KILLS = 20
 KILLS_PER_RUN = 4
 # Columns a logged frame of this scene must always have (Earth landing points are only
-# defined for geostationary scenes; this one is a box on the bench screen).
-OPTIONAL = {"enc_ground_km", "truth_ground_km"}
+# defined for geostationary scenes; this one is a box on the bench screen; the window figures
+# only for continuous sweeps; this one is step-stare).
+OPTIONAL = {"enc_ground_km", "truth_ground_km", *SWEEP_COLUMNS}
 REQUIRED = [c for c in FRAME_COLUMNS if c not in OPTIONAL]
 RUN_LINE = re.compile(r"^run (\d+): ", re.M)
 
