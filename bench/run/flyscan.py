@@ -43,9 +43,8 @@ import numpy as np
 from bench.analysis import sweep as sw
 from bench.analysis.compare import compare_frame
 from bench.run import events as ev
-from bench.run.wait import Standing, wait_for
-from drivers.base import axis_statuses, move_axes, read_encoders
-from drivers.errors import ConfigurationError, DeviceFault, DeviceTimeout
+from drivers.base import move_axes, read_encoders
+from drivers.errors import ConfigurationError
 
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
 NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
@@ -93,6 +92,9 @@ class SweepCycle:
         raise NotImplementedError
 
     def _predicted_end(self, targets, commanded) -> float:  # pragma: no cover
+        raise NotImplementedError
+
+    def _wait_arrival(self, targets, start: float, what: str | None = None) -> float:  # pragma: no cover
         raise NotImplementedError
 
     def _event(self, kind: str, message: str) -> None:  # pragma: no cover
@@ -378,33 +380,11 @@ class SweepCycle:
                 f"first frame flagged")
 
     def _wait_standing(self, targets, t_pred_end: float) -> None:
-        """Poll both axes until they stand at ``targets`` (a fault or a timeout raises)."""
-        standing = Standing()
-
-        def arrived():
-            sts = self._dev(axis_statuses, self.axes)
-            for ax, st in zip(self.axes, sts):
-                if st.fault:
-                    raise DeviceFault(_name(ax), f"axis reports fault {st.fault!r}", "status")
-            if all(not s.moving and s.position == t for s, t in zip(sts, targets)):
-                return self._now()
-            if standing.for_s(any(s.moving for s in sts), self._now()) > self.opt.arrive_timeout_s:
-                ax, st, tgt = next((a, s, t) for a, s, t in zip(self.axes, sts, targets)
-                                   if s.position != t)
-                raise DeviceFault(_name(ax), f"stopped at {st.position} steps, not at the "
-                                  f"commanded {tgt}, with no fault reported", "move_to")
-            return None
-
-        def timeout():
-            raise DeviceTimeout(_name(self.axes[1]), f"sweep row not done after "
-                                f"{self.opt.move_timeout_s:g} s", "move_to")
-
+        """Sleep to the predicted end, then poll both axes until they stand at ``targets``."""
         left = t_pred_end - self._now()
         if left > 0:
             self._sleep(left)
-        wait_for(arrived, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s,
-                 start=self._now(), timeout_s=self.opt.move_timeout_s, on_timeout=timeout,
-                 between=self._stop_now)
+        self._wait_arrival(targets, self._now(), "sweep row")
 
     # -- the row's frames ------------------------------------------------------------------
     def _row_records(self, row, frames, t_start, t_end, t_pred0, prof, enc, truth, standing,
@@ -517,7 +497,3 @@ def _crossing(track, row, fallback: float) -> float:
     f = -p0 / (p1 - p0) if p1 != p0 else 0.0
     t = float(track.t[i] + f * (track.t[i + 1] - track.t[i]))
     return t if math.isfinite(t) else fallback
-
-
-def _name(dev) -> str:
-    return str(getattr(dev, "name", type(dev).__name__))

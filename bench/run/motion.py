@@ -196,6 +196,14 @@ class FrameCycle:
                 dt = min(left, 0.05)
                 self._sleep(dt)
                 left -= dt
+        t = self._wait_arrival(targets, t0)
+        self._pos = targets
+        return t
+
+    def _wait_arrival(self, targets, start: float, what: str | None = None) -> float:
+        """Poll both axes' statuses until both stand at ``targets``; returns the time. A fault,
+        standing off target with no fault (the drive refused or cut the move), or no arrival
+        within the move timeout is a device error."""
         standing = Standing()
 
         def arrived():
@@ -204,7 +212,6 @@ class FrameCycle:
             if all(not s.moving and s.position == t for s, t in zip(sts, targets)):
                 return self._now()
             if standing.for_s(any(s.moving for s in sts), self._now()) > self.opt.arrive_timeout_s:
-                # standing, no fault, not at the target: the drive refused or cut the move
                 ax, st, tgt = next((a, s, t) for a, s, t in zip(self.axes, sts, targets)
                                    if s.position != t)
                 raise DeviceFault(_name(ax), f"stopped at {st.position} steps, not at the "
@@ -212,13 +219,12 @@ class FrameCycle:
             return None
 
         def timeout():
-            raise DeviceTimeout(_name(self.axes[0]), f"move to {targets} not done after "
-                                f"{self.opt.move_timeout_s:g} s", "move_to")
+            raise DeviceTimeout(_name(self.axes[0]), f"{what or f'move to {targets}'} not done "
+                                f"after {self.opt.move_timeout_s:g} s", "move_to")
 
-        t = wait_for(arrived, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s, start=t0,
-                     timeout_s=self.opt.move_timeout_s, on_timeout=timeout, between=self._stop_now)
-        self._pos = targets
-        return t
+        return wait_for(arrived, now=self._now, sleep=self._sleep, poll_s=self.opt.poll_s,
+                        start=start, timeout_s=self.opt.move_timeout_s, on_timeout=timeout,
+                        between=self._stop_now)
 
     def _approach(self, targets: tuple[int, int]) -> float:
         """Move to the targets; with a unidirectional approach, first to the overshoot point
