@@ -657,6 +657,14 @@ def test_planning_memory_per_frame_is_bounded(tmp_path, rig):
     sc = scene_file(tmp_path, 'kind = "box"\new_min_deg = -10\new_max_deg = 10\n'
                     'ns_min_deg = -10\nns_max_deg = 10', frame=0.2)
     make_plan(scene_file(tmp_path, 'kind = "point"\new_deg = 0\nns_deg = 0'), rig)  # imports
+    # and the model's compiled kernels (arrays of MIN_POINTS or more): their first call JIT-
+    # compiles (or loads from numba's cache), whose allocations are not the plan's
+    from bench.model._accel import MIN_POINTS
+
+    z = np.zeros(MIN_POINTS)
+    sc.mirror.forward(z, z).los
+    sc.mirror.inverse(z + 0.01, z + 0.01, near=(z, z))
+    sc.mirror.inverse(z + 0.01, z + 0.01)
     gc.collect()
     tracemalloc.start()
     try:
