@@ -121,20 +121,7 @@ class SerialLink(Link):
         if ser is None or self._dead:
             raise DeviceDisconnected(who, self._dead or "port closed", where)
         if data is not None:
-            self.transactions += 1
-            self.bytes_sent += len(data)
-            self.frame_s += len(data) * self._byte_s
-            if self.tracers:
-                self.emit("tx", data)
-            try:
-                ser.write(data)
-            except serial.SerialTimeoutException:
-                # pyserial also says this when the write went out but the thread got the CPU
-                # back only after write_timeout: a slow moment, not a lost port
-                raise DeviceTimeout(who, f"write not done within {self.timeout:g} s", where) from None
-            except (serial.SerialException, OSError) as exc:
-                self._dead = f"port lost on write: {exc}"
-                raise DeviceDisconnected(who, self._dead, where) from None
+            self.write(data, who, where)
             deadline = self._deadline = _monotonic() + self.timeout   # I/O: real time by nature
         else:
             deadline = self._deadline
@@ -182,6 +169,8 @@ class SerialLink(Link):
         try:
             ser.write(data)
         except serial.SerialTimeoutException:
+            # pyserial also says this when the write went out but the thread got the CPU
+            # back only after write_timeout: a slow moment, not a lost port
             raise DeviceTimeout(who, f"write not done within {self.timeout:g} s", where) from None
         except (serial.SerialException, OSError) as exc:
             self._dead = f"port lost on write: {exc}"

@@ -52,8 +52,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=handle)
 
 
-def parse_settle(text: str) -> list[float]:
-    """'0,0.05,0.1' -> [0.0, 0.05, 0.1] (seconds); InputError naming --settle otherwise."""
+def parse_list(text: str, flag: str, *, bad_number: str, out_of_range, plural: str) -> list[float]:
+    """A comma-separated list of distinct numbers; InputError naming ``flag`` otherwise:
+    ``bad_number`` (formatted with the part) for what is not a number, ``out_of_range(v,
+    part)`` the message for a value refused (None: accepted), ``plural`` what they are."""
     from bench.errors import InputError
 
     out = []
@@ -62,14 +64,22 @@ def parse_settle(text: str) -> list[float]:
         try:
             v = float(part)
         except ValueError:
-            raise InputError(f"not a number of seconds: {part!r} (expected e.g. 0,0.05,0.1)",
-                             "--settle") from None
-        if not math.isfinite(v) or v < 0 or v > 60:
-            raise InputError(f"settle time must be between 0 and 60 s, got {part}", "--settle")
+            raise InputError(bad_number.format(part=part), flag) from None
+        why = out_of_range(v, part)
+        if why is not None:
+            raise InputError(why, flag)
         out.append(v)
     if not out or len(set(out)) != len(out):
-        raise InputError("give one or more distinct settle times", "--settle")
+        raise InputError(f"give one or more distinct {plural}", flag)
     return out
+
+
+def parse_settle(text: str) -> list[float]:
+    """'0,0.05,0.1' -> [0.0, 0.05, 0.1] (seconds); InputError naming --settle otherwise."""
+    return parse_list(
+        text, "--settle", bad_number="not a number of seconds: {part!r} (expected e.g. 0,0.05,0.1)",
+        out_of_range=lambda v, part: None if math.isfinite(v) and 0 <= v <= 60 else
+        f"settle time must be between 0 and 60 s, got {part}", plural="settle times")
 
 
 def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, announce=None,

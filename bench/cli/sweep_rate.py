@@ -39,23 +39,14 @@ FIGURES = (("cross_scan_urad", "cross"), ("along_scan_urad", "along"), ("smear_u
 
 def parse_rate(text: str) -> list[float]:
     """'2,5,10' -> [2.0, 5.0, 10.0] (optical deg/s); InputError naming --rate otherwise."""
+    from bench.cli.sweep import parse_list
     from bench.scene.scene_schema import RATE_MAX_DEG_S
 
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            v = float(part)
-        except ValueError:
-            raise InputError(f"not a rate in optical deg/s: {part!r} (expected e.g. 2,5,10,20)",
-                             "--rate") from None
-        if not math.isfinite(v) or not 0 < v <= RATE_MAX_DEG_S:
-            raise InputError(f"a scan rate must be above 0 and at most {RATE_MAX_DEG_S:g} optical "
-                             f"deg/s, got {part}", "--rate")
-        out.append(v)
-    if not out or len(set(out)) != len(out):
-        raise InputError("give one or more distinct scan rates", "--rate")
-    return out
+    return parse_list(
+        text, "--rate", bad_number="not a rate in optical deg/s: {part!r} (expected e.g. 2,5,10,20)",
+        out_of_range=lambda v, part: None if math.isfinite(v) and 0 < v <= RATE_MAX_DEG_S else
+        f"a scan rate must be above 0 and at most {RATE_MAX_DEG_S:g} optical deg/s, got {part}",
+        plural="scan rates")
 
 
 def varied_scenes(scene, rates, rig_cfg, calibration=None) -> list:

@@ -60,39 +60,19 @@ from drivers.link import bus_counts
 from timebase.clock import REAL_CLOCK
 from drivers.errors import DeviceError
 
-def _schedule(frames, todo, rows, done):
+def _schedule(plan, todo, rows):
     """What the run does, in order: ("frame", frame) for each step-stare frame left to do;
-    for a sweep, ("row", row) for each row with a frame left to do (at its first frame's
-    place), its other frames skipped."""
+    for a sweep, its plan order (:func:`bench.scene.sweep.schedule`) less the frames and the
+    rows with nothing left to do."""
     if rows is None:
         return [("frame", f) for f in todo]
-    row_of = {}
-    for r in rows:
-        for i in r.frames:
-            row_of[i] = r
-    out: list = []
-    seen: set = set()
-    todo_keys = {(f.repeat, f.index) for f in todo}
-    for i, f in enumerate(frames):
-        r = row_of.get(i)
-        if r is None:
-            if (f.repeat, f.index) in todo_keys:
-                out.append(("frame", f))
-        elif id(r) not in seen:
-            seen.add(id(r))
-            if any((frames[j].repeat, frames[j].index) in todo_keys for j in r.frames):
-                out.append(("row", r))
-    return out
+    from bench.scene.sweep import schedule
 
-
-def _next_row(schedule, row):
-    """The row right after ``row`` in the schedule (None: a frame or the end comes next)."""
-    for i, (kind, item) in enumerate(schedule):
-        if item is row:
-            if i + 1 < len(schedule) and schedule[i + 1][0] == "row":
-                return schedule[i + 1][1]
-            return None
-    return None
+    left = {(f.repeat, f.index) for f in todo}
+    frames = plan.frames
+    return [(kind, item) for kind, item in schedule(plan, rows)
+            if ((item.repeat, item.index) in left if kind == "frame" else
+                any((frames[j].repeat, frames[j].index) in left for j in item.frames))]
 
 
 # Ctrl-C, kill, a dropped terminal or ssh session, Ctrl-\\: each stops the axes and marks the
@@ -287,15 +267,17 @@ class Engine(FrameCycle, SweepCycle):
             self._prepare(homing=resume is not None)
             planned = len(frames)
             t_prev = None      # a sweep row's first frame starts where the last frame ended
-            schedule = _schedule(frames, todo, rows, done)
-            for kind, item in schedule:
+            schedule = _schedule(self.plan, todo, rows)
+            for k, (kind, item) in enumerate(schedule):
                 self._between_frames()
                 if kind == "frame":
                     rec, samples, err = self._measure(item)
                     recs = [(rec, samples, err)]
                     t_prev = None
                 else:           # a continuous-sweep row: its frames not logged before
-                    got = self._sweep_row(item, frames, t_prev, _next_row(schedule, item))
+                    nxt = schedule[k + 1] if k + 1 < len(schedule) else None
+                    got = self._sweep_row(item, frames, t_prev,
+                                          nxt[1] if nxt is not None and nxt[0] == "row" else None)
                     t_prev = got[-1]["t_read"]
                     recs = [(r, [], r.get("truth_err_urad", r.get("enc_err_urad"))) for r in got
                             if (r["repeat"], r["idx"]) not in done]

@@ -160,7 +160,7 @@ class SweepCycle:
         ns_cfg = self.cfg.axes["ns"]
         ns_min = NS_MIN_SPEED_SHARE * ns_cfg.max_speed
         ns_floor = self._slowest_speed(ns_ax, ns_min) if ns_streams else ns_min
-        run = plan_sweep.at_speed(row, prof_speed(prof, row))   # the row as the drive runs it
+        run = plan_sweep.at_speed(row, speed)      # the row as the drive runs it
         t_last_window = t_pred0 + max(w[1] for w in run.windows)
         streaming = self._streaming
         ns_delay = 0.0
@@ -460,12 +460,6 @@ class _Settled:
 
     def __init__(self, fr):
         self.index, self.repeat, self.settle = fr.index, fr.repeat, True
-
-
-def prof_speed(prof, row) -> float:
-    """The cruise speed of a row's E/W profile (its speed as the drive runs it)."""
-    return max((abs(prof.state_at(prof.t0 + sum(p[0] for p in prof.phases[:i + 1]))[1])
-                for i in range(len(prof.phases))), default=row.speed) or row.speed
 
 
 def first_of(frames, row):

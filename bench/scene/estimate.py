@@ -39,8 +39,8 @@ Duration estimate (step-stare), frame by frame as the engine runs it on the rig'
   (default 0 on a simulated clock, which does not move while a driver talks to an emulator;
   5 ms on a real one, a guess until the rig says).
 
-Sweep plans (``pattern = "sweep"``) count cruise time between the frames of a row, but the
-engine steps a sweep frame to frame: that estimate is not yet reliable (``SWEEP_NOTE``).
+Continuous sweeps (``pattern = "sweep"``) are estimated by :func:`bench.scene.sweep.estimate_sweep`,
+which calls this model for their standing parts.
 """
 from __future__ import annotations
 
@@ -53,8 +53,6 @@ from bench.scene.buscost import BusCost
 from bench.scene.config import RigConfig, Scene
 from bench.scene.motion import APPROACH_SIGN, approach_points, move_phases, overshoot_steps
 
-SWEEP_NOTE = ("a sweep estimate is not yet reliable: it counts cruising through each row, "
-              "the engine steps a sweep frame to frame")
 # the engine polls this long after the predicted end of a profile (bench.run.motion): a
 # drive's segment times are sums of its phases, which can end a few ULPs after the closed form
 ARRIVAL_GUARD_S = 1e-6
@@ -254,10 +252,8 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
     """The estimate over the frames as the engine would run them (module docstring);
     ``bus`` False: as if every transaction took no time (a clock that does not move while
     drivers talk to emulators that do not charge the wire)."""
-    ax_ns, ax_ew = rig.axes["ns"], rig.axes["ew"]
     sn = np.array([0] + [f.steps_ns for f in frames], dtype=float)  # start at home (step 0)
     se = np.array([0] + [f.steps_ew for f in frames], dtype=float)
-    dn, de = np.diff(sn), np.diff(se)
     prev, tgt = np.column_stack([sn[:-1], se[:-1]]), np.column_stack([sn[1:], se[1:]])
     sign = APPROACH_SIGN[getattr(scene, "approach", "direct")]
     unknown = np.zeros(tgt.shape, dtype=bool)
@@ -282,7 +278,6 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
         seen = rng.uniform(0.0, pace.poll_s, SETTLE_PATHS)
         for r in res:
             r.run(0.0, seen)
-    sweep = scene.pattern == "sweep"
     cost = BusCost(rig) if bus else _NoBus()
     enc_s = cost.encoder_read()
     enc_at = cost.encoder_sample_at() if model else None
@@ -296,12 +291,6 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
         costs = [(cost.move_commands(e), cost.status_poll(e), cost.move_starts(e)) for e in ends]
         t_truth = cost.truth_read(fr.ew, fr.ns) if rig.truth is not None else 0.0
         bus_s += t_truth
-        if sweep and not fr.settle and not extra[i]:
-            # inside a sweep row: cruise, no ramps (not what the engine does yet: see
-            # SWEEP_NOTE)
-            move_s += max(abs(dn[i]) / ax_ns.max_speed, abs(de[i]) / ax_ew.max_speed)
-            bus_s += _legs_time(legs, rig, res, pace, costs)[1] + enc_s
-            continue
         t_legs, b_legs = _legs_time(legs, rig, res, pace, costs)
         move_s += t_legs - b_legs
         bus_s += b_legs
