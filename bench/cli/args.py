@@ -28,3 +28,25 @@ def run_id(text: str) -> int:
 def seed(text: str) -> int:
     """An argparse type: a plant seed, 0 .. 2**63 - 1."""
     return _whole(text, 0, None)
+
+
+def parse_list(text: str, flag: str, *, bad_number: str, out_of_range, plural: str) -> list[float]:
+    """A comma-separated list of distinct numbers; InputError naming ``flag`` otherwise:
+    ``bad_number`` (formatted with the part) for what is not a number, ``out_of_range(v,
+    part)`` the message for a value refused (None: accepted), ``plural`` what they are."""
+    from bench.errors import InputError
+
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            v = float(part)
+        except ValueError:
+            raise InputError(bad_number.format(part=part), flag) from None
+        why = out_of_range(v, part)
+        if why is not None:
+            raise InputError(why, flag)
+        out.append(v)
+    if not out or len(set(out)) != len(out):
+        raise InputError(f"give one or more distinct {plural}", flag)
+    return out

@@ -26,6 +26,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from bench.cli.args import parse_list
 from bench.cli.sweep_rate import output_paths
 from bench.errors import EXIT_STORAGE, StorageFault
 
@@ -50,28 +51,6 @@ def register(subparsers) -> None:
                    help="sweep with a calibration fitted on another rig (or recording none) "
                         "instead of refusing it; each run's log records the override")
     p.set_defaults(func=handle)
-
-
-def parse_list(text: str, flag: str, *, bad_number: str, out_of_range, plural: str) -> list[float]:
-    """A comma-separated list of distinct numbers; InputError naming ``flag`` otherwise:
-    ``bad_number`` (formatted with the part) for what is not a number, ``out_of_range(v,
-    part)`` the message for a value refused (None: accepted), ``plural`` what they are."""
-    from bench.errors import InputError
-
-    out = []
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            v = float(part)
-        except ValueError:
-            raise InputError(bad_number.format(part=part), flag) from None
-        why = out_of_range(v, part)
-        if why is not None:
-            raise InputError(why, flag)
-        out.append(v)
-    if not out or len(set(out)) != len(out):
-        raise InputError(f"give one or more distinct {plural}", flag)
-    return out
 
 
 def parse_settle(text: str) -> list[float]:

@@ -39,7 +39,7 @@ FIGURES = (("cross_scan_urad", "cross"), ("along_scan_urad", "along"), ("smear_u
 
 def parse_rate(text: str) -> list[float]:
     """'2,5,10' -> [2.0, 5.0, 10.0] (optical deg/s); InputError naming --rate otherwise."""
-    from bench.cli.sweep import parse_list
+    from bench.cli.args import parse_list
     from bench.scene.scene_schema import RATE_MAX_DEG_S
 
     return parse_list(
