@@ -115,6 +115,62 @@ def _wrap(x, c1, c2):
 
 
 @_jit
+def angle(Y, X):
+    """atan2(Y, X), as atan(Y / X) where X > 0 (half atan2's cost in libm, as accurate there);
+    atan2 elsewhere: :func:`bench.model.inverse._angle`, per point."""
+    if X > 0.0:
+        q = Y / X
+        if q == q:  # (±inf / inf has no quotient: atan2's π/4)
+            return math.atan(q)
+    return math.atan2(Y, X)
+
+
+_QUARTER_PI2 = 2.4674  # below (π/2)² = 2.46740110...
+
+
+@_jit
+def _far_bound(Y, X):
+    """A lower bound of atan2(Y, X)² (0 for NaN): at least (π/2)² where X < 0, else
+    sin² = Y²/(X² + Y²) <= θ² for |θ| <= π/2, shaded by 1e-9 against rounding."""
+    if X < 0.0:
+        return _QUARTER_PI2
+    r = X * X + Y * Y
+    if not r > 0.0:
+        return 0.0
+    return (Y * Y / r) * (1.0 - 1e-9)
+
+
+@_jit
+def _bad_normal(kx, ky, kz, Yb, Xb, Ya, Xa, mx, my, mz, ntol2, bad):
+    """The check: the normal of the pose chosen, from its (Y, X) pairs (no trigonometry),
+    must be the target's n* (mx, my, mz) within ``ntol2``; True when it is not, or ``bad``."""
+    t = 1.0 / math.sqrt(Yb * Yb + Xb * Xb)
+    Yb = Yb * t
+    Xb = Xb * t
+    t = 1.0 / math.sqrt(Ya * Ya + Xa * Xa)
+    Ya = Ya * t
+    Xa = Xa * t
+    cx = _comp(kx, Xb, Yb, Xa, Ya) - mx
+    cy = _comp(ky, Xb, Yb, Xa, Ya) - my
+    cz = _comp(kz, Xb, Yb, Xa, Ya) - mz
+    r2 = cx * cx + cy * cy
+    r2 = r2 + cz * cz
+    return bad or not (r2 <= ntol2)
+
+
+@_jit
+def _put(i, bo, ao, bad, beta, alpha, mask, want_mask):
+    """Point i's answer: (bo, ao), or NaN where ``bad``; the mask when asked for."""
+    if bad:
+        bo = np.nan
+        ao = np.nan
+    beta[i] = bo
+    alpha[i] = ao
+    if want_mask:
+        mask[i] = not bad
+
+
+@_jit
 def inverse(ew, ns, near_b, near_a, p, f, Q, a, aQ, K0, beta, alpha, mask):
     """Closed-form inverse of the flat float64 targets into ``beta``, ``alpha`` (NaN where
     unreachable) and, when ``f[F_MASK]``, ``mask`` (reachable); ``near_b``/``near_a`` are read
@@ -130,6 +186,7 @@ def inverse(ew, ns, near_b, near_a, p, f, Q, a, aQ, K0, beta, alpha, mask):
     nb_, na_ = p[P_NB], p[P_NA]
     wrap1, wrap2 = p[P_WRAP1], p[P_WRAP2]
     kx, ky, kz = _rows(K0)
+    plain = near == 0 and b0 == 0.0 and a0 == 0.0   # nearest zero, no index offsets
     for i in range(ew.shape[0]):
         e = ew[i]
         s = ns[i]
@@ -227,10 +284,28 @@ def inverse(ew, ns, near_b, near_a, p, f, Q, a, aQ, K0, beta, alpha, mask):
         Xbm = xb0 - xbz
         Yam = ya0 - yaz
         Xam = xa0 - xaz
-        bp = math.atan2(Ybp, Xbp)
-        ap = math.atan2(Yap, Xap)
-        bm = math.atan2(Ybm, Xbm)
-        am = math.atan2(Yam, Xam)
+        # nearest zero without index offsets (the common call): when one branch's angles
+        # are both within ±90° (X > 0: two cheap arctangents) and their squares sum below a
+        # lower bound of the other branch's, that branch is the one the comparison below
+        # would choose, and the other's two arctangents are not needed
+        if plain and Xbm > 0.0 and Xam > 0.0:
+            bo = math.atan(Ybm / Xbm)
+            ao = math.atan(Yam / Xam)
+            if bo * bo + ao * ao < _far_bound(Ybp, Xbp) + _far_bound(Yap, Xap):
+                bad = _bad_normal(kx, ky, kz, Ybm, Xbm, Yam, Xam, mx, my, mz, ntol2, bad)
+                _put(i, bo, ao, bad, beta, alpha, mask, want_mask)
+                continue
+        elif plain and Xbp > 0.0 and Xap > 0.0:
+            bo = math.atan(Ybp / Xbp)
+            ao = math.atan(Yap / Xap)
+            if bo * bo + ao * ao < _far_bound(Ybm, Xbm) + _far_bound(Yam, Xam):
+                bad = _bad_normal(kx, ky, kz, Ybp, Xbp, Yap, Xap, mx, my, mz, ntol2, bad)
+                _put(i, bo, ao, bad, beta, alpha, mask, want_mask)
+                continue
+        bp = angle(Ybp, Xbp)
+        ap = angle(Yap, Xap)
+        bm = angle(Ybm, Xbm)
+        am = angle(Yam, Xam)
         if b0 != 0.0:
             bp = _wrap(bp - b0, wrap1, wrap2)
             bm = _wrap(bm - b0, wrap1, wrap2)
@@ -253,24 +328,5 @@ def inverse(ew, ns, near_b, near_a, p, f, Q, a, aQ, K0, beta, alpha, mask):
             bo, ao, Yb, Xb, Ya, Xa = bm, am, Ybm, Xbm, Yam, Xam
         else:
             bo, ao, Yb, Xb, Ya, Xa = bp, ap, Ybp, Xbp, Yap, Xap
-        # the check: the normal of the pose chosen, from its (Y, X) pairs, must be n*
-        t = 1.0 / math.sqrt(Yb * Yb + Xb * Xb)
-        Yb = Yb * t
-        Xb = Xb * t
-        t = 1.0 / math.sqrt(Ya * Ya + Xa * Xa)
-        Ya = Ya * t
-        Xa = Xa * t
-        cx = _comp(kx, Xb, Yb, Xa, Ya) - mx
-        cy = _comp(ky, Xb, Yb, Xa, Ya) - my
-        cz = _comp(kz, Xb, Yb, Xa, Ya) - mz
-        r2 = cx * cx + cy * cy
-        r2 = r2 + cz * cz
-        if not (r2 <= ntol2):
-            bad = True
-        if bad:
-            bo = np.nan
-            ao = np.nan
-        beta[i] = bo
-        alpha[i] = ao
-        if want_mask:
-            mask[i] = not bad
+        bad = _bad_normal(kx, ky, kz, Yb, Xb, Ya, Xa, mx, my, mz, ntol2, bad)
+        _put(i, bo, ao, bad, beta, alpha, mask, want_mask)

@@ -89,6 +89,19 @@ def _wrap(x):
     x -= np.rint(x * (0.5 / math.pi)) * (2 * math.pi)
 
 
+def _angle(Y, X, out):
+    """atan2(Y, X) into ``out``, as atan(Y / X) where X > 0 (the branch near zero, nearly
+    always): libm's atan costs half its atan2 and is as accurate there (the quotient's half
+    ulp, atan's condition number at most 1: within an ulp or so of atan2); atan2 elsewhere
+    (X <= 0 or NaN, and Y / X NaN: ±inf / inf). The kernel (:func:`bench.model._kernels.angle`) takes the same two
+    paths, so both give the same bits."""
+    np.divide(Y, X, out=out)
+    other = ~(X > 0) | np.isnan(out)   # (and where Y / X has no value: both infinite)
+    np.arctan(out, out=out)
+    if other.any():
+        out[other] = np.arctan2(Y[other], X[other])
+
+
 def inverse(mir, ew, ns, near, return_mask, dtype):
     if dtype not in GRAZING_EPS:
         raise InputError(f"dtype must be float64 or float32, got {dtype}", where="Mirror.inverse")
@@ -148,7 +161,7 @@ def inverse(mir, ew, ns, near, return_mask, dtype):
         near_b, near_a = (c.flat[2], c.flat[3]) if near_arr else (ew_f[:1], ew_f[:1])
         kern.inverse(ew_f, ns_f, near_b, near_a, p, f, Qv, av, aQv, mir._K0, beta, alpha,
                      mask if mask is not None else bad_buf[:1])
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for i, j in (() if kern is not None else c.ranges()):
             m = j - i
             v = {k: b[:m] for k, b in bufs.items()}
@@ -229,9 +242,9 @@ def inverse(mir, ew, ns, near, return_mask, dtype):
             for op, bo, ao, sfx in ((np.add, bp, ap, "p"), (np.subtract, bm, am, "m")):
                 Yb, Xb, Ya, Xa = (v[k + sfx] for k in ("Yb", "Xb", "Ya", "Xa"))
                 op(yb0, ybz, out=Yb); op(xb0, xbz, out=Xb)
-                np.arctan2(Yb, Xb, out=bo)
+                _angle(Yb, Xb, bo)
                 op(ya0, yaz, out=Ya); op(xa0, xaz, out=Xa)
-                np.arctan2(Ya, Xa, out=ao)
+                _angle(Ya, Xa, ao)
                 if b0 != 0.0:  # mechanical = true - index offset
                     bo -= typ(b0)
                     _wrap(bo)

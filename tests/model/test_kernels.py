@@ -223,3 +223,31 @@ def test_read_only_inputs_take_the_one_compiled_kernel():
     out = np.empty((N, 3))
     m.forward_los(f.ew, f.ns, out=out)  # read-only beta, alpha
     assert len(_kernels.inverse.signatures) == 1 and len(_kernels.forward_los.signatures) == 1
+
+
+def test_the_inverse_arctangent_is_atan2_within_an_ulp():
+    """Both paths take atan2(Y, X) as atan(Y / X) where X > 0 (half libm's atan2 cost): within
+    one ulp of atan2 there, over magnitudes from 1e-300 to 1e300 and every quadrant; atan2
+    itself where X <= 0 or NaN, signed zeros and infinities included."""
+    from bench.model import _kernels as k
+    from bench.model.inverse import _angle
+
+    rng = np.random.default_rng(7)
+    y = rng.standard_normal(200_000) * 10.0 ** rng.uniform(-300, 300, 200_000)
+    x = rng.standard_normal(200_000) * 10.0 ** rng.uniform(-300, 300, 200_000)
+    special = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324])
+    y = np.concatenate([y, np.repeat(special, special.size)])
+    x = np.concatenate([x, np.tile(special, special.size)])
+    want = np.arctan2(y, x)
+    got = np.empty_like(y)
+    with np.errstate(all="ignore"):
+        _angle(y, x, got)
+    ulp = np.spacing(np.abs(want))
+    fin = np.isfinite(want)
+    assert np.all(np.abs(got[fin] - want[fin]) <= ulp[fin]), float(np.max(np.abs(got - want)[fin] / ulp[fin]))
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    # the kernel's per-point twin gives the same bits
+    for yi, xi, gi in zip(y[::997], x[::997], got[::997]):
+        assert np.array_equal(k.angle(yi, xi), gi, equal_nan=True)
+    # the signs of zero results are atan2's
+    assert np.array_equal(np.signbit(got[want == 0]), np.signbit(want[want == 0]))
