@@ -120,12 +120,15 @@ def sweep_lines(plan) -> list[str]:
            f"samples at {plan.scene.sample_hz:g} Hz; frame window {win * 1e3:.1f} ms",
            f"sweep: N/S streamed along {streamed} of {len(rows)} rows to hold each line "
            f"({plan.scene.mirror_mode} mirror)" if streamed else
+           ("sweep: warning: " + held) if (held := sweep.held_note(plan, rows)) else
            "sweep: the N/S axis stands during each row (the line is straight in x45 mode)"]
     for r in rows:
         out.append(f"  row {r.row:>3} rep {r.repeat}: {'east' if r.direction > 0 else 'west'}, "
                    f"ns {math.degrees(r.ns):.4f} deg, ew {math.degrees(r.ew0):.4f} -> "
                    f"{math.degrees(r.ew1):.4f} deg, {len(r.frames)} frames, {r.duration:.3f} s "
-                   f"(+ {r.lead_s:.3f} s run-up and run-down)")
+                   f"(+ {r.lead_s:.3f} s run-up and run-down)"
+                   + ("" if r.held_drift is None else
+                      f", N/S held: the curve departs up to {r.held_drift * 1e6:.0f} µrad"))
     return out
 
 

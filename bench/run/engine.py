@@ -363,6 +363,9 @@ class Engine(FrameCycle, SweepCycle):
         if why is not None:
             self.start_events.append(("warning", why))
             return None
+        held = sweep.held_note(self.plan, rows)
+        if held is not None:
+            self.start_events.append(("warning", held))
         q = getattr(self.axes[1], "quantize_speed", None)
         if q is not None and rows:
             off = max(abs(float(q(r.speed)) / r.speed - 1.0) for r in rows)

@@ -13,9 +13,13 @@ Moving the E/W axis alone traces a straight optical line only in x45 mode. Elsew
 (planar, y45, a general or calibrated gimbal) the N/S angle β that holds the line changes
 along the row (the model's inverse along it, :attr:`Row.path_beta`), and the N/S axis is
 streamed with it: re-targeted at every sample tick to where the line will be one tick later,
-at the speed that gets it there (:mod:`bench.run.flyscan`). A drive that cannot take a speed
-(``supports_speed`` False) cannot sweep: the planner refuses the row rather than draw a
-different curve.
+at the speed that gets it there (:mod:`bench.run.flyscan`). Where the N/S drive cannot take a
+move speed (its driver's ``speed_for`` refuses: a Modbus profile without ``[speed]``), it
+stands through each row at the middle of the β the line needs (:func:`hold_ns`): the mirror
+draws a curve, not the line, and the plan and the run say so, with each row's largest N/S
+departure (``Row.held_drift``); cross-scan error is still measured against the straight
+line. Where the E/W drive cannot take one, the engine steps the rows frame to frame
+(:func:`stepped_fallback`), with a warning.
 
 Frames are windows of the row: frame j's window is ``integration_s`` long and centred on
 the time the ideal line crosses the frame's centre. Rows alternate direction (the plan's
@@ -68,6 +72,8 @@ class Row:
     path_alpha: np.ndarray = field(repr=False)   # E/W steps there (float)
     windows: tuple[tuple[float, float], ...] = ()  # per frame (t_open, t_close) from row start
     centres: tuple[float, ...] = ()  # per frame, time the line crosses its centre
+    held_drift: float | None = None  # N/S held (it cannot be streamed): the curve's largest
+    #                                  N/S optical departure from the line over the row (rad)
 
     @property
     def duration(self) -> float:
@@ -305,7 +311,70 @@ def plan_rows(plan) -> list[Row]:
         rows.append(Row(rep, row_i, tuple(idx), d, ns, ew0, ew1, rate, speed, accel, runup,
                         (int(round(b_start)), int(round(a_start))), int(round(a_end)), a0,
                         pew, pb, pa, windows, centres))
-    return _extend_rundowns(rows, (lo, hi))
+    rows = _extend_rundowns(rows, (lo, hi))
+    if ns_hold_reason(rig) is not None:
+        rows = [hold_ns(r, scene.mirror, ns_ax, ew_ax) for r in rows]
+    return rows
+
+
+def ns_hold_reason(rig) -> str | None:
+    """Why the N/S axis cannot be streamed along a row (its driver takes no move speed:
+    ``speed_for`` refuses, known from the rig's configuration alone), or None when it can."""
+    from drivers.errors import UnsupportedCommand
+    from drivers.registry import driver_class
+
+    ax = rig.axes["ns"]
+    try:
+        driver_class(ax.driver, "axis").speed_for(dict(ax.params), 0.5 * float(ax.max_speed),
+                                                  name="axes.ns")
+    except UnsupportedCommand as exc:
+        return exc.message
+    except (ValueError, TypeError):
+        return None   # (an unknown driver or bad params: refused where the rig is opened)
+    return None
+
+
+def hold_ns(row: Row, mirror, ns_ax, ew_ax) -> Row:
+    """The row with the N/S axis standing through it (it cannot be streamed): at the middle
+    of the β the line needs between the row's start and end, so that the curve the mirror
+    draws departs from the line by as little as it can either way; ``held_drift`` is that
+    departure (the model's N/S optical angle along the row at the held β, against the
+    line's). A row that needs no N/S motion is returned as it is."""
+    if not row.streams_ns:
+        return row
+    import dataclasses
+
+    lo, hi = sorted((row.alpha0, _alpha_at_ew(row, row.ew1)))
+    inside = (row.path_alpha >= lo) & (row.path_alpha <= hi)
+    if not inside.any():   # (a line shorter than the path's spacing: its nearest samples)
+        inside = np.abs(row.path_alpha - row.alpha0) <= np.min(np.abs(row.path_alpha - row.alpha0))
+    b_in = row.path_beta[inside]
+    b_hold = 0.5 * (float(np.min(b_in)) + float(np.max(b_in)))
+    a_rad = row.path_alpha[inside] / ew_ax.steps_per_rad + ew_ax.home
+    b_rad = b_hold / ns_ax.steps_per_rad + ns_ax.home
+    ns_curve = mirror.forward(np.full(a_rad.shape, b_rad), a_rad).ns
+    drift = float(np.max(np.abs(np.asarray(ns_curve) - row.ns)))
+    return dataclasses.replace(row, path_beta=np.full(row.path_beta.shape, b_hold),
+                               start=(int(round(b_hold)), row.start[1]), held_drift=drift)
+
+
+def held_note(plan, rows: list[Row]) -> str | None:
+    """The warning of a plan whose N/S axis stands through its rows (None when it streams or
+    need not move): why, and the largest departure of the curves from their lines."""
+    held = [r for r in rows if r.held_drift is not None]
+    if not held:
+        return None
+    worst = max(held, key=lambda r: r.held_drift or 0.0)
+    return (f"the N/S axis cannot be streamed ({ns_hold_reason(plan.rig)}): it stands through "
+            f"each row, so {len(held)} of {len(rows)} rows are curves, not lines: up to "
+            f"{(worst.held_drift or 0.0) * 1e6:.0f} µrad of N/S departure from the line (row "
+            f"{worst.row}); cross-scan error is measured against the straight lines")
+
+
+def _alpha_at_ew(row: Row, ew: float) -> float:
+    """E/W steps where the line is at optical ``ew``."""
+    order = np.argsort(row.path_ew)
+    return float(np.interp(ew, row.path_ew[order], row.path_alpha[order]))
 
 
 def _extend_rundowns(rows: list[Row], limits) -> list[Row]:
@@ -423,10 +492,10 @@ def stepped_fallback(rig_obj) -> str | None:
     """Why an open rig cannot sweep continuously (an axis whose driver cannot set a move's
     speed: ``supports_speed`` False), or None when it can. The engine then steps the rows
     frame to frame, reading each frame on arrival, and says so in a warning."""
-    for role in ("ew", "ns"):
+    for role in ("ew",):     # (an N/S axis without a speed stands through the rows: hold_ns)
         ax = rig_obj.axes[role]
         if not getattr(ax, "supports_speed", False):
-            why = getattr(ax, "speed_unsupported_why", None) or "its driver cannot set a move's speed"
+            why = getattr(ax, "speed_unsupported_reason", None) or "its driver cannot set a move's speed"
             return (f"the {role} axis ({type(ax).__name__}) cannot sweep: {why}; the rows are "
                     f"stepped frame to frame (each frame read on arrival, no settle inside a "
                     f"row), not swept at a constant rate")

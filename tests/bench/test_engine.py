@@ -423,6 +423,7 @@ def test_sweep_rows_are_stepped_and_read_on_arrival_where_axes_cannot_take_a_spe
         assert f["settle_s"] == (pytest.approx(0.01, abs=1e-9) if fl else 0.0)
     # the double's axes have no speed (supports_speed): the engine says it steps the rows
     assert len(warn) == 1 and "cannot sweep" in warn[0] and "stepped frame to frame" in warn[0]
+    assert "the driver has no speed command" in warn[0]   # the driver's own reason, named
 
 
 def test_retried_requests_become_retry_events(tmp_path):
