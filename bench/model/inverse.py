@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from bench.model import _accel
+from bench.model.atan import atan
 from bench.model._blocks import Chunks, finish
 from bench.model.errors import ModelInputError as InputError
 from bench.model.errors import UnreachableError, real_array
@@ -91,13 +92,13 @@ def _wrap(x):
 
 def _angle(Y, X, out):
     """atan2(Y, X) into ``out``, as atan(Y / X) where X > 0 (the branch near zero, nearly
-    always): libm's atan costs half its atan2 and is as accurate there (the quotient's half
-    ulp, atan's condition number at most 1: within an ulp or so of atan2); atan2 elsewhere
+    always; :func:`bench.model.atan.atan`, fdlibm's, within an ulp: the quotient's half ulp,
+    atan's condition number at most 1, so within an ulp or two of atan2); libm's atan2 elsewhere
     (X <= 0 or NaN, and Y / X NaN: ±inf / inf). The kernel (:func:`bench.model._kernels.angle`) takes the same two
     paths, so both give the same bits."""
     np.divide(Y, X, out=out)
     other = ~(X > 0) | np.isnan(out)   # (and where Y / X has no value: both infinite)
-    np.arctan(out, out=out)
+    out[...] = atan(out)
     if other.any():
         out[other] = np.arctan2(Y[other], X[other])
 
