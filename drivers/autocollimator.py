@@ -59,6 +59,11 @@ wire time plus ``latency_s``; the records that came meanwhile are returned by th
 :meth:`read_stream`, and the instrument answers single queries again. :meth:`read` and
 :meth:`close` stop a stream left on first.
 
+Split reading (``splits = True``; :mod:`drivers.autocollimator_split`): :meth:`begin_read`
+sends the command at a given rig-clock instant (the instrument measures then) and
+:meth:`end_read` collects the answer, so that the bench can read the encoders on their own
+line meanwhile.
+
 Errors: no answer within ``timeout`` -> DeviceTimeout; malformed answer -> ProtocolError;
 status with an invalid axis -> DeviceFault (not retried: a lost reflection persists);
 port gone -> DeviceDisconnected. A reading is a query, so timeouts and malformed answers
@@ -73,6 +78,7 @@ import math
 import re
 import threading
 
+from drivers.autocollimator_split import LONGEST_RECORD, SplitRead
 from drivers.base import TruthReading, TruthSensor, note_retry
 from timebase.clock import REAL_CLOCK
 from drivers.params import ElcomatParams, params_of
@@ -88,7 +94,6 @@ _tuple_new = tuple.__new__
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)"
 _MEASUREMENT = re.compile(rf"^([1-4]) ([01]0[0-3]) ({_NUMBER}) ({_NUMBER})$")
 SAMPLE_TO_OUTPUT_S = 0.0      # exposure to the record's first byte (module docstring)
-LONGEST_RECORD = 32           # a record's bytes at most: "3 003 -99999.999 -99999.999" CR is 28
 _STOP_TRIES = 100             # quiet periods waited for after 's' before the line is judged on
 _DEVICE_DATA = re.compile(r"^8 (\d+) (\d{1,2}) (\d{1,2}) (\d{4}) (\d+)$")
 
@@ -104,8 +109,9 @@ def parse_measurement(text: str, device: str = "elcomat", where: str | None = No
     return int(m.group(1)), m.group(2), x, y
 
 
-class ElcomatSensor(TruthSensor):
-    """An ELCOMAT autocollimator on a serial port (device path, PTY path or pyserial URL)."""
+class ElcomatSensor(SplitRead, TruthSensor):
+    """An ELCOMAT autocollimator on a serial port (device path, PTY path or pyserial URL);
+    its split reading (``begin_read`` / ``end_read``) is :mod:`drivers.autocollimator_split`'s."""
 
     streams = True              # the continuous output (start_stream / read_stream / stop_stream)
 
@@ -427,6 +433,7 @@ class ElcomatSensor(TruthSensor):
     def close(self) -> None:
         """Release the port (the instrument has no motor to stop; a stream is stopped)."""
         if not self._closed:
+            self.abandon_read()
             if self._streaming:
                 try:
                     self.stop_stream()

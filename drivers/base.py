@@ -136,10 +136,28 @@ class TruthSensor(_Device):
     one keeps the default False, and those three methods raise NotImplementedError."""
 
     streams: bool = False
+    #: True if the sensor can split a reading (:meth:`begin_read`, :meth:`end_read`): the
+    #: command sent at a chosen instant, the answer collected later, while other devices
+    #: are read on their own lines
+    splits: bool = False
 
     @abc.abstractmethod
     def read(self) -> TruthReading:
         """Read both angles (radians)."""
+
+    def begin_read(self, at: float | None = None) -> None:
+        """Start one reading when the rig clock reaches ``at`` (now if None or past): the
+        sensor measures then; :meth:`end_read` collects it."""
+        raise NotImplementedError(f"{self.name}: this truth sensor cannot split a reading "
+                                  "(splits is False)")
+
+    def end_read(self) -> TruthReading:
+        """The reading :meth:`begin_read` started, stamped with the instant it measured."""
+        raise NotImplementedError(f"{self.name}: this truth sensor cannot split a reading "
+                                  "(splits is False)")
+
+    def abandon_read(self) -> None:
+        """Drop a reading :meth:`begin_read` started and :meth:`end_read` will not collect."""
 
     def start_stream(self) -> None:
         """Start the continuous output."""

@@ -176,6 +176,19 @@ class SerialLink(Link):
             self._dead = f"port lost on write: {exc}"
             raise DeviceDisconnected(who, self._dead, where) from None
 
+    def send_request(self, data: bytes, who: str, where: str | None) -> None:
+        """Write the request ``data`` (one transaction) and return without its answer, which
+        a later ``exchange(None, ...)`` takes within the timeout counted from now (a split
+        read: the answer is collected after other work). Errors as :meth:`exchange`'s write."""
+        self.write(data, who, where)
+        self._deadline = _monotonic() + self.timeout
+
+    def has_line(self, end: bytes, who: str, where: str | None) -> bool:
+        """Take every byte waiting into the link's buffer (:meth:`read_waiting`) and say
+        whether a line ended by ``end`` is in it; nothing is consumed."""
+        self._buf += self.read_waiting(who, where)
+        return end in self._buf
+
     def read_waiting(self, who: str, where: str | None) -> bytes:
         """Every byte that has arrived, without waiting for more: a zero-timeout read. Not
         ``in_waiting``: on a PTY that ioctl misses bytes the kernel has not yet moved to the

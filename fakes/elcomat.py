@@ -84,6 +84,15 @@ Clause table (clause | source | test):
     (at 9600 baud 3 ms before it is complete, within one 1/25 s measurement period); a
     streamed record, the plant when the emulator writes it | UNVERIFIED (no source says
     which exposure an answer holds) | S test_a_reading_is_the_plant_as_the_command_began
+18. a client reading another line meanwhile (its port marked concurrent on the simulated
+    clock, ``SimClock.set_concurrent``: the bench's split truth read) gets the same answer
+    at the same simulated time, charged as a clock event instead of the emulator's sleep,
+    so the other line's wire time runs beside it; the answer still waits for the command's
+    bytes, ``latency_s`` and its own bytes, and for any answer still on the line before it
+    (one line carries one answer at a time) | timebase/clock.py (RS-232 is two lines, one
+    each way: the instrument's line to the host is busy with its answer whatever the host
+    does on another port) | S test_a_concurrent_answer_leaves_the_clock_to_the_client,
+    S test_concurrent_answers_queue_on_the_line
 
 Geometry: X is the instrument's horizontal axis, mounted to see the E/W optical scan
 angle; Y the vertical one, the N/S angle: ``x = ew``, ``y = ns`` of ``plant.truth()`` (rad)
@@ -102,6 +111,10 @@ is not completed. On a clock without events (a real clock) the thread looks ever
 a record is measured when it is noticed. Commands without an answer (``A``, ``R``, ``s``)
 leave the writer unable to tell when they were acted on: on a simulated clock the
 emulator is a settler (``SimClock.settle`` returns once every byte sent to it is handled).
+On a port the client marks concurrent (clause 18) an answered command's wire time is not
+slept: the answer is written by a clock event at the time the sleep would have ended, and
+the client moves the clock (an injected ``latency`` fault then delays that event by its
+``latency_s`` of simulated time, not the thread by real time).
 The PTY's writes do not block: a stream nobody reads loses bytes, as a UART's receiver
 overruns.
 
@@ -135,6 +148,7 @@ _CR, _LF = 0x0D, 0x0A
 _SHORTEST_RECORD = len(b"3 003 0.000 0.000\r")
 SINGLE = {b"a": (4, False), b"r": (2, True)}      # command -> (record type, relative)
 STREAM = {b"A": (3, False), b"R": (1, True)}
+ANSWERED = (b"a", b"r", b"d")                      # the commands that get an answer
 
 
 class ElcomatEmulator(PtyPort):
@@ -174,13 +188,14 @@ class ElcomatEmulator(PtyPort):
         self._gen = 0                 # bumped on each start and stop: stale events do nothing
         self._evented = callable(getattr(self.clock, "call_at", None))   # a SimClock
         self._busy = False            # bytes taken off the PTY and not yet handled
+        self._line_free_at = 0.0      # clause 18: when the last concurrent answer leaves the line
         self._busy_lock = threading.Lock()
         # a UART drops what its receiver has no room for: the PTY's writes never block (a
         # stream nobody reads must not stall the thread whose sleep wrote the record)
         os.set_blocking(self._master, False)
         settle = getattr(self.clock, "add_settler", None)
         if settle is not None:
-            settle(self._settled)
+            settle(self._settled, self.address)
 
     def close(self) -> None:
         """Stop the continuous output, the thread, and release every descriptor."""
@@ -275,6 +290,9 @@ class ElcomatEmulator(PtyPort):
                 end += 1                  # CR LF: one terminator
             line = bytes(buf[:i])
             del buf[:end]
+            if line in ANSWERED and self._evented and self.clock.concurrent(self.address):
+                self._concurrent(line, end)       # clause 18
+                continue
             # clause 17: a measurement holds the plant as its command began to arrive
             self._sampled = self.plant.truth() if line in SINGLE else None
             self._charge(end)             # the command's bytes, on the wire before it acts
@@ -303,14 +321,44 @@ class ElcomatEmulator(PtyPort):
             return
         if self.latency_s:
             self.clock.sleep(self.latency_s)
+        sampled, self._sampled = self._sampled, None
+        self._write(self._answer(cmd, decision, sampled), decision)
+
+    def _answer(self, cmd: bytes, decision, sampled) -> str:
+        """The answer's text to ``a`` / ``r`` (of the plant ``sampled``) or ``d``."""
         if cmd == b"d":
             dd, mm, yyyy = self.calibrated
-            text = f"8 {self.serial_number} {dd} {mm} {yyyy} {self.focal_length_mm}"
-        else:
-            kind, relative = SINGLE[cmd]
-            sampled, self._sampled = self._sampled, None
-            text = self._measurement(kind, relative, "exception" in decision, sampled)
-        self._write(text, decision)
+            return f"8 {self.serial_number} {dd} {mm} {yyyy} {self.focal_length_mm}"
+        kind, relative = SINGLE[cmd]
+        return self._measurement(kind, relative, "exception" in decision, sampled)
+
+    def _concurrent(self, cmd: bytes, nbytes: int) -> None:
+        """Clause 18: an answered command on a port marked concurrent, its ``nbytes`` (the
+        terminator included) just taken off the PTY with the clock standing at the moment
+        they were written (the client settles this port before it moves the clock). The
+        plant is measured now (clause 17); the answer is written by a clock event once the
+        command's bytes, ``latency_s`` and its own bytes are through, after any answer still
+        on the line."""
+        t0 = self.clock.now()
+        sampled = self.plant.truth() if cmd in SINGLE else None
+        if cmd in SINGLE:
+            self._set_stream(None)
+        self.requests += 1
+        decision = self.faults.decide(FAULT_KINDS)
+        if "disconnect" in decision:
+            self.disconnect()
+            return
+        if "no_answer" in decision:
+            return
+        body = self._answer(cmd, decision, sampled).encode("ascii")
+        if "garble" in decision:
+            body = self.faults.garble(body)
+        body += b"\r"
+        start = max(t0 + serial_s(nbytes, self.baudrate) + self.latency_s, self._line_free_at)
+        if "latency" in decision:
+            start += decision.latency_s       # simulated time: the client's clock waits it
+        end = self._line_free_at = start + serial_s(len(body), self.baudrate)
+        self.clock.call_at(end, lambda: self.send(body))
 
     def _measurement(self, kind: int, relative: bool, invalid: bool, sampled=None) -> str:
         ew, ns = sampled if sampled is not None else self.plant.truth()

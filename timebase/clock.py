@@ -17,7 +17,20 @@ every run), neither of them known to a real clock:
 * **Settling** (:meth:`SimClock.settle`): a command that gets no answer leaves the writer
   unable to tell when the emulator's thread (real time) has acted on it; ``settle()`` calls
   each registered settler, which returns once its emulator has read and handled every byte
-  written to it.
+  written to it. A settler may be registered for one port (``add_settler(fn, port)``):
+  ``settle(port)`` then waits for that port's emulator alone (a writer inside a clock
+  event, in another emulator's thread, must not wait for that emulator).
+
+A client that reads two devices on two separate lines at once (the bench's split truth
+read: the ELCOMAT's command on its own serial line while the encoders are read on theirs)
+needs the two lines' wire times to run side by side on the one simulated time, not one
+after the other. It marks its port **concurrent** (:meth:`SimClock.set_concurrent`) before
+it writes: the emulator on that port then charges what it sends back as clock events (the
+answer written when the clock reaches its end) instead of sleeping the clock, and the
+client itself moves the clock until the answer is in (:meth:`SimClock.run_until`). A port
+not so marked (any plain client blocking on its port) gets the clock moved by its
+emulator, as before. The mark is set before the bytes are written and read by the emulator
+after it has read them: which way an answer is charged never depends on thread scheduling.
 """
 from __future__ import annotations
 
@@ -56,7 +69,8 @@ class SimClock:
         self._events: list[tuple[float, int, Callable[[], object]]] = []   # heap: (t, seq, fn)
         self._seq = 0
         self._watchers: list[Callable[[], object]] = []
-        self._settlers: list[Callable[[], object]] = []
+        self._settlers: list[tuple[Callable[[], object], str | None]] = []
+        self._concurrent: set[str] = set()
 
     def now(self) -> float:
         # no lock: reading one attribute is atomic, and every writer (sleep) replaces the
@@ -105,19 +119,56 @@ class SimClock:
             if fn in self._watchers:
                 self._watchers.remove(fn)
 
-    def add_settler(self, fn: Callable[[], object]) -> None:
-        """Register ``fn``: it returns once its emulator has handled every byte sent to it."""
+    def add_settler(self, fn: Callable[[], object], port: str | None = None) -> None:
+        """Register ``fn``: it returns once its emulator has handled every byte sent to it;
+        ``port``: the port that emulator serves (for :meth:`settle` of one port)."""
         with self._lock:
-            self._settlers.append(fn)
+            self._settlers.append((fn, port))
 
     def remove_settler(self, fn: Callable[[], object]) -> None:
         with self._lock:
-            if fn in self._settlers:
-                self._settlers.remove(fn)
+            self._settlers = [(f, p) for f, p in self._settlers if f != fn]
 
-    def settle(self) -> None:
-        """Wait (real time) until every registered emulator has acted on what it was sent."""
+    def settle(self, port: str | None = None) -> None:
+        """Wait (real time) until every registered emulator has acted on what it was sent;
+        with ``port``, only the emulators registered for it (every one if none is)."""
         with self._lock:
-            settlers = tuple(self._settlers)
+            settlers = tuple(f for f, p in self._settlers if port is None or p == port)
+            if not settlers:
+                settlers = tuple(f for f, _ in self._settlers)
         for fn in settlers:
             fn()
+
+    def set_concurrent(self, port: str, on: bool) -> None:
+        """Mark ``port`` concurrent (module docstring): its emulator charges its answers as
+        clock events, and the client moves the clock until they are in."""
+        with self._lock:
+            if on:
+                self._concurrent.add(port)
+            else:
+                self._concurrent.discard(port)
+
+    def concurrent(self, port: str) -> bool:
+        """True while ``port`` is marked concurrent."""
+        return port in self._concurrent
+
+    def run_until(self, done: Callable[[], bool], t_end: float) -> bool:
+        """Move the clock event by event (each event's watchers after it, as :meth:`sleep`
+        does) until ``done()`` is true, at most to ``t_end``; returns ``done()``. The clock
+        stops at the event after which ``done()`` became true, not later: a client waiting
+        for an answer sees it the moment it is written."""
+        while not done():
+            with self._lock:
+                ev = self._events
+                if not ev or ev[0][0] > t_end:
+                    if t_end > self._t:
+                        self._t = float(t_end)
+                    return bool(done())
+                t, _, fn = heapq.heappop(ev)
+                if t > self._t:
+                    self._t = t
+                watchers = tuple(self._watchers)
+            fn()
+            for w in watchers:
+                w()
+        return True

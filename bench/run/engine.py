@@ -49,7 +49,7 @@ from bench.run import stop
 from bench.run.control import FILE_DOOR, Control
 from bench.run.result import Cause, RunResult, Timing
 from bench.run.state import RunState, check_transition
-from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, Scales, StopRequested
+from bench.run.motion import ROLES, FrameCycle, LostStepsAbort, Scales, StopRequested, truth_start_at
 from bench.run.flyscan import SweepCycle
 from bench.scene.motion import overshoot_steps
 from bench.run.resume import busy_folder, open_resumed
@@ -142,6 +142,7 @@ class Engine(FrameCycle, SweepCycle):
         self.axes = [rig.axes[r] for r in ROLES]
         self.encoders = [rig.encoders[r] for r in ROLES]
         self.truth = getattr(rig, "truth", None)
+        self._truth_at = truth_start_at(self.truth, self.cfg)
         self._devices = self.axes + self.encoders + ([self.truth] if self.truth is not None else [])
         self.timing = Timing()
         self._cpu = bool(self.opt.cpu_timing)

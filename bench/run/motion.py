@@ -12,6 +12,7 @@ from bench.run import events as ev
 from bench.run.state import RunState
 from bench.run.wait import Standing, wait_for
 from bench.model.roles import AXIS_ROLES as ROLES
+from bench.scene.buscost import BusCost
 from bench.scene.estimate import ARRIVAL_GUARD_S
 from bench.scene.motion import approach_points
 from drivers.base import axis_statuses, move_axes, read_encoders
@@ -76,6 +77,7 @@ class FrameCycle:
     _sign: int
     _overshoot: Any
     _enc_minus_cmd: tuple[float, float]
+    _truth_at: float | None     # truth_start_at(truth, cfg): None, no paired reads
     approach_moves: int
 
     # provided by the engine (bench.run.engine.Engine)
@@ -242,8 +244,23 @@ class FrameCycle:
             self._arrived = (self._sign, self._sign)  # every axis's last move ran that way
         return t
 
-    def _settle(self, fr, t_moved: float):
-        """Apply the settle rule; returns (readings, samples, ok)."""
+    def _read_paired(self):
+        """One read of both encoders with the truth sensor's split reading begun on its own
+        line ``_truth_at`` s into it (when the E/W encoder samples: ``BusCost.truth_start_at``),
+        so that both see the mirror at (nearly) one instant; returns (readings, truth)."""
+        truth = self.truth
+        self._dev(truth.begin_read, self._now() + self._truth_at)
+        try:
+            rd = self._dev(read_encoders, self.encoders)
+        except BaseException:
+            truth.abandon_read()
+            raise
+        return rd, self._dev(truth.end_read)
+
+    def _settle(self, fr, t_moved: float, paired: list | None = None):
+        """Apply the settle rule; returns (readings, samples, ok). ``paired``: the reading
+        after a dwell is a paired one (:meth:`_read_paired`) where the truth sensor can split
+        its reading, and the truth reading is appended to ``paired``."""
         st = self.scene.settle
         if not getattr(fr, "settle", True):
             # inside an E/W sweep row the planner asks for no settle: read on arrival
@@ -251,6 +268,10 @@ class FrameCycle:
         if st.kind == "dwell":
             if st.dwell_s > 0:
                 self._sleep(st.dwell_s)
+            if paired is not None and self._truth_at is not None:
+                rd, truth = self._read_paired()
+                paired.append(truth)
+                return rd, [], True
             return self._dev(read_encoders, self.encoders), [], True
         if st.dwell_s > 0:
             self._sleep(st.dwell_s)
@@ -287,8 +308,12 @@ class FrameCycle:
             shown = self.bus.displays  # the writers take only the compared frame
             if shown:
                 self._publish(ev.FrameMoved(t_moved, fr.repeat, fr.index, targets, t_moved))
-            readings, samples, ok = self._settle(fr, t_moved)
-            truth = self._dev(self.truth.read) if self.truth is not None else None
+            paired: list = []
+            readings, samples, ok = self._settle(fr, t_moved, paired)
+            if paired:
+                truth = paired[0]
+            else:           # after the settle rule's last sample, which it knew last only then
+                truth = self._dev(self.truth.read) if self.truth is not None else None
             t_read = self._now()
             if shown:
                 self._publish(ev.FrameRead(t_read, fr.repeat, fr.index,
@@ -339,6 +364,15 @@ class FrameCycle:
         out = [(sc.count_angle(i, readings[i].counts) - sc.step_angle(i, targets[i]))
                * sc.counts[i][1] - self._baseline[i] for i in (0, 1)]
         return (out[0], out[1])
+
+
+def truth_start_at(truth, cfg) -> float | None:
+    """Seconds into a read of both encoders at which a paired read begins the truth sensor's
+    reading (:meth:`bench.scene.buscost.BusCost.truth_start_at`), or None where the sensor
+    cannot split a reading (``splits``) or the rig has none."""
+    if truth is None or getattr(truth, "splits", False) is not True:
+        return None
+    return BusCost(cfg).truth_start_at()
 
 
 def _name(dev) -> str:

@@ -7,7 +7,8 @@ The transactions are the ones the engine makes (:mod:`bench.run.motion`) through
 batched paths (:mod:`drivers.base`): per move leg, each axis's move command (CANopen: the
 set-point RPDOs of both drives, back to back, which have no answer) and one status poll
 once the profile should have ended; per settle, the encoder reads (one batch per sample);
-per frame, one truth reading. Frames are sized as the drivers write them and the devices answer:
+per frame, one truth reading (after a dwell, begun by the ELCOMAT's split reading while the
+encoders are read, each on its own line: :meth:`BusCost.paired_read`). Frames are sized as the drivers write them and the devices answer:
 
 * Modbus RTU: FC03/04 read 8 bytes out, 5 + 2n back; FC06 8/8; FC16 9 + 2n out, 8 back;
   FC05 8/8; each frame after its t3.5 (:func:`timebase.wire.rtu_frame_s`). Modbus TCP: the
@@ -258,6 +259,26 @@ class BusCost:
         back = len(f"4 003 {ew / ARCSEC:.3f} {ns / ARCSEC:.3f}\r")
         baud = float(_p(t, "baudrate", 9600))
         return wire.serial_s(3 + back, baud) + float(_p(t, "latency_s", 0.0))
+
+    def truth_start_at(self) -> float | None:
+        """When the engine starts the truth sensor's split reading in a paired read of the
+        encoders (bench.run.motion ``_read_paired``), in seconds after the read begins: when
+        the E/W encoder samples (:meth:`encoder_sample_at`; on the full disk's short dwell the
+        E/W axis rings most), so that the instrument, which measures as its command begins,
+        sees the mirror then. None where the truth driver cannot split a reading (all but
+        ``elcomat``) or the rig has no truth sensor."""
+        t = getattr(self.rig, "truth", None)
+        if t is None or t.driver != "elcomat":
+            return None
+        return self.encoder_sample_at()[1]
+
+    def paired_read(self, ew: float, ns: float) -> float:
+        """Seconds of a paired read (:meth:`truth_start_at`) at the optical angles ``ew``,
+        ``ns`` (rad): the encoders' read and the truth reading side by side on their own
+        lines, until the later ends; without a split, the one after the other."""
+        at = self.truth_start_at()
+        enc, truth = self.encoder_read(), self.truth_read(ew, ns)
+        return enc + truth if at is None else max(enc, at + truth)
 
     def sync_s(self) -> float:
         """One SYNC and the TPDO1 of every node it triggers (all four of the rig's CAN nodes)."""

@@ -13,7 +13,9 @@ Duration estimate (step-stare), frame by frame as the engine runs it on the rig'
 * bus: every transaction the engine makes costs its wire time and its link's latency
   (:mod:`bench.scene.buscost`). ``bus_s``: the move commands and the status poll of each
   leg, the frame's reading (one encoder read: on arrival, after the dwell, or the settle
-  sample that meets the rule), the truth reading; ``settle_bus_s``: the encoder reads of the
+  sample that meets the rule), the truth reading (after a dwell begun within the encoders'
+  read, each on its own line: :meth:`BusCost.paired_read`, until the later ends);
+  ``settle_bus_s``: the encoder reads of the
   settle samples before the frame's reading, a part of ``settle_s`` (counted once:
   ``slew_s + settle_s + bus_s + overhead_s`` is the scan);
 * settle: from arrival until the frame's reading begins. ``kind = "dwell"``: ``dwell_s``;
@@ -247,6 +249,9 @@ class _NoBus:
     def truth_read(self, ew: float, ns: float) -> float:
         return 0.0
 
+    def paired_read(self, ew: float, ns: float) -> float:
+        return 0.0
+
 
 def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = True) -> Estimate:
     """The estimate over the frames as the engine would run them (module docstring);
@@ -290,6 +295,9 @@ def estimate(frames, scene: Scene, rig: RigConfig, pace: Pacing, bus: bool = Tru
         legs = [leg1[i], leg2[i]] if extra[i] else [leg1[i]]
         costs = [(cost.move_commands(e), cost.status_poll(e), cost.move_starts(e)) for e in ends]
         t_truth = cost.truth_read(fr.ew, fr.ns) if rig.truth is not None else 0.0
+        if fr.settle and st.kind == "dwell" and rig.truth is not None:
+            # a paired read: the truth reading begun while the encoders are read (BusCost)
+            t_truth = cost.paired_read(fr.ew, fr.ns) - enc_s
         bus_s += t_truth
         t_legs, b_legs = _legs_time(legs, rig, res, pace, costs)
         move_s += t_legs - b_legs

@@ -85,29 +85,24 @@ def _rms(frames, col):
     return float(np.sqrt(np.mean(v * v)))
 
 
-# sim-serial: the encoders are Modbus RTU at 115200 baud, read one after the other (ns, then
-# ew) before the ELCOMAT; each sample is taken as its request ends, and the truth as its
-# command begins, so the plant is sampled at t (ns), t + 5.12 ms (ew), t + 7.73 ms (truth):
-# 2.61 ms from the ew encoder to the truth sensor (the ew encoder's answer on the wire, t3.5
-# included). The full disk's 20 ms dwell leaves the mirror ringing, and in those 2.61 ms it
-# moves 8.35 µrad RMS (optical, ew; ns 0.5) by the plant's own angles at the two samples;
-# the logged encoder-minus-truth error differs by 8.31 µrad RMS (ew) and, that motion
-# subtracted frame by frame, by 1.10 (ew) / 0.84 (ns) µrad RMS: noise and fit. So the
-# encoder RMS (33.52) and the truth RMS (26.95) differ by physics, the mirror moving between
-# two reads on a serial line, not by a bench or fake error; the requirement's 5 µrad holds
-# there only with simultaneous reads (sim: 0.5 / 1.5 ms apart, sim-can: 0.08 / 0.17 ms).
-_SERIAL_RING = pytest.mark.xfail(strict=True, reason=(
-    "sim-serial: the mirror rings 8.35 µrad RMS (ew) in the 2.61 ms between the ew encoder's "
-    "RTU read and the ELCOMAT's sample (full disk's 20 ms dwell): encoder 33.52 vs truth 26.95"))
-
-
-@pytest.mark.parametrize("rig", [r if r != "sim-serial" else pytest.param(r, marks=_SERIAL_RING)
-                                 for r in RIGS])
+# The full disk's 20 ms dwell leaves the mirror ringing, so the encoders and the truth sensor
+# agree only if they sample it at (nearly) one instant. On sim-serial the encoders are Modbus
+# RTU at 115200 baud, read one after the other (ns, then ew; each samples as its request
+# ends: t + 2.51 ms, t + 7.63 ms), and the ELCOMAT, on its own 9600-baud line, measures as its
+# command begins. Read after the encoders, it sampled 2.61 ms after the ew encoder (the ew
+# answer on the wire), in which the mirror moves 8.35 µrad RMS (ew): encoder 33.5 vs truth
+# 27.0 µrad RMS, outside the 5 µrad. The engine's paired read (bench.run.motion
+# _read_paired) sends the ELCOMAT's command when the ew encoder samples, its line beside
+# the RTU line (drivers/autocollimator_split.py; on the simulated clock the two lines' wire
+# times run side by side, fakes/elcomat.py clause 18): encoder 32.50 vs truth 31.88 (sim
+# 19.46 / 19.57, sim-can 36.78 / 36.81; this test prints them: pytest -s -k agrees).
+@pytest.mark.parametrize("rig", RIGS)
 def test_calibrated_full_disk_encoder_error_agrees_with_the_truth_sensor(calibrated, rig):
     c = calibrated(rig)
     s = c.disk.summary
     assert c.disk.status == "completed" and len(c.frames) == s["frames"] > 50
     enc, truth = s["encoder_urad"]["rms"], s["truth_urad"]["rms"]
+    print(f"{rig}: calibrated full disk, encoder {enc:.2f} vs truth {truth:.2f} µrad RMS")
     assert abs(enc - truth) < 5.0, (rig, enc, truth)
     assert abs(s["encoder_urad"]["max"] - s["truth_urad"]["max"]) < 10.0
     assert _rms(c.frames, "enc_err_urad") == pytest.approx(enc, rel=1e-12)
