@@ -24,7 +24,8 @@ included, over the logged frames; target at most 8), the bus share of the scan (
 estimate: bench.scene.buscost) and the scan time against the plant's own limit: each frame's
 move as the plant's trapezoid (fakes.plant.profile) from the rig's profiles, plus the dwell,
 plus the wire time (timebase.wire) of the transactions a frame cannot skip — each axis's
-move command, one status read, one encoder read, one truth reading — sized here, not taken
+move command, one status read, one encoder read and one truth reading on its own line beside
+it (the later of the two) — sized here, not taken
 from the engine's timing (target: within 10 %; judged only on a rig whose clock charges the
 wire time, since a scan that pays none would beat any limit that counts it).
 
@@ -376,8 +377,8 @@ LIMIT_TARGET = 1.10          # scan time within 10 % of the limit (the issue: on
 def _wire_limit_per_frame(rig, targets, ew: float, ns: float) -> float:
     """Wire time (s) of the transactions one frame cannot skip, from the rig's devices and
     timebase.wire alone (sized here, not taken from the engine or bench.scene.buscost): each
-    axis's move command, one status read confirming arrival, one read of the encoders, one
-    truth reading."""
+    axis's move command, one status read confirming arrival, one read of the encoders and one
+    truth reading, side by side on their own lines (the later of the two)."""
     import struct
 
     from timebase import wire
@@ -410,19 +411,25 @@ def _wire_limit_per_frame(rig, targets, ew: float, ns: float) -> float:
         rate = p(axes[0], "bitrate", 1_000_000)
         for a, t in zip(axes, targets):      # bit 4 low, then its edge: two RPDO1 frames
             total += 2 * wire.can_frame_s(0x200 + p(a, "node_id", 1), struct.pack("<iH", t, 0x3F), rate)
+    enc = 0.0
     if {e.driver for e in encs} == {"cia406"} or kinds == {"cia402"}:
         rate = 1_000_000
         sync = wire.can_frame_s(0x80, b"", rate) + sum(
             wire.can_frame_s(0x181 + i, bytes(6 if i < 2 else 4), rate) for i in range(4))
-        total += sync * (2 if kinds == {"cia402"} else 1)   # the arrival SYNC (+ the encoders')
+        if kinds == {"cia402"}:
+            total += sync                    # the arrival SYNC
+        enc = sync                           # the encoders'
     else:
         for e in encs:                       # FC03 of 2 registers per unit
-            total += rtu(e, 8, 9)
+            enc += rtu(e, 8, 9)
+    truth = 0.0
     if rig.truth is not None and rig.truth.driver == "elcomat":
         arcsec = math.pi / 648000
         answer = len(f"4 003 {ew / arcsec:.3f} {ns / arcsec:.3f}\r")
-        total += wire.serial_s(3 + answer, p(rig.truth, "baudrate", 9600))
-    return total
+        truth = wire.serial_s(3 + answer, p(rig.truth, "baudrate", 9600))
+    # the ELCOMAT is on its own serial line: its reading can be on the wire while the
+    # encoders are read on theirs, so a frame cannot skip the later of the two
+    return total + max(enc, truth)
 
 
 def scan_limit(scene_path: str, rig_path: str) -> dict:

@@ -23,8 +23,10 @@ an encoder reading and a truth reading taken one after the other is real motion,
   left: on a simulated clock it moves the clock event by event (``SimClock.run_until``) until
   the answer is in, at most until the longest answer could have ended (the command's bytes,
   the link's ``latency_s``, ``LONGEST_RECORD`` bytes back); an answer not in by then is
-  waited for as :meth:`read` waits (the link's timeout, real time, the clock standing), and a
-  timeout or a malformed answer is retried as :meth:`read` retries (one after the other,
+  waited for as :meth:`read` waits (the link's timeout, real time, the clock standing), one
+  in only after that timeout (a late answer: the emulator's write held back in real time)
+  is taken for none, as a port read would have given up on it, and a timeout or a
+  malformed answer is retried as :meth:`read` retries (one after the other,
   the port no longer concurrent). On a real clock it is the link's usual wait.
 """
 from __future__ import annotations
@@ -169,7 +171,11 @@ class SplitRead:
                     assert p.sent is not None
                     latest = (p.sent + serial_s(len(self.command) + 2, link.baudrate)
                               + link.latency_s + serial_s(LONGEST_RECORD, link.baudrate))
-                    run_until(lambda: link.has_line(b"\r", self.name, self._where), latest)
+                    if run_until(lambda: link.has_line(b"\r", self.name, self._where), latest) \
+                            and link.past_deadline():
+                        # it came, but after the timeout (a late answer, real time): as a
+                        # port read would have given up, so does this
+                        raise DeviceTimeout(self.name, f"no answer within {link.timeout:g} s", self._where)
                 self._unmark()
                 line = b""
                 while not line:

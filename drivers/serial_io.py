@@ -183,6 +183,10 @@ class SerialLink(Link):
         self.write(data, who, where)
         self._deadline = _monotonic() + self.timeout
 
+    def past_deadline(self) -> bool:
+        """True once the last request's timeout (real time) has run out."""
+        return _monotonic() > self._deadline
+
     def has_line(self, end: bytes, who: str, where: str | None) -> bool:
         """Take every byte waiting into the link's buffer (:meth:`read_waiting`) and say
         whether a line ended by ``end`` is in it; nothing is consumed."""

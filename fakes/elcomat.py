@@ -113,8 +113,8 @@ leave the writer unable to tell when they were acted on: on a simulated clock th
 emulator is a settler (``SimClock.settle`` returns once every byte sent to it is handled).
 On a port the client marks concurrent (clause 18) an answered command's wire time is not
 slept: the answer is written by a clock event at the time the sleep would have ended, and
-the client moves the clock (an injected ``latency`` fault then delays that event by its
-``latency_s`` of simulated time, not the thread by real time).
+the client moves the clock (an injected ``latency`` fault delays the write by real time, as
+elsewhere, in whichever thread runs the event).
 The PTY's writes do not block: a stream nobody reads loses bytes, as a UART's receiver
 overruns.
 
@@ -355,10 +355,13 @@ class ElcomatEmulator(PtyPort):
             body = self.faults.garble(body)
         body += b"\r"
         start = max(t0 + serial_s(nbytes, self.baudrate) + self.latency_s, self._line_free_at)
-        if "latency" in decision:
-            start += decision.latency_s       # simulated time: the client's clock waits it
         end = self._line_free_at = start + serial_s(len(body), self.baudrate)
-        self.clock.call_at(end, lambda: self.send(body))
+        self.clock.call_at(end, lambda: self._concurrent_write(body, decision))
+
+    def _concurrent_write(self, body: bytes, decision) -> None:
+        if "latency" in decision:
+            time.sleep(decision.latency_s)   # real time, as clause 16's: the driver's timeout is under test
+        self.send(body)
 
     def _measurement(self, kind: int, relative: bool, invalid: bool, sampled=None) -> str:
         ew, ns = sampled if sampled is not None else self.plant.truth()

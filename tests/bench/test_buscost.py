@@ -69,8 +69,15 @@ def test_the_estimate_adds_the_bus_and_the_plan_reports_it():
     plan = make_plan(load_scene(ROOT / "scenes" / "point.toml"), rig)
     cost = BusCost(rig)
     fr = plan.frames[1]                                    # a repeat: no move, one poll
+    # after the dwell a paired read: the ELCOMAT's command sent when the E/W encoder samples
+    # (its second RTU request's end), its answer on its own line beside the encoders' read
+    at = cost.truth_start_at()
+    assert at == cost.encoder_sample_at()[1] == pytest.approx(2 * rtu_frame_s(8, 115200) + rtu_frame_s(9, 115200))
+    paired = cost.paired_read(fr.ew, fr.ns)
+    assert paired == max(cost.encoder_read(), at + cost.truth_read(fr.ew, fr.ns)) == at + cost.truth_read(fr.ew, fr.ns)
+    assert paired < cost.encoder_read() + cost.truth_read(fr.ew, fr.ns)
     per_frame = (sum(cost.move_commands((fr.steps_ns, fr.steps_ew))) + cost.status_poll((fr.steps_ns, fr.steps_ew))
-                 + cost.encoder_read() + cost.truth_read(fr.ew, fr.ns))
+                 + paired)
     assert plan.bus_s == pytest.approx(len(plan.frames) * per_frame, rel=1e-9)
     assert plan.estimated_duration_s == pytest.approx(plan.slew_s + plan.settle_s + plan.bus_s, rel=1e-12)
 

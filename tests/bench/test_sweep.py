@@ -54,16 +54,20 @@ def test_sweep_runs_each_settle_time(tmp_path, capsys):
     assert (out / "sweep-sweepbox.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with RunLog(out / "runlog.sqlite") as log:
         assert [r["label"] for r in log.runs()] == ["sweep settle=0s", "sweep settle=0.05s"]
-        # a frame's settle_s runs to its truth reading: the dwell, the encoder read after it
-        # (two Modbus TCP reads, 1 ms link latency each on the plant clock since the fakes
-        # charge the wire), then the ELCOMAT's command and answer on the wire (9600 baud:
+        # a frame's settle_s runs to its truth reading: the dwell, then the paired read (two
+        # Modbus TCP reads, 1 ms link latency each on the plant clock since the fakes charge
+        # the wire; the ELCOMAT's command sent when the E/W encoder acts, half its read's
+        # latency into it, 1.5 ms, and its command and answer on its own line, 9600 baud:
         # 24-29 bytes, 23-31 ms), each exactly as the estimate's BusCost counts them
         cost = BusCost(load_rig(None))
         assert cost.encoder_read() == pytest.approx(2e-3)
+        assert cost.truth_start_at() == pytest.approx(1.5e-3)
         for f in log.frames(2):
             assert f["settle_s"] == pytest.approx(
-                0.05 + cost.encoder_read() + cost.truth_read(f["truth_ew"], f["truth_ns"]), abs=1e-9)
-            assert 0.05 + 0.002 + 0.02 < f["settle_s"] < 0.05 + 0.002 + 0.032, f["settle_s"]
+                0.05 + 1.5e-3 + cost.truth_read(f["truth_ew"], f["truth_ns"]), abs=1e-9)
+            assert f["settle_s"] == pytest.approx(
+                0.05 + cost.paired_read(f["truth_ew"], f["truth_ns"]), abs=1e-9)
+            assert 0.05 + 0.0015 + 0.02 < f["settle_s"] < 0.05 + 0.0015 + 0.032, f["settle_s"]
         assert log.samples(2) == []  # a dwell takes no settle samples
 
 

@@ -239,3 +239,74 @@ def test_a_reading_is_the_plant_as_the_command_began(plant):
         after = plant.truth(noise=False)[0] / ARCSEC
         assert abs(after - before) > 0.05                # it moved meanwhile
         assert x == pytest.approx(before, abs=6e-4)
+
+
+# -- a client reading another line meanwhile (clause 18) ---------------------------------------
+def _ringing(plant):
+    ax = plant.axes["ew"]
+    ax.enable()
+    ax.move_to(300)
+    while ax.moving:
+        plant.clock.sleep(0.001)                   # arrived: the mirror rings at 120 Hz
+
+
+def test_a_concurrent_answer_leaves_the_clock_to_the_client(plant):
+    """On a port marked concurrent the emulator does not move the clock: the answer is
+    written when the client's clock reaches the end of the command's bytes, the latency and
+    the answer's bytes (the same instant as clause 15's sleep), measuring the plant as the
+    command began (clause 17)."""
+    with ElcomatEmulator(plant, latency_s=0.004).start() as emu, \
+            serial.Serial(emu.address, timeout=0.2) as port:
+        _ringing(plant)
+        clock = plant.clock
+        clock.set_concurrent(emu.address, True)
+        t0 = clock.now()
+        before = plant.truth(noise=False)[0] / ARCSEC
+        port.write(b"a\r\n")
+        clock.settle(emu.address)
+        assert clock.now() == t0 and emu.requests == 1 and port.in_waiting == 0
+        body = len(f"4 003 {before:.3f} {plant.truth(noise=False)[1] / ARCSEC:.3f}\r")
+        end = t0 + serial_s(3, 9600) + 0.004 + serial_s(body, 9600)
+        clock.sleep(end - t0 - 1e-6)                # the other line's work: not yet in
+        time.sleep(0.05)
+        assert port.in_waiting == 0
+        clock.sleep(2e-6)
+        answer = port.read_until(b"\r")
+        assert answer.startswith(b"4 003 ") and len(answer) == body
+        assert float(answer.split()[2]) == pytest.approx(before, abs=6e-4)
+        assert abs(plant.truth(noise=False)[0] / ARCSEC - before) > 0.05   # it moved meanwhile
+        # the mark gone, the emulator moves the clock itself again (clause 15)
+        clock.set_concurrent(emu.address, False)
+        t1 = clock.now()
+        port.write(b"d\r\n")
+        answer = port.read_until(b"\r")
+        assert clock.now() == t1 + serial_s(3, 9600) + 0.004 + serial_s(len(answer), 9600)
+
+
+def test_concurrent_answers_queue_on_the_line(plant):
+    """Two commands back to back on a concurrent port: the second answer leaves the line
+    only after the first (one answer at a time on the instrument's line to the host)."""
+    with ElcomatEmulator(plant, baudrate=9600).start() as emu, \
+            serial.Serial(emu.address, timeout=0.2) as port:
+        clock = plant.clock
+        clock.set_concurrent(emu.address, True)
+        t0 = clock.now()
+        port.write(b"a\r\nd\r\n")
+        clock.settle(emu.address)
+        assert emu.requests == 2 and clock.now() == t0
+        got: list[tuple[float, bytes]] = []
+        buf = bytearray()
+        port.timeout = 0                            # a zero-timeout read polls the PTY
+
+        def watch():
+            buf.extend(port.read(4096))
+            while b"\r" in buf:
+                i = buf.index(b"\r")
+                got.append((clock.now(), bytes(buf[:i + 1])))
+                del buf[:i + 1]
+        clock.add_watcher(watch)
+        clock.sleep(0.2)
+        a, d = got
+        assert a[1].startswith(b"4 003 ") and d[1].startswith(b"8 ")
+        assert a[0] == pytest.approx(t0 + serial_s(3 + len(a[1]), 9600), abs=1e-12)
+        assert d[0] == pytest.approx(a[0] + serial_s(len(d[1]), 9600), abs=1e-12)

@@ -39,6 +39,7 @@ class Cell:
     text: str = ""    # retried: in the retry event; aborted: in the reason
     stop_failed: bool = False  # aborted: the link is gone, so the engine's stop cannot reach the drives
     latency_s: float = 0.05    # latency: how late (s); well inside every timeout unless said
+    after: int = AFTER         # frames logged before the fault is armed
     why: str = ""     # what happens, in words (RELIABILITY.md)
 
 
@@ -87,7 +88,7 @@ MATRIX = (
     # ELCOMAT: the truth sensor of the default rig
     Cell("ELCOMAT", "sim", "truth", "latency", "absorbed", why="answer 0.05 s late, inside the 0.5 s timeout"),
     Cell("ELCOMAT", "sim", "truth", "no_answer", "retried", text="truth [a]: no answer within 0.5 s", why="measurement asked again"),
-    Cell("ELCOMAT", "sim", "truth", "garble", "retried", text="truth [a]: malformed measurement", why="this flip broke a number (a digit became '<'): ProtocolError, measurement asked again; the format has no checksum, so a flip into another digit would pass unseen (known weakness of the format)"),
+    Cell("ELCOMAT", "sim", "truth", "garble", "retried", text="truth [a]: malformed measurement", why="armed after frame 4, this flip broke a number (a digit became '='): ProtocolError, measurement asked again; the format has no checksum, so a flip into another digit passes unseen (known weakness of the format: armed after frame 3, on that answer's digits, it does)", after=4),
     Cell("ELCOMAT", "sim", "truth", "exception", "aborted", "DeviceFault", "no valid X and Y measurement", why="status 'no reflection': final"),
     Cell("ELCOMAT", "sim", "truth", "disconnect", "aborted", "DeviceDisconnected", "port lost", why="PTY gone; the axes are on Modbus and are stopped"),
 )
@@ -126,7 +127,7 @@ def test_reliability_md_holds_the_matrix():
 @pytest.mark.parametrize("cell", MATRIX, ids=lambda c: f"{c.protocol}-{c.role}-{c.kind}")
 def test_fault_mid_scan(cell: Cell, tmp_path, monkeypatch):
     res = run_scan(tmp_path, monkeypatch, scene_text(), rig_text(cell.rig),
-                   Arm(cell.role, cell.kind, after=AFTER, latency_s=cell.latency_s))
+                   Arm(cell.role, cell.kind, after=cell.after, latency_s=cell.latency_s))
     injected = [(r.kind, r.device) for r in res.injected]
     assert [k for k, _ in injected] == [cell.kind], injected   # exactly the one armed fault
     assert res.planned == BOX_FRAMES
@@ -155,8 +156,8 @@ def test_fault_mid_scan(cell: Cell, tmp_path, monkeypatch):
     assert [e["message"] for e in res.kinds("abort")] == [res.reason]
     assert [e["message"] for e in res.kinds("fault")] == [res.reason.removeprefix("device fault: ")]
     assert f"run 1 aborted: {res.reason}" in res.stderr
-    assert len(res.frames) == AFTER
-    assert [(f["repeat"], f["idx"]) for f in res.frames] == [(0, i) for i in range(AFTER)]
+    assert len(res.frames) == cell.after
+    assert [(f["repeat"], f["idx"]) for f in res.frames] == [(0, i) for i in range(cell.after)]
     assert all(f["truth_err_urad"] is not None for f in res.frames)
     stop_failed = res.kinds("stop_failed")
     if cell.stop_failed:   # the faulted axis at least; the other too when it shares the link

@@ -59,3 +59,36 @@ def test_settle_calls_every_settler_and_removed_ones_not():
     clock.remove_settler(a)
     clock.settle()
     assert calls == ["a", "b", "b"]
+
+
+def test_run_until_stops_at_the_event_that_made_it_true_or_at_the_limit():
+    clock = SimClock()
+    got, watched = [], []
+    clock.call_at(0.2, lambda: got.append("late"))
+    clock.call_at(0.05, lambda: got.append("answer"))
+    clock.add_watcher(lambda: watched.append(clock.now()))
+    assert clock.run_until(lambda: "answer" in got, 1.0) is True
+    assert clock.now() == 0.05 and got == ["answer"] and watched == [0.05]   # not later
+    assert clock.run_until(lambda: False, 0.1) is False
+    assert clock.now() == 0.1 and got == ["answer"]              # the limit: 0.2 not reached
+    assert clock.run_until(lambda: True, 5.0) is True and clock.now() == 0.1   # already done
+
+
+def test_settle_of_one_port_waits_for_its_settlers_alone():
+    clock = SimClock()
+    calls = []
+    clock.add_settler(lambda: calls.append("elcomat"), "/dev/pts/7")
+    clock.add_settler(lambda: calls.append("can"))
+    clock.settle("/dev/pts/7")
+    assert calls == ["elcomat"]
+    clock.settle("/dev/pts/9")           # nobody registered for it: every settler
+    assert calls == ["elcomat", "elcomat", "can"]
+
+
+def test_a_port_is_concurrent_between_its_marks():
+    clock = SimClock()
+    assert not clock.concurrent("/dev/pts/7")
+    clock.set_concurrent("/dev/pts/7", True)
+    assert clock.concurrent("/dev/pts/7") and not clock.concurrent("/dev/pts/8")
+    clock.set_concurrent("/dev/pts/7", False)
+    assert not clock.concurrent("/dev/pts/7")
