@@ -31,9 +31,9 @@ def test_full_disk_plan_output(capsys):
     assert lines[3] == "left out: 4 (sees only space: 4)"
     assert lines[4] == ("coverage: complete, uncovered 0 deg^2 of 237.934 deg^2, grid step "
                         "1.7280 x 1.7280 deg (ew x ns) after 2 iterations")
-    assert lines[5] == ("estimated duration: 24.57 s (slews 19.06 s, settle 1.96 s, "
-                        "bus 3.56 s, overhead 0.00 s)")
-    assert lines[6] == ("bus time: 3.56 s, 14.5 % of the scan (the wire time of each transaction "
+    assert lines[5] == ("estimated duration: 24.52 s (slews 19.06 s, settle 1.96 s, "
+                        "bus 3.51 s, overhead 0.00 s)")
+    assert lines[6] == ("bus time: 3.51 s, 14.3 % of the scan (the wire time of each transaction "
                         "at the rig's rates, and each link's latency_s)")
     assert lines[7] == "soft limits: ok"
     rows = lines[9:]
@@ -55,8 +55,10 @@ def test_full_disk_plan_json(capsys):
     assert d["coverage"]["step_ew_deg"] == pytest.approx(1.728, abs=1e-12)
     assert d["estimated_duration_s"] == pytest.approx(d["slew_s"] + d["settle_s"] + d["bus_s"]
                                                       + d["overhead_s"])
-    assert d["estimated_duration_s"] == pytest.approx(24.573, abs=0.001)
-    assert d["bus_s"] == pytest.approx(3.558, abs=0.001)
+    # each frame's paired read ends 0.5 ms before the encoders' read and the truth reading
+    # one after the other would (the ELCOMAT's command sent 1.5 ms into the 2 ms read)
+    assert d["estimated_duration_s"] == pytest.approx(24.524, abs=0.001)
+    assert d["bus_s"] == pytest.approx(3.558 - 98 * 0.0005, abs=0.001)
     assert d["settle_sd_s"] == 0.0 and d["estimate_note"] is None
     f = d["frame_list"][2]
     assert f["ew_deg"] == pytest.approx(-6.048, abs=1e-9) and f["ns_deg"] == pytest.approx(7.776, abs=1e-9)
