@@ -89,10 +89,12 @@ Clause table (clause | source | test):
     at the same simulated time, charged as a clock event instead of the emulator's sleep,
     so the other line's wire time runs beside it; the answer still waits for the command's
     bytes, ``latency_s`` and its own bytes, and for any answer still on the line before it
-    (one line carries one answer at a time) | timebase/clock.py (RS-232 is two lines, one
-    each way: the instrument's line to the host is busy with its answer whatever the host
-    does on another port) | S test_a_concurrent_answer_leaves_the_clock_to_the_client,
-    S test_concurrent_answers_queue_on_the_line
+    (one line carries one answer at a time); a command written right behind another begins
+    when that one's bytes are through, and measures then | timebase/clock.py (RS-232 is two
+    lines, one each way: the instrument's line to the host is busy with its answer whatever
+    the host does on another port) | S test_a_concurrent_answer_leaves_the_clock_to_the_client,
+    S test_concurrent_answers_queue_on_the_line,
+    S test_a_concurrent_command_right_behind_another_measures_when_its_bytes_begin
 
 Geometry: X is the instrument's horizontal axis, mounted to see the E/W optical scan
 angle; Y the vertical one, the N/S angle: ``x = ew``, ``y = ns`` of ``plant.truth()`` (rad)
@@ -189,6 +191,7 @@ class ElcomatEmulator(PtyPort):
         self._evented = callable(getattr(self.clock, "call_at", None))   # a SimClock
         self._busy = False            # bytes taken off the PTY and not yet handled
         self._line_free_at = 0.0      # clause 18: when the last concurrent answer leaves the line
+        self._cmd_free_at = 0.0       # ... and when the last concurrent command is in
         self._busy_lock = threading.Lock()
         # a UART drops what its receiver has no room for: the PTY's writes never block (a
         # stream nobody reads must not stall the thread whose sleep wrote the record)
@@ -336,9 +339,21 @@ class ElcomatEmulator(PtyPort):
         """Clause 18: an answered command on a port marked concurrent, its ``nbytes`` (the
         terminator included) just taken off the PTY with the clock standing at the moment
         they were written (the client settles this port before it moves the clock). The
-        plant is measured now (clause 17); the answer is written by a clock event once the
-        command's bytes, ``latency_s`` and its own bytes are through, after any answer still
-        on the line."""
+        command begins now, or when the command before it is through on the line to the
+        instrument (a clock event then); :meth:`_concurrent_at` measures and answers."""
+        begin = max(self.clock.now(), self._cmd_free_at)
+        self._cmd_free_at = begin + serial_s(nbytes, self.baudrate)
+        if begin > self.clock.now():
+            self.clock.call_at(begin, lambda: self._concurrent_at(cmd, nbytes))
+        else:
+            self._concurrent_at(cmd, nbytes)
+
+    def _concurrent_at(self, cmd: bytes, nbytes: int) -> None:
+        """The plant measured as the command begins (now: clause 17); the answer written by
+        a clock event once the command's bytes, ``latency_s`` and its own bytes are through,
+        after any answer still on the line to the host."""
+        if self.disconnected:
+            return
         t0 = self.clock.now()
         sampled = self.plant.truth() if cmd in SINGLE else None
         if cmd in SINGLE:

@@ -76,3 +76,26 @@ def test_a_streaming_sensor_streams_and_a_single_read_follows(truth, plant):
     assert (got[-1].x, got[-1].y) == pytest.approx((ew, ns), abs=TOL_RAD)
     r = truth.read()
     assert (r.x, r.y) == pytest.approx((ew, ns), abs=TOL_RAD)
+
+
+def test_a_splitting_sensor_measures_at_the_instant_it_was_given(truth, plant):
+    """``splits`` is honest: a sensor that says True, its reading begun for an instant while
+    the clock is moved past it (another line's work), measures the mirror at that instant
+    and stamps it so; one that says False refuses the split methods."""
+    if not truth.splits:
+        with pytest.raises(NotImplementedError):
+            truth.begin_read()
+        return
+    settle(plant, 200, -300)
+    ax = plant.axes["ew"]
+    ax.move_to(100)                              # moving: a later instant sees another angle
+    plant.clock.sleep(0.02)
+    at = plant.clock.now() + 0.003
+    seen = []
+    truth.begin_read(at)
+    plant.clock.call_at(at, lambda: seen.append(plant.truth(noise=False)))
+    plant.clock.sleep(0.01)
+    r = truth.end_read()
+    assert r.t == at and plant.clock.now() >= at + 0.01 - 1e-12
+    assert (r.x, r.y) == pytest.approx(seen[0], abs=TOL_RAD)
+    assert abs(plant.truth(noise=False)[0] - seen[0][0]) > 10 * TOL_RAD   # it moved on

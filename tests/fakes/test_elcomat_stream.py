@@ -293,7 +293,8 @@ def test_concurrent_answers_queue_on_the_line(plant):
         t0 = clock.now()
         port.write(b"a\r\nd\r\n")
         clock.settle(emu.address)
-        assert emu.requests == 2 and clock.now() == t0
+        # the second command begins once the first's bytes are through: not handled yet
+        assert emu.requests == 1 and clock.now() == t0
         got: list[tuple[float, bytes]] = []
         buf = bytearray()
         port.timeout = 0                            # a zero-timeout read polls the PTY
@@ -310,3 +311,24 @@ def test_concurrent_answers_queue_on_the_line(plant):
         assert a[1].startswith(b"4 003 ") and d[1].startswith(b"8 ")
         assert a[0] == pytest.approx(t0 + serial_s(3 + len(a[1]), 9600), abs=1e-12)
         assert d[0] == pytest.approx(a[0] + serial_s(len(d[1]), 9600), abs=1e-12)
+        assert emu.requests == 2
+
+
+def test_a_concurrent_command_right_behind_another_measures_when_its_bytes_begin(plant):
+    with ElcomatEmulator(plant, baudrate=9600).start() as emu, \
+            serial.Serial(emu.address, timeout=0.2) as port:
+        _ringing(plant)
+        clock = plant.clock
+        clock.set_concurrent(emu.address, True)
+        t0 = clock.now()
+        first = plant.truth(noise=False)[0] / ARCSEC
+        port.write(b"a\r\na\r\n")
+        clock.settle(emu.address)
+        seen = []
+        clock.call_at(t0 + serial_s(3, 9600), lambda: seen.append(plant.truth(noise=False)[0] / ARCSEC))
+        clock.sleep(0.2)
+        port.timeout = 0
+        got = port.read(4096).split(b"\r")
+        assert [float(g.split()[2]) for g in got[:2]] == [pytest.approx(first, abs=6e-4),
+                                                          pytest.approx(seen[0], abs=6e-4)]
+        assert abs(seen[0] - first) > 0.01                  # the mirror moved in those 3 ms
