@@ -29,25 +29,46 @@ TINY, HUGE = 2.0 ** -29, 2.0 ** 66
 
 
 def atan(x: np.ndarray) -> np.ndarray:
-    """Elementwise arctangent of a float array (NaN kept), as :func:`_kernels.atan` per point."""
+    """Elementwise arctangent of a float array (NaN kept), as :func:`_kernels.atan` per point:
+    the polynomial over every element in place, the reductions and the other ranges' form
+    only where |x| >= 7/16 (in the inverse, nearly nowhere)."""
     x = np.asarray(x)
+    typ = x.dtype.type
     with np.errstate(all="ignore"):
         ax = np.abs(x)
-        one, two, three_halves = x.dtype.type(1.0), x.dtype.type(2.0), x.dtype.type(1.5)
-        t = np.where(ax < B0, ax,
-            np.where(ax < B1, (two * ax - one) / (two + ax),          # noqa: E128
-            np.where(ax < B2, (ax - one) / (ax + one),               # noqa: E128
-            np.where(ax < B3, (ax - three_halves) / (one + three_halves * ax),  # noqa: E128
-                     -one / ax))))
-        k = np.where(ax < B0, -1, np.where(ax < B1, 0, np.where(ax < B2, 1, np.where(ax < B3, 2, 3))))
+        t = ax.copy()
+        far = np.nonzero(~(ax < B0))[0]          # (NaN too: its t stays NaN)
+        if far.size:
+            a = ax[far]
+            k = np.searchsorted(np.array([B1, B2, B3], x.dtype), a, side="right")  # 0..3
+            num = np.choose(k, [typ(2.0) * a - typ(1.0), a - typ(1.0), a - typ(1.5),
+                                np.full_like(a, -1.0)])
+            den = np.choose(k, [typ(2.0) + a, a + typ(1.0), typ(1.0) + typ(1.5) * a, a])
+            t[far] = num / den
         z = t * t
         w = z * z
-        s1 = z * (AT[0] + w * (AT[2] + w * (AT[4] + w * (AT[6] + w * (AT[8] + w * AT[10])))))
-        s2 = w * (AT[1] + w * (AT[3] + w * (AT[5] + w * (AT[7] + w * AT[9]))))
-        hi = np.take(np.array(ATAN_HI, x.dtype), np.maximum(k, 0))
-        lo = np.take(np.array(ATAN_LO, x.dtype), np.maximum(k, 0))
-        r = np.where(k < 0, t - t * (s1 + s2), hi - ((t * (s1 + s2) - lo) - t))
-        r = np.where(ax < TINY, ax, r)
-        r = np.where(ax >= HUGE, x.dtype.type(ATAN_HI[3] + ATAN_LO[3]), r)
-        r = np.copysign(r, x)
-        return np.where(np.isnan(x), x, r)
+        s1 = AT[8] + w * AT[10]
+        for c in (AT[6], AT[4], AT[2], AT[0]):
+            s1 *= w
+            s1 += c
+        s1 *= z
+        s2 = AT[7] + w * AT[9]
+        for c in (AT[5], AT[3], AT[1]):
+            s2 *= w
+            s2 += c
+        s2 *= w
+        s1 += s2                                  # s1 + s2
+        r = t * s1
+        np.subtract(t, r, out=r)                  # t - t (s1 + s2)
+        if far.size:
+            hi = np.array(ATAN_HI, x.dtype)[k]
+            lo = np.array(ATAN_LO, x.dtype)[k]
+            tf = t[far]
+            r[far] = hi - ((tf * s1[far] - lo) - tf)
+        tiny = np.nonzero(ax < TINY)[0]
+        r[tiny] = ax[tiny]
+        r[ax >= HUGE] = typ(ATAN_HI[3] + ATAN_LO[3])
+        np.copysign(r, x, out=r)
+        nan = np.isnan(x)
+        r[nan] = x[nan]
+        return r

@@ -94,13 +94,13 @@ def _angle(Y, X, out):
     """atan2(Y, X) into ``out``, as atan(Y / X) where X > 0 (the branch near zero, nearly
     always; :func:`bench.model.atan.atan`, fdlibm's, within an ulp: the quotient's half ulp,
     atan's condition number at most 1, so within an ulp or two of atan2); libm's atan2 elsewhere
-    (X <= 0 or NaN, and Y / X NaN: ±inf / inf). The kernel (:func:`bench.model._kernels.angle`) takes the same two
-    paths, so both give the same bits."""
+    (X <= 0 or NaN, and Y / X NaN: ±inf / inf). The kernel (:func:`bench.model._kernels.angle`)
+    takes the same two paths, so both give the same bits."""
     np.divide(Y, X, out=out)
     other = ~(X > 0) | np.isnan(out)   # (and where Y / X has no value: both infinite)
     out[...] = atan(out)
     if other.any():
-        out[other] = np.arctan2(Y[other], X[other])
+        np.arctan2(Y, X, out=out, where=other)
 
 
 def inverse(mir, ew, ns, near, return_mask, dtype):
