@@ -122,7 +122,7 @@ class SweepCycle:
         self._flying = None
         settle_note = None
         if fly is not None and fly[0] is row:   # reversing from the last row's run-down end
-            _row, t_go, from_ew, last_ns, pre = fly
+            _row, t_go, from_ew, last_ns, pre, t_ns_end = fly
             left = t_go - self._now()       # (a pause in between: the axes stood since)
             if left > 0:
                 self._sleep(left)
@@ -132,7 +132,9 @@ class SweepCycle:
             t_c = 0.5 * (t_b + self._now())
             prof = plan_sweep.Profile(t_c, from_ew, 0.0, row.end_ew, speed, row.accel)
             t_ns_arrive = pre[4]
-            ns_from = t_c if t_ns_arrive is not None else math.inf   # then it follows the line
+            # the N/S follows the line from the step's predicted end (seen done or not: the
+            # settle rule judges it on the samples before the row's start)
+            ns_from = t_ns_end
         else:
             self._stream(True)              # lines before the row: its first window is bracketed
             if self._pos == tuple(row.start):
@@ -177,9 +179,9 @@ class SweepCycle:
             k += 1
             t_k = t_c + k * period
             now = self._now()
-            if ns_from == math.inf and self._ns_arrived(last_ns, rd, enc_ns, t_pred0, now):
-                ns_from = now                # the step is seen done by its encoder
-                t_ns_arrive = now if t_ns_arrive is None else t_ns_arrive
+            if flying and t_ns_arrive is None and self._ns_on_line(
+                    row, (enc_t, enc_ns, enc_ew, enc_tn), t_pred0, now):
+                t_ns_arrive = now            # the step is seen done by its encoder
             if ns_streams and now >= ns_from:
                 # a position loop at the tick rate: close the gap between where the encoder
                 # says the N/S axis is and where the line will be one period after this
@@ -223,7 +225,7 @@ class SweepCycle:
             # sampled while the E/W runs down and the N/S steps, until the E/W reverses: the
             # next row's first samples, and this row's truth stream to its last window's end
             pre = self._sample_until(t_go, period, b0)
-            self._flying = (nxt, t_go, float(row.end_ew), b0, pre)
+            self._flying = (nxt, t_go, float(row.end_ew), b0, pre, t_arr)
             ends = None
             self._pos = None
         elif nxt is not None:                # both axes to the next run-up start, standing
@@ -297,21 +299,48 @@ class SweepCycle:
                 v *= 1.5
         return v
 
-    def _ns_steps(self, counts) -> float:
-        """The N/S axis's position in steps from its encoder (less the baseline after homing)."""
+    def _ns_steps(self, counts, i: int = 0) -> float:
+        """The N/S axis's position in steps from its encoder (less the baseline after homing);
+        ``i`` 1: the E/W axis's."""
         sc = self.scales
-        spr, home = sc.steps[0]
-        cps = sc.counts[0][1] / spr
-        return (sc.count_angle(0, counts) - home) * spr - self._baseline[0] / cps
+        spr, home = sc.steps[i]
+        cps = sc.counts[i][1] / spr
+        return (sc.count_angle(i, counts) - home) * spr - self._baseline[i] / cps
+
+    def _line_dev(self, row, enc, last: int | None = None) -> np.ndarray:
+        """The N/S encoder's deviation (counts) from the row's line where the E/W encoder
+        says the E/W axis was at each N/S sample (interpolated between its own samples):
+        how far the N/S is off the line it must hold, whatever the E/W's profile predicted.
+        ``last``: only the last so many samples."""
+        t_ew, cn, ce, t_ns = (np.asarray(x, dtype=float) for x in enc)
+        if last is not None:
+            t_ew, cn, ce, t_ns = t_ew[-last:], cn[-last:], ce[-last:], t_ns[-last:]
+        cps = self.scales.counts[0][1] / self.scales.steps[0][0]
+        ew = np.interp(t_ns, t_ew, ce) if t_ew.size > 1 else ce
+        return np.array([(self._ns_steps(c) - row.beta_at_alpha(self._ns_steps(e, 1))) * cps
+                         for c, e in zip(cn, ew)])
+
+    def _ns_on_line(self, row, enc, t_row0: float, now: float) -> bool:
+        """After a flying turnaround's N/S step, once the E/W has reversed: True once the N/S
+        is seen on the line: its last two samples, a period apart, within half the lost-step
+        threshold of it (the tolerance :meth:`_ns_arrived` takes for a standing target), or
+        at the row's start whatever it reads (the settle check then flags the frame). Not
+        "still" as a standing axis is: the line moves with the E/W, and the encoder rule's
+        samples judge how well it is held."""
+        if now >= t_row0:
+            return True
+        if len(enc[1]) < 2:
+            return False
+        dev = self._line_dev(row, enc, 2)
+        return bool(np.all(np.abs(dev) <= 0.5 * self.scene.lost_steps.threshold_counts))
 
     def _settle_hold(self) -> float:
-        """How long before a row's start a flying turnaround's N/S step must end: the settle
-        rule's dwell, and for the encoder rule its stable samples too."""
-        st = self.scene.settle
-        hold = float(st.dwell_s)
-        if st.kind == "encoder":
-            hold += max(2, self.opt.stable_samples) / float(self.scene.sample_hz)
-        return hold
+        """How long before a row's start a flying turnaround's N/S step must end
+        (:func:`bench.scene.sweep.flying_hold`)."""
+        from bench.scene.sweep import flying_hold
+
+        return flying_hold(self.scene.settle, self.opt.stable_samples,
+                           1.0 / float(self.scene.sample_hz))
 
     def _ns_arrived(self, target: int, readings, counts_ns, t_row0: float, now: float) -> bool:
         """After a flying turnaround's N/S step: True once the N/S encoder has stopped moving
@@ -360,19 +389,19 @@ class SweepCycle:
     def _flying_settled(self, row, t_arrive, t_row0, prof, enc) -> str | None:
         """After a flying turnaround the N/S axis follows the line from the E/W's reversal,
         so the settle rule is judged on its tracking: the dwell from the step's end to the
-        row's start, and for the encoder rule the N/S encoder's deviation from the line (at
-        the profile's E/W position) within ``counts`` over the last samples before the start.
-        None when settled, else the settle_timeout event's text."""
+        row's start, and for the encoder rule the N/S encoder's deviation from the line (where
+        the E/W encoder puts the E/W axis: :meth:`_line_dev`) within ``counts`` over the last
+        samples before the start. None when settled, else the settle_timeout event's text."""
         st = self.scene.settle
         if t_arrive is None or t_arrive + st.dwell_s > t_row0:
-            return (f"row {row.row}: the N/S step (a flying turnaround) was not done "
-                    f"{st.dwell_s:g} s before the row started; its first frame flagged")
+            return (f"row {row.row}: the N/S step (a flying turnaround) was not seen done "
+                    f"(still on the line) {st.dwell_s:g} s before the row started; its first "
+                    f"frame flagged")
         if st.kind != "encoder":
             return None
-        t_ew, cn, _ce, t_ns = (np.asarray(x, dtype=float) for x in enc)
+        t_ns = np.asarray(enc[3], dtype=float)
         sel = np.nonzero(t_ns <= t_row0)[0][-max(2, self.opt.stable_samples):]
-        cps = self.scales.counts[0][1] / self.scales.steps[0][0]
-        dev = [(self._ns_steps(cn[i]) - row.beta_at_alpha(prof.x_at(t_ns[i]))) * cps for i in sel]
+        dev = self._line_dev(row, enc)[sel]
         if len(dev) >= 2 and max(dev) - min(dev) <= st.counts:
             return None
         return (f"row {row.row}: the N/S axis (a flying turnaround) did not hold the line "

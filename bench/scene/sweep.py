@@ -41,6 +41,7 @@ from bench.scene.scene_schema import RATE_DEFAULT_SHARE
 RUNUP_CRUISE_S = 0.02      # cruise before the row (and after it) beyond the ramp, s
 PATH_STEP = math.radians(0.02)  # optical spacing of the line's inverse samples (rad)
 TICK_LOAD_MAX = 0.8        # a sample tick's transactions may fill this share of its period
+HOLD_MARGIN_PERIODS = 1.5  # a flying turnaround's hold past the encoder rule's samples (ringing)
 _DEG = math.pi / 180.0
 
 
@@ -365,22 +366,49 @@ def reverses_into(prev: Row, row: Row) -> bool:
     return (row.alpha0 - prev.end_ew) * s >= row.runup - 0.5
 
 
+def flying_hold(settle, stable_samples: int, period: float) -> float:
+    """How long after a flying turnaround's N/S step ends (as predicted) the next row may
+    start so that the settle rule can pass; the engine judges it on the samples
+    (:meth:`bench.run.flyscan.SweepCycle._flying_settled`), nothing here is assumed settled.
+    Samples come every ``period``: the first after the step's end within one period, the
+    step seen done (two samples still on the line) at the next, so within two periods, then
+    the rule's ``dwell_s``. The encoder rule also wants its ``stable_samples`` (at least 2)
+    on the line before the start, the first within a period of the end, the last
+    ``stable_samples - 1`` periods later, and then :data:`HOLD_MARGIN_PERIODS` periods more,
+    for the mirror's ringing after the step's last ramp to fall within the rule's counts:
+    measured on x45 sweeps (their N/S stands on the line, so only the ringing can fail the
+    rule; 27 runs: nine scenes on the three simulated rigs), a quarter of a period left
+    first frames flagged on every rig, one period on two of them, one and a half periods
+    in one run of the 27, as the hold it replaces did. At 50 Hz with 3 stable samples:
+    90 ms; it was dwell + 3 samples + 2 periods, 105 ms (the dwell counted after the
+    samples it overlaps, and the step seen done a period late counted again)."""
+    need = 2.0 * period + float(settle.dwell_s)
+    if settle.kind == "encoder":
+        need = max(need, max(2, int(stable_samples)) * period) + HOLD_MARGIN_PERIODS * period
+    return need
+
+
 def turnaround(prev: Row, row: Row, ns_from: float, t_cut: float, t_free: float, speed: float,
                ns_move_s, hold: float, period: float) -> tuple[float, int, float]:
     """A flying turnaround's schedule, from the cut (``prev``'s last window closed, the N/S
     at ``ns_from`` steps): ``(t_go, beta0, t_arrive)``: when the E/W axis reverses (when its
-    run-down ends at ``t_free``, or later, so that ``row`` starts ``hold`` + one period after
-    the N/S step ends), the N/S step's target (the line where the E/W will be then) and when
-    it ends. ``ns_move_s(i, dsteps)``: the N/S rest-to-rest move time."""
+    run-down ends at ``t_free``, or later, so that ``row`` starts ``hold`` after the N/S
+    step ends: :func:`flying_hold`), the N/S step's target and when it ends. The target is
+    the line where the E/W will be at the first sample tick (every ``period`` from ``t_go``)
+    at or after the step's end, when the engine's loop takes the N/S along the line: it
+    stands there from its end, the line coming to it. ``ns_move_s(i, dsteps)``: the N/S
+    rest-to-rest move time."""
     lead = Profile(0.0, prev.end_ew, 0.0, row.end_ew, speed, row.accel).time_at(row.alpha0) or 0.0
     b = row.beta_at_alpha(prev.end_ew)
     t_arr = t_cut + ns_move_s(0, b - ns_from)
-    t_go = max(t_free, t_arr + hold + 2.0 * period - lead)
-    x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_arr)
-    b0 = int(round(row.beta_at_alpha(x)))
-    t_arr = t_cut + ns_move_s(0, b0 - ns_from)
-    # the step is seen done at a sample tick (up to a period late); then the hold
-    return max(t_free, t_arr + hold + 2.0 * period - lead), b0, t_arr
+    b0 = int(round(b))
+    for _ in range(2):
+        t_go = max(t_free, t_arr + hold - lead)
+        t_first = t_go + max(0.0, math.ceil((t_arr - t_go) / period - 1e-9)) * period
+        x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_first)
+        b0 = int(round(row.beta_at_alpha(x)))
+        t_arr = t_cut + ns_move_s(0, b0 - ns_from)
+    return max(t_free, t_arr + hold - lead), b0, t_arr
 
 
 def _steps(ax, angle):
@@ -498,8 +526,7 @@ def estimate_sweep(plan, rows: list[Row], pace):
     free_after_cut = 0.0      # from the last row's loop end to its run-down's end
     prev_cut_alpha = 0.0      # where the last row's loop ended (E/W steps)
     ax_ns = rig.axes["ns"]
-    st = scene.settle
-    hold = float(st.dwell_s) + (max(2, pace.stable_samples) * period if st.kind == "encoder" else 0.0)
+    hold = flying_hold(scene.settle, pace.stable_samples, period)
 
     def leg_into(b: _Pose) -> float:
         """What the step-stare model counts for its move into ``b`` (and the read there)."""
