@@ -39,8 +39,9 @@ Duration estimate (step-stare), frame by frame as the engine runs it on the rig'
   (default 0 on a simulated clock, which does not move while a driver talks to an emulator;
   5 ms on a real one, a guess until the rig says).
 
-Continuous sweeps (``pattern = "sweep"``) are estimated by :func:`bench.scene.sweep.estimate_sweep`,
-which calls this model for their standing parts.
+Continuous sweeps (``pattern = "sweep"``) are estimated by
+:func:`bench.scene.sweep_estimate.estimate_sweep`, which calls this model for their standing
+parts.
 """
 from __future__ import annotations
 

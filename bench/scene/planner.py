@@ -96,9 +96,9 @@ class Plan:
         needs the frames, not the estimate, and the encoder-settle model costs ms a frame."""
         assert self.rig is not None, "a plan's estimate needs the rig it was planned on (make_plan gives it)"
         if self.scene.pattern == "sweep":
-            from bench.scene import sweep
+            from bench.scene import sweep_estimate
 
-            return sweep.estimate_sweep(self, self.rows, self.pacing or Pacing.of())
+            return sweep_estimate.estimate_sweep(self, self.rows, self.pacing or Pacing.of())
         return estimate(self.frames, self.scene, self.rig, self.pacing or Pacing.of())
 
     @functools.cached_property
