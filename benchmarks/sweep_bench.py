@@ -13,13 +13,35 @@ Target (issue 12): on any sector of 1° × 1° frames, the sweep takes at most 0
 step-stare time, on every simulated rig. The full disk (2° × 2° frames) is printed without a
 target. Exit status 0 when every sector meets it, 1 otherwise.
 
+Beside each ratio: ``floor s``, a kinematic lower bound of the sweep's scan time
+(:func:`sweep_floor`), and ``best``, that bound over the measured step-stare time: the
+ratio no sweep of those rows could beat at the rig's acceleration and the scene's rate. A
+sector whose ``best`` is above the target cannot meet it however the turnarounds are run;
+the verdict says ``FAIL (floor)`` then. The bound is a bound, not a baseline: no motion is
+that fast (it has no settle, no bus time, no cruise margins, no ringing), and it is taken from
+the planner's own rows and axis profiles, so a different plan (other rows, another rate)
+has another. Its terms, in the run's order (:func:`bench.scene.sweep.schedule`):
+
+* the same initial move as the measured run, from home (steps 0, 0) to the first row's run-up
+  start, rest to rest on each axis at its top speed and acceleration (the slower axis);
+* for each row, the E/W's ramp to the row's speed ``v/a`` when it is entered standing, and its
+  cruise over its windows (the first window's open to the last one's close);
+* between two rows, the longer of the E/W's change of velocity ``(v1 + v2)/a`` (a reversal,
+  ``2v/a`` at one speed, or a row behind the last one in the same direction; a row ahead in
+  the same direction ``|v1 - v2|/a``) and the N/S's step rest to rest between the lines (the
+  line's N/S steps where the last window closes, to where the next first window opens; the
+  N/S's motion along the lines, a few per cent of its top speed, is left out, as the engine
+  steps it from rest);
+* a step-stare frame (a space look) between rows: the last row's ramp down ``v/a``, then rest
+  to rest from the row's run-down end to the frame and from it to the next run-up start;
+* after the last row its ramp down ``v/a``.
+
     .venv/bin/python benchmarks/sweep_bench.py [--rigs rigs/sim.toml ...] [--random 6] [--seed 1]
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import platform
 import sys
 import tempfile
@@ -69,6 +91,62 @@ def random_sectors(n: int, seed: int, folder: Path) -> list[Path]:
     return out
 
 
+def sweep_floor(scene_path: Path, rig: str) -> float:
+    """The kinematic lower bound of the sweep's scan time (s): the module docstring's terms,
+    from the planner's rows of the scene swept on ``rig``."""
+    from bench.scene import sweep
+    from bench.scene.config import load_rig, load_scene
+    from bench.scene.motion import move_time
+    from bench.scene.planner import make_plan
+
+    cfg = load_rig(rig)
+    plan = make_plan(dataclasses.replace(load_scene(scene_path), pattern="sweep"), cfg)
+    axes = [cfg.axes["ns"], cfg.axes["ew"]]
+
+    def move(a, b) -> float:            # both axes rest to rest, the slower
+        return max(float(move_time(b[i] - a[i], ax.max_speed, ax.accel)) for i, ax in enumerate(axes))
+
+    def at(row, t: float) -> tuple[float, float]:    # (ns, ew) steps on the line at t
+        s = 1.0 if row.end_ew >= row.alpha0 else -1.0
+        a = row.alpha0 + s * row.speed * t
+        return row.beta_at_alpha(a), a
+
+    def opens(row) -> float:
+        return min(w[0] for w in row.windows)
+
+    def closes(row) -> float:
+        return max(w[1] for w in row.windows)
+
+    def between(p, n) -> float:
+        (b1, a1), (b2, a2) = at(p, closes(p)), at(n, opens(n))
+        s1 = 1.0 if p.end_ew >= p.alpha0 else -1.0
+        s2 = 1.0 if n.end_ew >= n.alpha0 else -1.0
+        ahead = s1 == s2 and (a2 - a1) * s1 >= 0.0
+        ew = abs(p.speed - n.speed) / n.accel if ahead else (p.speed + n.speed) / n.accel
+        return max(ew, float(move_time(b2 - b1, axes[0].max_speed, axes[0].accel)))
+
+    total, pose, last = 0.0, (0.0, 0.0), None
+    for kind, item in sweep.schedule(plan, plan.rows):
+        if kind == "frame":
+            if last is not None:            # down to rest at the run-down end
+                total += last.speed / last.accel
+                pose = (last.beta_at_alpha(last.end_ew), float(last.end_ew))
+            target = (float(item.steps_ns), float(item.steps_ew))
+            total += move(pose, target)
+            pose, last = target, None
+            continue
+        row = item
+        if last is None:
+            total += move(pose, row.start) + row.speed / row.accel
+        else:
+            total += between(last, row)
+        total += closes(row) - opens(row)
+        last = row
+    if last is not None:
+        total += last.speed / last.accel
+    return total
+
+
 def run_pair(scene_path: Path, rig: str, out: Path) -> dict:
     from bench.run.session import run_scene
     from bench.scene.config import load_scene
@@ -106,8 +184,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print(f"machine: {platform.machine()}, {platform.processor() or 'cpu'}, Python "
           f"{platform.python_version()}, {platform.system()} {platform.release()}")
-    print("scan times are simulated seconds (summary scan_time_s); errors RMS/max µrad of the "
-          "judged source; sweep: cross/along/smear max µrad")
+    print("scan times are simulated seconds (summary scan_time_s); floor: the sweep's kinematic "
+          "lower bound, best: floor / step-stare; errors RMS/max µrad of the judged source; "
+          "sweep: cross/along/smear max µrad")
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -118,20 +197,25 @@ def main(argv=None) -> int:
             name = Path(rig).stem
             print(f"\nrig {name}:")
             print(f"  {'scene':<22} {'frames':>6} {'step-stare s':>12} {'sweep s':>8} {'ratio':>6}"
-                  f"  {'step err':>13}  {'sweep err':>13}  {'cross/along/smear':>19}")
+                  f" {'floor s':>8} {'best':>6}  {'step err':>13}  {'sweep err':>13}"
+                  f"  {'cross/along/smear':>19}")
             for label, path, judged in cases:
                 r = run_pair(path, rig, folder / name / path.stem)
                 t0, t1 = r["step"]["scan_time_s"], r["sweep"]["scan_time_s"]
                 ratio = t1 / t0
+                floor = sweep_floor(path, rig)
                 sw = r["sweep"]
                 fig = "/".join(_num((sw.get(k) or {}).get("max"), ".0f")
                                for k in ("cross_scan_urad", "along_scan_urad", "smear_urad"))
                 verdict = ""
                 if judged:
                     verdict = "PASS" if ratio <= TARGET else "FAIL"
+                    if floor / t0 > TARGET:
+                        verdict += " (floor)"
                     ok &= ratio <= TARGET
-                print(f"  {label:<22} {r['frames']:>6} {t0:>12.2f} {t1:>8.2f} {ratio:>6.3f}  "
-                      f"{fmt_err(r['step']):>13}  {fmt_err(sw):>13}  {fig:>19} {verdict}")
+                print(f"  {label:<22} {r['frames']:>6} {t0:>12.2f} {t1:>8.2f} {ratio:>6.3f}"
+                      f" {floor:>8.2f} {floor / t0:>6.3f}  {fmt_err(r['step']):>13}"
+                      f"  {fmt_err(sw):>13}  {fig:>19} {verdict}")
     print(f"\nsweep within {TARGET}x of step-stare on every 1° x 1° sector and rig: "
           f"{'PASS' if ok else 'FAIL'}")
     return 0 if ok else 1
