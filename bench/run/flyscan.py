@@ -167,6 +167,7 @@ class SweepCycle(TurnaroundCycle):
         t_last_window = t_pred0 + max(w[1] for w in run.windows)
         streaming = self._streaming
         ns_delay = 0.0
+        t_close: float | None = None
         k = 0
         while True:
             self._stop_now()
@@ -205,7 +206,12 @@ class SweepCycle(TurnaroundCycle):
                     ns_delay = 0.5 * (self._now() - t_b)
                     last_ns = tgt
             if t_k - period >= t_last_window:   # this tick's read was at or after the close
-                break
+                # as the frames will time it (from the encoders' crossing of the row start),
+                # both encoders' samples at or after it: the last window is bracketed
+                if t_close is None:
+                    t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
+                if min(rd[0].t, rd[1].t) >= t_close:
+                    break
             left = t_k - self._now()
             if left > 0:
                 self._sleep(left)
@@ -269,6 +275,14 @@ class SweepCycle(TurnaroundCycle):
                                   np.array(enc_tn)),
                                  _truth_arrays(tr) if streaming else None, standing,
                                  settle_note is None)
+
+    def _close_seen(self, row, t_pred0: float, enc) -> float:
+        """When ``row``'s last window closes as its frames are timed: from the encoders'
+        crossing of the row start in the samples so far (``t_pred0``, the profile's, when
+        they have not crossed it)."""
+        track = sw.encoder_track(row, t_pred0, self.scene.mirror, enc[0], enc[1], enc[2],
+                                 self.scales, self._enc_minus_cmd, enc[3])
+        return _crossing(track, row, t_pred0) + max(w[1] for w in row.windows)
 
     @property
     def _streaming(self) -> bool:

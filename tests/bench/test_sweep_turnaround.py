@@ -3,6 +3,7 @@ starts when the slower of its two paths allows, the E/W reversal or the N/S step
 settle rule's hold, and a start the N/S was not settled for is flagged."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -112,3 +113,20 @@ def test_with_the_hold_a_standing_n_s_settles_before_the_row(tmp_path, rig):
     assert sum(sweep.reverses_into(a, b) for a, b in zip(rows, rows[1:])) >= 3
     assert all(f["settle_ok"] == 1 for f in frames)
     assert not [e for e in events if e["kind"] == "settle_timeout"]
+
+
+@pytest.mark.parametrize("rig", RIGS)
+def test_every_last_window_is_bracketed_by_both_encoders_before_the_step(tmp_path, rig):
+    # the row's end is the last window's close as the frames time it (the encoders' crossing
+    # of the row start), not the profile's: on CANopen the two differ by more than the tick's
+    # slack, and a row's last frame went unjudged
+    scene = ROOT / "scenes" / "sector.toml"
+    swept = dataclasses.replace(load_scene(scene), pattern="sweep")
+    res = run_scene(scene, rig_path=rig_path(rig), out_dir=tmp_path / rig, scene=swept)
+    assert res.status == "completed", res.reason
+    with RunLog(tmp_path / rig / "runlog.sqlite") as log:
+        frames = log.frames(res.run_id)
+    assert len(frames) == 19
+    for f in frames:
+        for key in ("enc_cross_urad", "enc_along_urad", "enc_smear_urad"):
+            assert f[key] is not None, (f["idx"], key)
