@@ -184,7 +184,14 @@ class SweepCycle(TurnaroundCycle):
             if flying and t_ns_arrive is None and self._ns_on_line(
                     row, (enc_t, enc_ns, enc_ew, enc_tn), t_pred0, now):
                 t_ns_arrive = now            # the step is seen done by its encoder
-            if ns_streams and now >= ns_from:
+            done = False
+            if t_k - period >= t_last_window:   # this tick's read was at or after the close
+                # as the frames will time it (from the encoders' crossing of the row start),
+                # both encoders' samples at or after it: the last window is bracketed
+                if t_close is None:
+                    t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
+                done = min(rd[0].t, rd[1].t) >= t_close
+            if ns_streams and now >= ns_from and not done:   # (the row's end: the step next)
                 # a position loop at the tick rate: close the gap between where the encoder
                 # says the N/S axis is and where the line will be one period after this
                 # command takes effect (its link's delay, as the last command took), at the
@@ -205,13 +212,8 @@ class SweepCycle(TurnaroundCycle):
                     self._dev(ns_ax.move_to, tgt, v)
                     ns_delay = 0.5 * (self._now() - t_b)
                     last_ns = tgt
-            if t_k - period >= t_last_window:   # this tick's read was at or after the close
-                # as the frames will time it (from the encoders' crossing of the row start),
-                # both encoders' samples at or after it: the last window is bracketed
-                if t_close is None:
-                    t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
-                if min(rd[0].t, rd[1].t) >= t_close:
-                    break
+            if done:
+                break
             left = t_k - self._now()
             if left > 0:
                 self._sleep(left)
@@ -223,7 +225,7 @@ class SweepCycle(TurnaroundCycle):
             # the next row reverses from the run-down's end (commanded when it is reached)
             # the N/S step goes to the next line where the E/W will be when it has settled;
             # the E/W reverses when its run-down ends, or later: so that the row starts once
-            # the step has ended and settled (the settle rule's hold, one period to spare)
+            # the step has ended and the settle rule's samples can pass (its hold)
             t_b = self._now()
             t_go, b0, t_arr = plan_sweep.turnaround(row, nxt, last_ns, t_b, prof.t0 + prof.duration,
                                                     self._row_speed(nxt), self.scales.move_s,
