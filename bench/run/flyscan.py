@@ -10,13 +10,15 @@ Per row:
 3. The E/W axis gets one move to the run-down end at the row's speed
    (:meth:`drivers.base.Axis.move_to` with ``speed``, as the drive will run it:
    ``quantize_speed``).
-4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the predicted
-   end of the run-down: each tick reads the encoders (one batched read: their readings carry
-   the rig-clock time the devices sampled) and what the truth stream sent since the last
-   tick, and, when the row needs it (planar, y45, general gimbals), re-targets the N/S axis
-   to where the line will be one tick later, at the speed that gets it there on time.
-5. Both axes stand (polled), the stream stops; the encoders are read standing for the
-   lost-step check.
+4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the first tick
+   at which both encoders sampled at or after the last window's close (timed, as the frames
+   are, from the encoders' crossing of the row start): each tick reads the encoders (one
+   batched read: their readings carry the rig-clock time the devices sampled) and what the
+   truth stream sent since the last tick, and, when the row needs it (planar, y45, general
+   gimbals), re-targets the N/S axis to where the line will be one tick later, at the speed
+   that gets it there on time (not on the last tick: what follows moves it).
+5. A flying turnaround into the next row (:mod:`bench.run.flyturn`), or both axes stand
+   (polled) and the stream stops; the encoders are read standing for the lost-step check.
 6. The row's trigger time ``t_row0`` is when the encoders' optical E/W angle crossed the
    row's start ``ew0`` (interpolated; the profile's prediction when the track does not
    cross it): the detector windows are timed from it, as an imager times its pixels from
