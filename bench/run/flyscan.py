@@ -10,13 +10,15 @@ Per row:
 3. The E/W axis gets one move to the run-down end at the row's speed
    (:meth:`drivers.base.Axis.move_to` with ``speed``, as the drive will run it:
    ``quantize_speed``).
-4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the predicted
-   end of the run-down: each tick reads the encoders (one batched read: their readings carry
-   the rig-clock time the devices sampled) and what the truth stream sent since the last
-   tick, and, when the row needs it (planar, y45, general gimbals), re-targets the N/S axis
-   to where the line will be one tick later, at the speed that gets it there on time.
-5. Both axes stand (polled), the stream stops; the encoders are read standing for the
-   lost-step check.
+4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the first tick
+   at which both encoders sampled at or after the last window's close (timed, as the frames
+   are, from the encoders' crossing of the row start): each tick reads the encoders (one
+   batched read: their readings carry the rig-clock time the devices sampled) and what the
+   truth stream sent since the last tick, and, when the row needs it (planar, y45, general
+   gimbals), re-targets the N/S axis to where the line will be one tick later, at the speed
+   that gets it there on time (not on the last tick: what follows moves it).
+5. A flying turnaround into the next row (:mod:`bench.run.flyturn`), or both axes stand
+   (polled) and the stream stops; the encoders are read standing for the lost-step check.
 6. The row's trigger time ``t_row0`` is when the encoders' optical E/W angle crossed the
    row's start ``ew0`` (interpolated; the profile's prediction when the track does not
    cross it): the detector windows are timed from it, as an imager times its pixels from
@@ -43,6 +45,7 @@ import numpy as np
 from bench.analysis import sweep as sw
 from bench.analysis.compare import compare_frame
 from bench.run import events as ev
+from bench.run.flyturn import TurnaroundCycle
 from drivers.base import move_axes, read_encoders
 from drivers.errors import ConfigurationError
 
@@ -51,7 +54,7 @@ NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per s
 TRUTH_TAIL_S = 0.2           # at most this long for the truth stream to pass a row's last window
 
 
-class SweepCycle:
+class SweepCycle(TurnaroundCycle):
     """The fly-scan half of the engine (state set up by :class:`~bench.run.engine.Engine`)."""
 
     scene: Any
@@ -110,7 +113,7 @@ class SweepCycle:
         """Sweep one row; returns the records of its frames (all of them, in sweep order).
         ``nxt``: the row that follows (None: a step-stare frame or the end). When the run-down
         leaves it room, the turnaround is one E/W move into ``nxt`` (decelerate, reverse, run
-        up: :func:`bench.scene.sweep.flying_profile`) while the N/S axis steps to its line,
+        up: :func:`bench.scene.sweep.turnaround`) while the N/S axis steps to its line,
         and ``nxt`` starts from that move; else both axes go to its run-up start and settle."""
         from bench.scene import sweep as plan_sweep
 
@@ -122,7 +125,7 @@ class SweepCycle:
         self._flying = None
         settle_note = None
         if fly is not None and fly[0] is row:   # reversing from the last row's run-down end
-            _row, t_go, from_ew, last_ns, pre = fly
+            _row, t_go, from_ew, last_ns, pre, t_ns_end = fly
             left = t_go - self._now()       # (a pause in between: the axes stood since)
             if left > 0:
                 self._sleep(left)
@@ -132,7 +135,9 @@ class SweepCycle:
             t_c = 0.5 * (t_b + self._now())
             prof = plan_sweep.Profile(t_c, from_ew, 0.0, row.end_ew, speed, row.accel)
             t_ns_arrive = pre[4]
-            ns_from = t_c if t_ns_arrive is not None else math.inf   # then it follows the line
+            # the N/S follows the line from the step's predicted end (seen done or not: the
+            # settle rule judges it on the samples before the row's start)
+            ns_from = t_ns_end
         else:
             self._stream(True)              # lines before the row: its first window is bracketed
             if self._pos == tuple(row.start):
@@ -164,6 +169,7 @@ class SweepCycle:
         t_last_window = t_pred0 + max(w[1] for w in run.windows)
         streaming = self._streaming
         ns_delay = 0.0
+        t_close: float | None = None
         k = 0
         while True:
             self._stop_now()
@@ -177,10 +183,17 @@ class SweepCycle:
             k += 1
             t_k = t_c + k * period
             now = self._now()
-            if ns_from == math.inf and self._ns_arrived(last_ns, rd, enc_ns, t_pred0, now):
-                ns_from = now                # the step is seen done by its encoder
-                t_ns_arrive = now if t_ns_arrive is None else t_ns_arrive
-            if ns_streams and now >= ns_from:
+            if flying and t_ns_arrive is None and self._ns_on_line(
+                    row, (enc_t, enc_ns, enc_ew, enc_tn), t_pred0, now):
+                t_ns_arrive = now            # the step is seen done by its encoder
+            done = False
+            if t_k - period >= t_last_window:   # this tick's read was at or after the close
+                # as the frames will time it (from the encoders' crossing of the row start),
+                # both encoders' samples at or after it: the last window is bracketed
+                if t_close is None:
+                    t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
+                done = min(rd[0].t, rd[1].t) >= t_close
+            if ns_streams and now >= ns_from and not done:   # (the row's end: the step next)
                 # a position loop at the tick rate: close the gap between where the encoder
                 # says the N/S axis is and where the line will be one period after this
                 # command takes effect (its link's delay, as the last command took), at the
@@ -201,7 +214,7 @@ class SweepCycle:
                     self._dev(ns_ax.move_to, tgt, v)
                     ns_delay = 0.5 * (self._now() - t_b)
                     last_ns = tgt
-            if t_k - period >= t_last_window:   # this tick's read was at or after the close
+            if done:
                 break
             left = t_k - self._now()
             if left > 0:
@@ -214,7 +227,7 @@ class SweepCycle:
             # the next row reverses from the run-down's end (commanded when it is reached)
             # the N/S step goes to the next line where the E/W will be when it has settled;
             # the E/W reverses when its run-down ends, or later: so that the row starts once
-            # the step has ended and settled (the settle rule's hold, one period to spare)
+            # the step has ended and the settle rule's samples can pass (its hold)
             t_b = self._now()
             t_go, b0, t_arr = plan_sweep.turnaround(row, nxt, last_ns, t_b, prof.t0 + prof.duration,
                                                     self._row_speed(nxt), self.scales.move_s,
@@ -223,7 +236,7 @@ class SweepCycle:
             # sampled while the E/W runs down and the N/S steps, until the E/W reverses: the
             # next row's first samples, and this row's truth stream to its last window's end
             pre = self._sample_until(t_go, period, b0)
-            self._flying = (nxt, t_go, float(row.end_ew), b0, pre)
+            self._flying = (nxt, t_go, float(row.end_ew), b0, pre, t_arr)
             ends = None
             self._pos = None
         elif nxt is not None:                # both axes to the next run-up start, standing
@@ -267,6 +280,14 @@ class SweepCycle:
                                  _truth_arrays(tr) if streaming else None, standing,
                                  settle_note is None)
 
+    def _close_seen(self, row, t_pred0: float, enc) -> float:
+        """When ``row``'s last window closes as its frames are timed: from the encoders'
+        crossing of the row start in the samples so far (``t_pred0``, the profile's, when
+        they have not crossed it)."""
+        track = sw.encoder_track(row, t_pred0, self.scene.mirror, enc[0], enc[1], enc[2],
+                                 self.scales, self._enc_minus_cmd, enc[3])
+        return _crossing(track, row, t_pred0) + max(w[1] for w in row.windows)
+
     @property
     def _streaming(self) -> bool:
         return bool(getattr(self, "_stream_on", False))
@@ -296,88 +317,6 @@ class SweepCycle:
             except ConfigurationError:
                 v *= 1.5
         return v
-
-    def _ns_steps(self, counts) -> float:
-        """The N/S axis's position in steps from its encoder (less the baseline after homing)."""
-        sc = self.scales
-        spr, home = sc.steps[0]
-        cps = sc.counts[0][1] / spr
-        return (sc.count_angle(0, counts) - home) * spr - self._baseline[0] / cps
-
-    def _settle_hold(self) -> float:
-        """How long before a row's start a flying turnaround's N/S step must end: the settle
-        rule's dwell, and for the encoder rule its stable samples too."""
-        st = self.scene.settle
-        hold = float(st.dwell_s)
-        if st.kind == "encoder":
-            hold += max(2, self.opt.stable_samples) / float(self.scene.sample_hz)
-        return hold
-
-    def _ns_arrived(self, target: int, readings, counts_ns, t_row0: float, now: float) -> bool:
-        """After a flying turnaround's N/S step: True once the N/S encoder has stopped moving
-        (two samples within the settle rule's counts, at least two steps' worth) near the
-        target (within half the lost-step threshold: the gear's backlash is inside it), or
-        at the row's start whatever it reads (the settle check then flags the frame)."""
-        if now >= t_row0:
-            return True
-        if len(counts_ns) < 2:
-            return False
-        sc = self.scales
-        off = abs((sc.count_angle(0, readings[0].counts) - sc.step_angle(0, target))
-                  * sc.counts[0][1] - self._baseline[0])
-        st = self.scene.settle
-        still = max(float(getattr(st, "counts", 0) or 0), 2.0 * sc.counts[0][1] / sc.steps[0][0])
-        return (abs(counts_ns[-1] - counts_ns[-2]) <= still
-                and off <= 0.5 * self.scene.lost_steps.threshold_counts)
-
-    def _sample_until(self, t_end: float, period: float, ns_target: int):
-        """Encoder samples every ``period`` until ``t_end`` (a flying turnaround's wait):
-        ``(t_ew, t_ns, counts_ns, counts_ew, t_arrived)``, the last the time the N/S step was
-        seen done (None: not yet)."""
-        te: list[float] = []
-        tn: list[float] = []
-        cn: list[int] = []
-        ce: list[int] = []
-        got: list = []
-        self._pending_truth = got
-        arrived = None
-        while True:
-            self._stop_now()
-            rd = self._dev(read_encoders, self.encoders)
-            te.append(rd[1].t)
-            tn.append(rd[0].t)
-            cn.append(int(rd[0].counts))
-            ce.append(int(rd[1].counts))
-            if arrived is None and self._ns_arrived(ns_target, rd, cn, math.inf, self._now()):
-                arrived = self._now()
-            if self._streaming:
-                got.extend(self._dev(self.truth.read_stream))
-            left = t_end - self._now()
-            if left <= 0:
-                return te, tn, cn, ce, arrived
-            self._sleep(min(period, left))
-
-    def _flying_settled(self, row, t_arrive, t_row0, prof, enc) -> str | None:
-        """After a flying turnaround the N/S axis follows the line from the E/W's reversal,
-        so the settle rule is judged on its tracking: the dwell from the step's end to the
-        row's start, and for the encoder rule the N/S encoder's deviation from the line (at
-        the profile's E/W position) within ``counts`` over the last samples before the start.
-        None when settled, else the settle_timeout event's text."""
-        st = self.scene.settle
-        if t_arrive is None or t_arrive + st.dwell_s > t_row0:
-            return (f"row {row.row}: the N/S step (a flying turnaround) was not done "
-                    f"{st.dwell_s:g} s before the row started; its first frame flagged")
-        if st.kind != "encoder":
-            return None
-        t_ew, cn, _ce, t_ns = (np.asarray(x, dtype=float) for x in enc)
-        sel = np.nonzero(t_ns <= t_row0)[0][-max(2, self.opt.stable_samples):]
-        cps = self.scales.counts[0][1] / self.scales.steps[0][0]
-        dev = [(self._ns_steps(cn[i]) - row.beta_at_alpha(prof.x_at(t_ns[i]))) * cps for i in sel]
-        if len(dev) >= 2 and max(dev) - min(dev) <= st.counts:
-            return None
-        return (f"row {row.row}: the N/S axis (a flying turnaround) did not hold the line "
-                f"within {st.counts} counts over its samples before the row started; its "
-                f"first frame flagged")
 
     def _wait_standing(self, targets, t_pred_end: float) -> None:
         """Sleep to the predicted end, then poll both axes until they stand at ``targets``."""

@@ -40,11 +40,13 @@ import numpy as np
 
 from bench.errors import InputError
 from bench.scene import grid
+from bench.scene.motion import Profile
 from bench.scene.scene_schema import RATE_DEFAULT_SHARE
 
 RUNUP_CRUISE_S = 0.02      # cruise before the row (and after it) beyond the ramp, s
 PATH_STEP = math.radians(0.02)  # optical spacing of the line's inverse samples (rad)
 TICK_LOAD_MAX = 0.8        # a sample tick's transactions may fill this share of its period
+HOLD_MARGIN_PERIODS = 1.5  # a flying turnaround's hold past the encoder rule's samples (ringing)
 _DEG = math.pi / 180.0
 
 
@@ -128,84 +130,6 @@ class Row:
         if a[-1] < a[0]:
             a, b = a[::-1], b[::-1]
         return float(np.interp(alpha_steps, a, b))
-
-
-class Profile:
-    """An axis's motion from a known state: constant-acceleration phases from ``(t0, x0, v0)``
-    to rest at a target, as a drive runs a move at a set speed (re-targeted from any velocity:
-    a move against the velocity first decelerates to rest). Steps, s."""
-
-    def __init__(self, t0: float, x0: float, v0: float, target: float, vmax: float, accel: float):
-        self.t0, self.x0, self.v0 = float(t0), float(x0), float(v0)
-        phases: list[tuple[float, float]] = []
-        x, v, a = float(x0), float(v0), float(accel)
-        d = target - x
-        if v != 0.0:
-            sv = 1.0 if v > 0 else -1.0
-            stop = v * v / (2.0 * a)
-            if (d > 0) != (sv > 0) or abs(d) < stop * (1.0 - 1e-12):
-                phases.append((abs(v) / a, -sv * a))
-                x += sv * stop
-                v = 0.0
-                d = target - x
-        if d != 0.0:
-            sd = 1.0 if d > 0 else -1.0
-            u0 = max(0.0, sd * v)
-            dist = abs(d)
-            if u0 > vmax:                     # too fast: down to vmax, cruise, ramp down
-                d1 = (u0 * u0 - vmax * vmax) / (2.0 * a)
-                phases += [((u0 - vmax) / a, -sd * a),
-                           (max(0.0, dist - d1 - vmax * vmax / (2 * a)) / vmax, 0.0),
-                           (vmax / a, -sd * a)]
-            elif (vmax * vmax - u0 * u0) / (2 * a) + vmax * vmax / (2 * a) <= dist:
-                d_acc = (vmax * vmax - u0 * u0) / (2 * a)
-                phases += [((vmax - u0) / a, sd * a),
-                           ((dist - d_acc - vmax * vmax / (2 * a)) / vmax, 0.0),
-                           (vmax / a, -sd * a)]
-            else:
-                vp = math.sqrt(a * dist + 0.5 * u0 * u0)
-                phases += [((vp - u0) / a, sd * a), (vp / a, -sd * a)]
-        self.phases = [(dur, acc) for dur, acc in phases if dur > 0.0]
-        self.duration = sum(p[0] for p in self.phases)
-
-    def state_at(self, t: float) -> tuple[float, float]:
-        """(position, velocity) at clock time ``t``."""
-        tau = t - self.t0
-        x, v = self.x0, self.v0
-        if tau <= 0.0:
-            return x, v
-        for dur, acc in self.phases:
-            h = min(tau, dur)
-            x += v * h + 0.5 * acc * h * h
-            v += acc * h
-            tau -= h
-            if tau <= 0.0:
-                return x, v
-        return x, 0.0
-
-    def x_at(self, t: float) -> float:
-        return self.state_at(t)[0]
-
-    def time_at(self, x_cross: float) -> float | None:
-        """The first clock time the axis passes ``x_cross`` (None: it never does)."""
-        t, x, v = self.t0, self.x0, self.v0
-        for dur, acc in self.phases:
-            x1 = x + v * dur + 0.5 * acc * dur * dur
-            if (x - x_cross) * (x1 - x_cross) <= 0.0 and x1 != x:
-                if acc == 0.0:
-                    h = (x_cross - x) / v
-                else:                          # x + v h + a h^2 / 2 = x_cross, 0 <= h <= dur
-                    disc = max(0.0, v * v + 2.0 * acc * (x_cross - x))
-                    roots = [(-v + sgn * math.sqrt(disc)) / acc for sgn in (1.0, -1.0)]
-                    ok = [r for r in roots if -1e-12 <= r <= dur + 1e-12]
-                    if not ok:
-                        h = None
-                    else:
-                        h = min(ok)
-                if h is not None:
-                    return t + max(0.0, h)
-            t, x, v = t + dur, x1, v + acc * dur
-        return None
 
 
 def _rows_of(plan) -> list[tuple[int, int, list[int]]]:
@@ -381,7 +305,7 @@ def _extend_rundowns(rows: list[Row], limits) -> list[Row]:
     """A row followed by one running the other way ends its run-down far enough out that the
     axis, reversing there, still has the next row's whole run-up before its start (rows of
     different lengths: the next may start beyond this one's end), within the soft limits;
-    the turnaround is then one move (:func:`flying_profile`)."""
+    the turnaround is then one move (:func:`turnaround`)."""
     import dataclasses
 
     out = list(rows)
@@ -434,22 +358,49 @@ def reverses_into(prev: Row, row: Row) -> bool:
     return (row.alpha0 - prev.end_ew) * s >= row.runup - 0.5
 
 
+def flying_hold(settle, stable_samples: int, period: float) -> float:
+    """How long after a flying turnaround's N/S step ends (as predicted) the next row may
+    start so that the settle rule can pass; the engine judges it on the samples
+    (:meth:`bench.run.flyscan.SweepCycle._flying_settled`), nothing here is assumed settled.
+    Samples come every ``period``: the first after the step's end within one period, the
+    step seen done (two samples still on the line) at the next, so within two periods, then
+    the rule's ``dwell_s``. The encoder rule also wants its ``stable_samples`` (at least 2)
+    on the line before the start, the first within a period of the end, the last
+    ``stable_samples - 1`` periods later, and then :data:`HOLD_MARGIN_PERIODS` periods more,
+    for the mirror's ringing after the step's last ramp to fall within the rule's counts:
+    measured on x45 sweeps (their N/S stands on the line, so only the ringing can fail the
+    rule; 27 runs: nine scenes on the three simulated rigs), a quarter of a period left
+    first frames flagged on every rig, one period on two of them, one and a half periods
+    in one run of the 27, as the hold it replaces did. At 50 Hz with 3 stable samples:
+    90 ms; it was dwell + 3 samples + 2 periods, 105 ms (the dwell counted after the
+    samples it overlaps, and the step seen done a period late counted again)."""
+    need = 2.0 * period + float(settle.dwell_s)
+    if settle.kind == "encoder":
+        need = max(need, max(2, int(stable_samples)) * period) + HOLD_MARGIN_PERIODS * period
+    return need
+
+
 def turnaround(prev: Row, row: Row, ns_from: float, t_cut: float, t_free: float, speed: float,
                ns_move_s, hold: float, period: float) -> tuple[float, int, float]:
     """A flying turnaround's schedule, from the cut (``prev``'s last window closed, the N/S
     at ``ns_from`` steps): ``(t_go, beta0, t_arrive)``: when the E/W axis reverses (when its
-    run-down ends at ``t_free``, or later, so that ``row`` starts ``hold`` + one period after
-    the N/S step ends), the N/S step's target (the line where the E/W will be then) and when
-    it ends. ``ns_move_s(i, dsteps)``: the N/S rest-to-rest move time."""
+    run-down ends at ``t_free``, or later, so that ``row`` starts ``hold`` after the N/S
+    step ends: :func:`flying_hold`), the N/S step's target and when it ends. The target is
+    the line where the E/W will be at the first sample tick (every ``period`` from ``t_go``)
+    at or after the step's end, when the engine's loop takes the N/S along the line: it
+    stands there from its end, the line coming to it. ``ns_move_s(i, dsteps)``: the N/S
+    rest-to-rest move time."""
     lead = Profile(0.0, prev.end_ew, 0.0, row.end_ew, speed, row.accel).time_at(row.alpha0) or 0.0
     b = row.beta_at_alpha(prev.end_ew)
     t_arr = t_cut + ns_move_s(0, b - ns_from)
-    t_go = max(t_free, t_arr + hold + 2.0 * period - lead)
-    x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_arr)
-    b0 = int(round(row.beta_at_alpha(x)))
-    t_arr = t_cut + ns_move_s(0, b0 - ns_from)
-    # the step is seen done at a sample tick (up to a period late); then the hold
-    return max(t_free, t_arr + hold + 2.0 * period - lead), b0, t_arr
+    b0 = int(round(b))
+    for _ in range(2):
+        t_go = max(t_free, t_arr + hold - lead)
+        t_first = t_go + max(0.0, math.ceil((t_arr - t_go) / period - 1e-9)) * period
+        x = Profile(t_go, prev.end_ew, 0.0, row.end_ew, speed, row.accel).x_at(t_first)
+        b0 = int(round(row.beta_at_alpha(x)))
+        t_arr = t_cut + ns_move_s(0, b0 - ns_from)
+    return max(t_free, t_arr + hold - lead), b0, t_arr
 
 
 def _steps(ax, angle):
@@ -502,20 +453,6 @@ def stepped_fallback(rig_obj) -> str | None:
     return None
 
 
-# -- the estimate ------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class _Pose:
-    """A pose the estimate's step-stare model visits (bench.scene.estimate takes frames)."""
-
-    steps_ns: int
-    steps_ew: int
-    settle: bool
-    ew: float = 0.0
-    ns: float = 0.0
-    kind: str = "image"
-
-
 def schedule(plan, rows: list[Row]) -> list[tuple[str, object]]:
     """The run's order: ("frame", f) for the step-stare frames (space looks), ("row", r) at
     each row's first frame (the engine's order, bench.run.engine)."""
@@ -530,104 +467,3 @@ def schedule(plan, rows: list[Row]) -> list[tuple[str, object]]:
             seen.add(id(r))
             out.append(("row", r))
     return out
-
-
-def row_loop_s(row: Row, period: float, lead: float | None = None) -> float:
-    """From the E/W command to the sample loop's end: the first tick at or after the last
-    window's close (:mod:`bench.run.flyscan`); ``lead``: command to row start."""
-    last = (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows)
-    return math.ceil(last / period - 1e-9) * period
-
-
-def estimate_sweep(plan, rows: list[Row], pace):
-    """The sweep's duration estimate as an :class:`bench.scene.estimate.Estimate`, on the
-    engine's timeline (:mod:`bench.run.flyscan`). A row entered standing: the step-stare
-    model (:func:`bench.scene.estimate.estimate` over the poses visited: the same slews,
-    settles and mirror ringing) takes the axes to its run-up start and settles them; then
-    the E/W command and the sample loop, to one period past the last window. A row entered
-    by reversing from the last one's run-down (:func:`reverses_into`): the wait for that
-    run-down's end, the command, the loop. After a row: the standing turnaround (again the
-    step-stare model, from where the loop ended), or nothing (the next reverses into it), or
-    the run-down's end and a poll (the last row)."""
-    import dataclasses
-
-    from bench.scene.buscost import BusCost
-    from bench.scene.estimate import _legs_time, estimate
-    from bench.scene.motion import move_time
-
-    scene, rig = plan.scene, plan.rig
-    period = 1.0 / float(scene.sample_hz)
-    cost = BusCost(rig)
-    enc_s = cost.encoder_read()
-    t_truth = cost.truth_read(0.0, 0.0) if rig.truth is not None else 0.0
-    items = schedule(plan, rows)
-    seq: list = []
-    minus = plus = plus_bus = 0.0
-    prev: Row | None = None
-    free_after_cut = 0.0      # from the last row's loop end to its run-down's end
-    prev_cut_alpha = 0.0      # where the last row's loop ended (E/W steps)
-    ax_ns = rig.axes["ns"]
-    st = scene.settle
-    hold = float(st.dwell_s) + (max(2, pace.stable_samples) * period if st.kind == "encoder" else 0.0)
-
-    def leg_into(b: _Pose) -> float:
-        """What the step-stare model counts for its move into ``b`` (and the read there)."""
-        a = seq[-1] if seq else _Pose(0, 0, True)
-        leg = (b.steps_ns - a.steps_ns, b.steps_ew - a.steps_ew)
-        end = (b.steps_ns, b.steps_ew)
-        t_seen, _ = _legs_time([leg], rig, None, pace, [(cost.move_commands(end),
-                                                         cost.status_poll(end), cost.move_starts(end))])
-        return t_seen + enc_s + t_truth
-
-    for n, (kind, item) in enumerate(items):
-        if kind == "frame":
-            seq.append(item)
-            prev = None
-            continue
-        row = item
-        assert isinstance(row, Row)
-        flying = prev is not None and reverses_into(prev, row)
-        start_ew = prev.end_ew if flying and prev is not None else row.start[1]
-        prof = Profile(0.0, start_ew, 0.0, row.end_ew, row.speed, row.accel)
-        t0 = prof.time_at(row.alpha0)
-        lead = t0 if t0 is not None else row.lead_s
-        loop = row_loop_s(row, period, lead)
-        cmd_ew = cost.move_commands(row.start)[-1]
-        nxt = items[n + 1][1] if n + 1 < len(items) and items[n + 1][0] == "row" else None
-        nxt_flying = isinstance(nxt, Row) and reverses_into(row, nxt)
-        if flying and prev is not None:
-            b_prev = prev.beta_at_alpha(prev_cut_alpha)
-            t_go, _b0, _t = turnaround(prev, row, b_prev, 0.0, free_after_cut, row.speed,
-                                       lambda i, d: float(move_time(d, ax_ns.max_speed, ax_ns.accel)),
-                                       hold, period)
-            plus += t_go
-        else:
-            seq.append(_Pose(row.start[0], row.start[1], True, row.ew0, row.ns))
-            minus += t_truth            # the stream starts there: no truth reading
-        plus += cmd_ew + loop
-        plus_bus += cmd_ew
-        if nxt_flying:
-            plus += cost.move_commands(row.start)[0]          # the N/S step's command
-        elif nxt is not None:           # standing turnaround from where the loop ended
-            t = loop - lead
-            a_cut = prof.x_at(t0 + t if t0 is not None else loop)
-            b = _Pose(int(round(row.beta_at_alpha(a_cut))), int(round(a_cut)), False, row.ew1, row.ns)
-            minus += leg_into(b)
-            seq.append(b)
-            plus += enc_s
-            plus_bus += enc_s
-        else:                           # the last of a run of rows: its run-down's end
-            b = _Pose(int(round(row.path_beta[-1] if row.streams_ns else row.start[0])),
-                      int(row.end_ew), False, row.ew1, row.ns)
-            minus += leg_into(b)
-            seq.append(b)
-            poll = cost.status_poll((b.steps_ns, b.steps_ew))
-            plus += max(0.0, prof.duration - loop) + poll + enc_s
-            plus_bus += poll + enc_s
-        free_after_cut = max(0.0, prof.duration - loop)
-        prev_cut_alpha = prof.x_at(loop)
-        prev = row
-    base = estimate(seq, dataclasses.replace(scene, pattern="serpentine"), rig, pace)
-    motion = base.slew_s - minus + plus - plus_bus
-    return dataclasses.replace(base, slew_s=float(motion), bus_s=float(base.bus_s + plus_bus),
-                               overhead_s=len(plan.frames) * rig.frame_overhead_s)
