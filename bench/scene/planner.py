@@ -349,7 +349,6 @@ def make_plan(scene: Scene, rig_cfg: RigConfig, options=None) -> Plan:
         _refuse_from_bounds(scene, rig_cfg, region, home)
         region_area = region.area
         tol = UNCOVERED_TOL * region_area
-        bounds = region.bounds
         step_ew = scene.frame_ew * (1 - scene.overlap)
         step_ns = scene.frame_ns * (1 - scene.overlap)
         for iteration in range(1, MAX_ITERATIONS + 1):
