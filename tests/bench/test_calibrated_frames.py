@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.scene.config import load_calibration
+from bench.scene.config import load_calibration, load_scene
 from bench.cli import main
 from bench.run.session import run_scene
 from bench.store.runlog import RunLog
@@ -136,6 +136,26 @@ def test_without_the_truth_sensor_the_same_encoder_figures_and_verdict(calibrate
     assert res.verdict.passed == c.disk.verdict.passed is True
     assert [(k.name, k.passed) for k in res.verdict.checks] == \
         [(k.name, k.passed) for k in c.disk.verdict.checks]
+
+
+def test_the_same_frames_without_their_truth_readings_give_the_same_encoder_figures(calibrated):
+    """The comparison layer, apart from the timing: the calibrated disk's logged frames with
+    their truth columns taken away give exactly the encoder figures they gave with them, and
+    judged on them, the verdict the truth sensor gave."""
+    from bench.analysis.compare import summarize
+    from bench.analysis.verdict import judge
+
+    c = calibrated("sim")
+    s0 = c.disk.summary
+    bare = [{k: v for k, v in f.items() if not k.startswith("truth")} for f in c.frames]
+    assert all(f.get("truth_err_urad") is not None for f in c.frames)  # (there were some)
+    s = summarize(bare)
+    assert s["source"] == "encoder" and s["encoder_urad"] == s0["encoder_urad"]
+    assert s["pointing_urad"] == s0["encoder_urad"]
+    crit = load_scene(c.scene).criteria
+    v, v0 = judge(s, crit), judge(summarize(c.frames), crit)
+    assert v.passed == v0.passed == c.disk.verdict.passed is True
+    assert [k.name for k in v.checks] == [k.name for k in v0.checks]
 
 
 def _point(tmp: Path, mirror: str | None = None) -> Path:
