@@ -373,10 +373,15 @@ def test_duration_is_slews_plus_settle_plus_overhead(disk_plan, rig):
     assert disk_plan.settle_s == pytest.approx(98 * 0.02, rel=1e-12)  # the dwell rule
     assert disk_plan.settle_sd_s == 0.0
     assert disk_plan.overhead_s == 0.0  # a simulated clock does not move during transactions
-    # the bus: per frame the two move commands, one status poll, one encoder read after the
-    # dwell, one truth reading
-    bus = sum(sum(c) + cost.status_poll((f.steps_ns, f.steps_ew)) + cost.encoder_read()
-              + cost.truth_read(f.ew, f.ns) for f, c in zip(fr, cmds))
+    # the bus: per frame the two move commands, one status poll, and after the dwell one paired
+    # read: the encoders' read and the truth reading side by side on their own lines (the
+    # ELCOMAT's command sent as the E/W encoder samples), until the later ends
+    bus = sum(sum(c) + cost.status_poll((f.steps_ns, f.steps_ew)) + cost.paired_read(f.ew, f.ns)
+              for f, c in zip(fr, cmds))
+    f0 = fr[0]
+    assert cost.truth_start_at() is not None
+    assert max(cost.encoder_read(), cost.truth_read(f0.ew, f0.ns)) <= cost.paired_read(f0.ew, f0.ns) \
+        < cost.encoder_read() + cost.truth_read(f0.ew, f0.ns)
     assert disk_plan.bus_s == pytest.approx(bus, rel=1e-12)
     assert disk_plan.estimated_duration_s == pytest.approx(slew + 1.96 + bus, rel=1e-12)
     assert 15.0 < disk_plan.estimated_duration_s < 30.0
