@@ -449,15 +449,21 @@ class ElcomatEmulator(PtyPort):
         with self._stream_lock:
             if gen != self._gen or self.streaming is None or self.disconnected:
                 return                    # stopped while the record was on the wire
-            if "disconnect" in decision:
-                self.disconnect()
-                return
-            if "no_answer" in decision:
-                return
-            if "latency" in decision:
-                time.sleep(decision.latency_s)
-            self.records += 1
-            self.send(body)
+            self._deliver(decision, body)
+
+    def _deliver(self, decision, body: bytes) -> bool:
+        """Send one stream record as the fault decision has it (held back, late, or the
+        link cut); False once the link is cut (the stream ends with it)."""
+        if "disconnect" in decision:
+            self.disconnect()
+            return False
+        if "no_answer" in decision:
+            return True
+        if "latency" in decision:
+            time.sleep(decision.latency_s)
+        self.records += 1
+        self.send(body)
+        return True
 
     def _stream_due(self) -> None:
         """On a clock without events (the thread's poll): write every record whose wire time
@@ -476,12 +482,5 @@ class ElcomatEmulator(PtyPort):
                 decision = self.faults.decide(FAULT_KINDS)
                 body = self._record(decision, text)
                 self._next_start = max(end, start + 1.0 / self.stream_hz)
-                if "disconnect" in decision:
-                    self.disconnect()
+                if not self._deliver(decision, body):
                     return
-                if "no_answer" in decision:
-                    continue
-                if "latency" in decision:
-                    time.sleep(decision.latency_s)
-                self.records += 1
-                self.send(body)
