@@ -315,12 +315,8 @@ class ElcomatEmulator(PtyPort):
             self._set_stream(None)
         elif cmd != b"d":
             return                        # unknown: no answer (clause 14)
-        self.requests += 1
-        decision = self.faults.decide(FAULT_KINDS)
-        if "disconnect" in decision:
-            self.disconnect()
-            return
-        if "no_answer" in decision:
+        decision = self._request_decision()
+        if decision is None:
             return
         if self.latency_s:
             self.clock.sleep(self.latency_s)
@@ -358,12 +354,8 @@ class ElcomatEmulator(PtyPort):
         sampled = self.plant.truth() if cmd in SINGLE else None
         if cmd in SINGLE:
             self._set_stream(None)
-        self.requests += 1
-        decision = self.faults.decide(FAULT_KINDS)
-        if "disconnect" in decision:
-            self.disconnect()
-            return
-        if "no_answer" in decision:
+        decision = self._request_decision()
+        if decision is None:
             return
         body = self._answer(cmd, decision, sampled).encode("ascii")
         if "garble" in decision:
@@ -450,6 +442,18 @@ class ElcomatEmulator(PtyPort):
             if gen != self._gen or self.streaming is None or self.disconnected:
                 return                    # stopped while the record was on the wire
             self._deliver(decision, body)
+
+    def _request_decision(self):
+        """A request counted and its fault decision, or None when it goes unanswered (the link
+        cut, or the answer held back)."""
+        self.requests += 1
+        decision = self.faults.decide(FAULT_KINDS)
+        if "disconnect" in decision:
+            self.disconnect()
+            return None
+        if "no_answer" in decision:
+            return None
+        return decision
 
     def _deliver(self, decision, body: bytes) -> bool:
         """Send one stream record as the fault decision has it (held back, late, or the

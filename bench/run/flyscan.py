@@ -57,32 +57,14 @@ TRUTH_TAIL_S = 0.2           # at most this long for the truth stream to pass a 
 class SweepCycle(TurnaroundCycle):
     """The fly-scan half of the engine (state set up by :class:`~bench.run.engine.Engine`)."""
 
-    scene: Any
+    # (what TurnaroundCycle declares of the engine, and:)
     cfg: Any
     axes: list
-    encoders: list
-    truth: Any
-    opt: Any
-    scales: Any
     _enc_minus_cmd: tuple[float, float]
     _pos: tuple[int, int] | None
-    _baseline: tuple[float, float]
-    _pending_truth: list
 
     # provided by the engine / FrameCycle
-    def _dev(self, fn, *args):  # pragma: no cover - the engine's
-        raise NotImplementedError
-
-    def _sleep(self, dt: float) -> None:  # pragma: no cover
-        raise NotImplementedError
-
-    def _now(self) -> float:  # pragma: no cover
-        raise NotImplementedError
-
     def _publish(self, event) -> None:  # pragma: no cover
-        raise NotImplementedError
-
-    def _stop_now(self) -> None:  # pragma: no cover
         raise NotImplementedError
 
     def _approach(self, targets) -> float:  # pragma: no cover
