@@ -448,21 +448,13 @@ class ElcomatEmulator(PtyPort):
         cut, or the answer held back)."""
         self.requests += 1
         decision = self.faults.decide(FAULT_KINDS)
-        if "disconnect" in decision:
-            self.disconnect()
-            return None
-        if "no_answer" in decision:
-            return None
-        return decision
+        return None if decision.unanswered(self.disconnect) else decision
 
     def _deliver(self, decision, body: bytes) -> bool:
         """Send one stream record as the fault decision has it (held back, late, or the
         link cut); False once the link is cut (the stream ends with it)."""
-        if "disconnect" in decision:
-            self.disconnect()
-            return False
-        if "no_answer" in decision:
-            return True
+        if decision.unanswered(self.disconnect):
+            return "disconnect" not in decision
         if "latency" in decision:
             time.sleep(decision.latency_s)
         self.records += 1

@@ -42,6 +42,14 @@ class Decision:
     def __contains__(self, kind: str) -> bool:
         return kind in self.kinds
 
+    def unanswered(self, cut) -> bool:
+        """True when this transaction gets no answer: the link cut (``cut()`` is called) or
+        the answer held back."""
+        if "disconnect" in self.kinds:
+            cut()
+            return True
+        return "no_answer" in self.kinds
+
 
 @dataclass
 class FaultRecord:

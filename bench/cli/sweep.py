@@ -27,7 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from bench.cli.args import parse_list
-from bench.cli.sweep_rate import output_paths
+from bench.cli.sweep_rate import fmt, output_paths, run_variants
 from bench.errors import EXIT_STORAGE, StorageFault
 
 
@@ -66,8 +66,6 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
     """Run the scene once per settle time (with the gimbal of the ``calibration`` file if
     given); returns (scene, [(settle_s, RunResult)]) in order."""
     from bench.scene.config import Settle, load_rig, load_scene
-    from bench.cli.exits import exit_code
-    from bench.run.session import run_scene
 
     scene = load_scene(scene_path)
     if calibration is not None:  # a bad file is bad input before any motion
@@ -76,16 +74,11 @@ def sweep(scene_path, settles, *, rig_path=None, out_dir="runs", progress=None, 
         load_calibration(calibration)
     rig_cfg = load_rig(rig_path)
     output_paths(scene, out_dir)  # refuse a redirected output before any motion
-    results = []
-    for s in settles:
-        varied = replace(scene, settle=Settle("dwell", dwell_s=float(s)))
-        res = run_scene(scene_path, scene=varied, rig_cfg=rig_cfg, out_dir=out_dir,
-                        progress=progress, announce=announce, label=f"sweep settle={s:g}s",
-                        calibration=calibration, force_calibration=force_calibration)
-        results.append((s, res))
-        if res.status != "completed" or exit_code(res) == EXIT_STORAGE:
-            break
-    return scene, results
+    return scene, run_variants(
+        scene_path, [(s, replace(scene, settle=Settle("dwell", dwell_s=float(s))),
+                      f"sweep settle={s:g}s") for s in settles], rig_cfg,
+        out_dir=out_dir, progress=progress, announce=announce, calibration=calibration,
+        force_calibration=force_calibration)
 
 
 def _rows(results):
@@ -95,10 +88,6 @@ def _rows(results):
                "scan_time_s": r.summary.get("scan_time_s"), "frames": r.frames_logged,
                "max_urad": p.get("max"), "rms_urad": p.get("rms"), "p9973_urad": p.get("p9973"),
                "passed": r.passed}
-
-
-def _f(v, spec=".2f") -> str:
-    return "n/a" if v is None else format(v, spec)
 
 
 def write_outputs(scene, results, out_dir) -> tuple[Path, Path]:
@@ -156,8 +145,8 @@ def handle(args) -> int:
     print(f"{'settle s':>9} {'run':>5} {'scan s':>9} {'max µrad':>9} {'rms µrad':>9} "
           f"{'p99.73':>9}  status")
     for r in _rows(results):
-        print(f"{r['settle_s']:>9g} {r['run']:>5} {_f(r['scan_time_s'], '.3f'):>9} "
-              f"{_f(r['max_urad']):>9} {_f(r['rms_urad']):>9} {_f(r['p9973_urad']):>9}  "
+        print(f"{r['settle_s']:>9g} {r['run']:>5} {fmt(r['scan_time_s'], '.3f'):>9} "
+              f"{fmt(r['max_urad']):>9} {fmt(r['rms_urad']):>9} {fmt(r['p9973_urad']):>9}  "
               f"{r['status']}{'' if r['passed'] else ' (criteria fail)'}")
     try:
         csv_path, png = write_outputs(scene, results, args.out)

@@ -81,8 +81,6 @@ def varied_scenes(scene, rates, rig_cfg, calibration=None) -> list:
 def sweep_rates(scene_path, rates, *, rig_path=None, out_dir="runs", progress=None, announce=None,
                 calibration=None, force_calibration=False):
     """Run the sweep scene once per rate; returns (scene, [(rate_deg_s, RunResult)])."""
-    from bench.cli.exits import exit_code
-    from bench.run.session import run_scene
     from bench.scene.config import load_calibration, load_rig, load_scene
 
     scene = load_scene(scene_path)
@@ -92,15 +90,29 @@ def sweep_rates(scene_path, rates, *, rig_path=None, out_dir="runs", progress=No
     rig_cfg = load_rig(rig_path)
     output_paths(scene, out_dir, "rate-")  # refuse a redirected output before any motion
     scenes = varied_scenes(scene, rates, rig_cfg, calibration)
+    return scene, run_variants(
+        scene_path, [(r, v, f"sweep rate={r:g}deg/s") for r, v in zip(rates, scenes)], rig_cfg,
+        out_dir=out_dir, progress=progress, announce=announce, calibration=calibration,
+        force_calibration=force_calibration)
+
+
+def run_variants(scene_path, variants, rig_cfg, *, out_dir, progress, announce, calibration,
+                 force_calibration) -> list:
+    """Run each ``(value, scene, label)`` of ``variants`` in turn (``bench sweep``'s
+    --settle and --rate), stopping after a run that did not complete or hit a storage fault;
+    returns ``[(value, RunResult)]``."""
+    from bench.cli.exits import exit_code
+    from bench.run.session import run_scene
+
     results = []
-    for r, varied in zip(rates, scenes):
+    for value, varied, label in variants:
         res = run_scene(scene_path, scene=varied, rig_cfg=rig_cfg, out_dir=out_dir,
-                        progress=progress, announce=announce, label=f"sweep rate={r:g}deg/s",
+                        progress=progress, announce=announce, label=label,
                         calibration=calibration, force_calibration=force_calibration)
-        results.append((r, res))
+        results.append((value, res))
         if res.status != "completed" or exit_code(res) == EXIT_STORAGE:
             break
-    return scene, results
+    return results
 
 
 def rows(results):
@@ -117,7 +129,8 @@ def rows(results):
         yield row
 
 
-def _f(v, spec=".2f") -> str:
+def fmt(v, spec=".2f") -> str:
+    """A table cell: ``v`` by ``spec``, or n/a."""
     return "n/a" if v is None else format(v, spec)
 
 
@@ -172,8 +185,8 @@ def handle_rate(args) -> int:
     print(f"{'deg/s':>6} {'run':>4} {'scan s':>8} {'cross max':>9} {'cross rms':>9} "
           f"{'along max':>9} {'along rms':>9} {'smear max':>9} {'smear rms':>9}  status  (µrad)")
     for r in rows(results):
-        print(f"{r['rate_deg_s']:>6g} {r['run']:>4} {_f(r['scan_time_s'], '.3f'):>8} "
-              + " ".join(f"{_f(r[f'{s}_{k}_urad']):>9}" for _x, s in FIGURES for k in ("max", "rms"))
+        print(f"{r['rate_deg_s']:>6g} {r['run']:>4} {fmt(r['scan_time_s'], '.3f'):>8} "
+              + " ".join(f"{fmt(r[f'{s}_{k}_urad']):>9}" for _x, s in FIGURES for k in ("max", "rms"))
               + f"  {r['status']}{'' if r['passed'] else ' (criteria fail)'}")
     try:
         csv_path, png = write_outputs(scene, results, args.out)

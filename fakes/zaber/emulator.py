@@ -211,10 +211,7 @@ class ZaberEmulator(PtyPort):
                 first: bool) -> bool:
         """Act on the request and send its reply; True if a reply was sent."""
         decision = dev.faults.decide(FAULT_KINDS)
-        if "disconnect" in decision:
-            self.disconnect()
-            return False
-        if "no_answer" in decision:
+        if decision.unanswered(self.disconnect):
             return False
         ok, data = True, "0"
         if "exception" in decision:
