@@ -43,10 +43,17 @@ __all__ = ["FRAME_COLUMNS", "SCHEMA_VERSION", "RunBusy", "RunLog", "RunLogError"
 
 # WAL pages between automatic checkpoints (SQLite's default: 1000). A checkpoint runs inside
 # the commit that crosses the mark and, with synchronous=NORMAL, syncs the WAL and the
-# database file: a few ms every ~250 frames at the default. At 8000 pages (32 MB of WAL at
-# most; the file is truncated back on close) the syncs come 8x less often. Durability is
+# database file: a few ms every ~500 frames at the default (a frame's commit adds two pages to
+# the WAL: the table's leaf and the UNIQUE index's). At 8000 pages (8 MB of WAL at most with
+# PAGE_SIZE; the file is truncated back on close) the syncs come 8x less often. Durability is
 # unchanged: every commit is in the WAL before log_frame returns.
 WAL_AUTOCHECKPOINT_PAGES = 8000
+# The page size of a new log (an existing one keeps its own). A commit appends each page it
+# changed to the WAL whole and checksums it, so the per-frame commit's cost grows with the
+# page: measured with benchmarks/scan_bench.py's logging figure on a 2-core VM, one frame per
+# commit went from ~13 000 frames/s at SQLite's default 4096 to ~17 000 at 1024; batched
+# logging, reports' reads and the file's size barely changed (a frame row is ~450 bytes).
+PAGE_SIZE = 1024
 _SAMPLE_ROW = "(?, ?, ?, ?, ?, ?)"
 _SAMPLES_SQL: dict[int, str] = {}
 
@@ -149,6 +156,8 @@ class RunLog(RunClaims, BusRecords, SweepRecords):
             foreign = sorted(names - schema.OBJECTS)
             if foreign:
                 raise RunLogError(f"not a run log (it holds {foreign[0]!r})", str(self.path))
+            # a new file's page size (a no-op on an existing log): see PAGE_SIZE
+            self._db.execute(f"PRAGMA page_size={PAGE_SIZE}")
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         except sqlite3.DatabaseError as exc:
             self._db.close()
@@ -282,21 +291,28 @@ class RunLog(RunClaims, BusRecords, SweepRecords):
         """Log one frame (and its settle samples ``(t, counts_ns, counts_ew)``) in its own
         transaction. Returns False if that (repeat, idx) was already logged for the run.
 
-        The engine's path, once per frame: the frame row and all its samples go in as one
-        INSERT each (one multi-row statement for the samples, prepared once per count), in
-        one BEGIN IMMEDIATE ... COMMIT."""
-        row = self._frame_row(run_id, rec)
-        db = self._conn
-        if samples:
+        The engine's path, once per frame. Without samples, the frame row is one INSERT in
+        autocommit mode: one statement, its own transaction (SQLite takes the write lock and
+        the read snapshot together at the statement's start, retrying both while the log is
+        busy, as BEGIN IMMEDIATE does). With samples: the frame row and all its samples as
+        one INSERT each (one multi-row statement for the samples, prepared once per count),
+        in one BEGIN IMMEDIATE ... COMMIT."""
+        if not FRAME_KEYS.issuperset(rec):
+            raise RunLogError(f"unknown frame field(s): {', '.join(sorted(set(rec) - FRAME_KEYS))}")
+        db = self._db
+        assert db is not None, f"the run log {self.path} is closed"
+        row = (int(run_id), *map(rec.get, FRAME_COLUMNS))
+        try:
+            if not samples:
+                return db.execute(self._frame_sql, row).rowcount == 1
             rid, rep, idx = int(run_id), rec["repeat"], rec["idx"]
             values: list[float] = []
             for t, a, b in samples:
                 values += (rid, rep, idx, float(t), int(a), int(b))
-        try:
             db.execute("BEGIN IMMEDIATE")
             try:
                 new = db.execute(self._frame_sql, row).rowcount == 1
-                if new and samples:
+                if new:
                     db.execute(_samples_sql(len(samples)), values)
                 db.execute("COMMIT")
             except BaseException:

@@ -24,14 +24,13 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
+from bench.store.runlog import PAGE_SIZE
 from reliability_harness import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT = ROOT / "scenes" / "point.toml"
 BOX = ROOT / "tests" / "reliability" / "scenes" / "crash_box.toml"  # 36 frames, settle samples
-PAGE = 4096
-
-
+PAGE = PAGE_SIZE  # a new log's page size (checked below, in the file's header)
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +47,8 @@ def intact(tmp_path_factory):
 
 
 def _pages(path: Path) -> int:
+    head = path.read_bytes()[:100]
+    assert head[:16] == b"SQLite format 3\x00" and int.from_bytes(head[16:18], "big") == PAGE
     return path.stat().st_size // PAGE
 
 
