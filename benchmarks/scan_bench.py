@@ -11,7 +11,8 @@ its replies is one transaction; retries count).
 
 Logging throughput is measured on the path the engine uses: :meth:`RunLog.log_frame`, one
 transaction per frame holding the frame and its settle samples, on the run's own frames and
-samples, replicated. The batched figure (``executemany`` of many frames in one transaction,
+samples, replicated, five times into a fresh log each (the median round is reported, with the
+range: on a shared VM one pass differs from the next by up to a third). The batched figure (``executemany`` of many frames in one transaction,
 which the engine does not use) is printed beside it, labelled as such, without a target.
 
     .venv/bin/python benchmarks/scan_bench.py [--scene scenes/full_disk.toml] [--rig FILE]
@@ -95,32 +96,45 @@ def _replicas(frames: list[dict], samples: dict, n: int):
     return out
 
 
-def measure_logging(out: Path, frames: list[dict], samples: dict, n: int,
-                    batch: int) -> dict:
-    """Logging rates writing ``n`` replicas of the run's ``frames`` (and their ``samples``,
-    ``{(repeat, idx): [(t, counts_ns, counts_ew), ...]}``) into a fresh log.
+LOG_ROUNDS = 5      # per-frame logging rounds, each into a fresh log (median reported)
 
-    Keys: ``per_frame`` (frames/s through ``log_frame``, one transaction each, samples
-    included: the engine's path), ``per_frame_cpu_s`` (this thread's CPU per frame there),
+
+def measure_logging(out: Path, frames: list[dict], samples: dict, n: int,
+                    batch: int, rounds: int = LOG_ROUNDS) -> dict:
+    """Logging rates writing ``n`` replicas of the run's ``frames`` (and their ``samples``,
+    ``{(repeat, idx): [(t, counts_ns, counts_ew), ...]}``) into a fresh log, ``rounds``
+    times (a shared VM's rate moves by a third from one pass to the next: the median stands
+    for the set, the range beside it).
+
+    Keys: ``per_frame`` (the median round's frames/s through ``log_frame``, one transaction
+    each, samples included: the engine's path), ``per_frame_range`` (the slowest and fastest
+    rounds), ``per_frame_cpu_s`` (this thread's CPU per frame in the median round),
     ``samples_per_frame``, ``batched`` (frames/s through ``log_rows`` in transactions of
-    ``batch`` frames, without samples)."""
+    ``batch`` frames, without samples, once)."""
     recs = _replicas(frames, samples, n)
-    with RunLog(out / "throughput.sqlite") as log:
-        rid = log.start_run(scene_path="bench", scene_text="bench", rig_text="bench")
-        t, c = time.perf_counter(), time.thread_time()
-        for rec, smp in recs:
-            log.log_frame(rid, rec, smp)
-        wall, cpu = time.perf_counter() - t, time.thread_time() - c
-        assert log.frame_count(rid) == n
-        rid2 = log.start_run(scene_path="bench", scene_text="bench", rig_text="bench")
-        rows = [tuple(rec.get(col) for col in FRAME_COLUMNS) for rec, _ in recs]
-        t = time.perf_counter()
-        for i in range(0, n, batch):
-            log.log_rows(rid2, rows[i:i + batch])
-        batched = n / (time.perf_counter() - t)
-        assert log.frame_count(rid2) == n
-        assert log.integrity_check() == "ok"
-    return {"per_frame": n / wall, "per_frame_cpu_s": cpu / n, "batched": batched,
+    per: list[tuple[float, float]] = []
+    for k in range(max(1, rounds)):
+        with RunLog(out / f"throughput{k}.sqlite") as log:
+            rid = log.start_run(scene_path="bench", scene_text="bench", rig_text="bench")
+            t, c = time.perf_counter(), time.thread_time()
+            for rec, smp in recs:
+                log.log_frame(rid, rec, smp)
+            wall, cpu = time.perf_counter() - t, time.thread_time() - c
+            assert log.frame_count(rid) == n
+            if k == 0:
+                rid2 = log.start_run(scene_path="bench", scene_text="bench", rig_text="bench")
+                rows = [tuple(rec.get(col) for col in FRAME_COLUMNS) for rec, _ in recs]
+                t = time.perf_counter()
+                for i in range(0, n, batch):
+                    log.log_rows(rid2, rows[i:i + batch])
+                batched = n / (time.perf_counter() - t)
+                assert log.frame_count(rid2) == n
+            assert log.integrity_check() == "ok"
+        per.append((n / wall, cpu / n))
+    per.sort()
+    mid = per[len(per) // 2]
+    return {"per_frame": mid[0], "per_frame_range": (per[0][0], per[-1][0]),
+            "per_frame_cpu_s": mid[1], "batched": batched, "rounds": len(per),
             "samples_per_frame": sum(len(s) for _, s in recs) / n}
 
 
@@ -541,7 +555,7 @@ def main(argv=None) -> int:
             samples: dict = {}
             for rep, idx, t, a, b in log.samples(rid0):
                 samples.setdefault((rep, idx), []).append((t, a, b))
-        lg = measure_logging(out, frames, samples, n, args.batch)
+        lg = measure_logging(out, frames, samples, n, args.batch, 1 if args.quick else LOG_ROUNDS)
 
     # the median run (by overhead) stands for the set: the machine is shared, and one
     # run can be slowed by whatever else is running
@@ -571,13 +585,17 @@ def main(argv=None) -> int:
                       for name, k in sorted(t.link_requests.items()))
     print(f"  per frame: {t.device_calls / f:.2f} driver calls, "
           f"{'-' if bus is None else f'{bus / f:.2f}'} bus transactions (requests sent, by link: {links})")
+    how = "one round" if lg["rounds"] == 1 else f"median of {lg['rounds']} rounds"
     print(f"logging, one transaction per frame (the engine's path: log_frame, frame + "
-          f"{lg['samples_per_frame']:.1f} settle samples, WAL, synchronous=NORMAL, {n} frames): "
-          f"{lg['per_frame']:,.0f} frames/s (target >= {LOG_TARGET_FPS:,})  {'PASS' if ok_log else 'FAIL'}")
-    print(f"  (this thread's CPU {lg['per_frame_cpu_s'] * 1e6:.1f} us/frame, i.e. "
+          f"{lg['samples_per_frame']:.1f} settle samples, WAL, synchronous=NORMAL, {n} frames, "
+          f"{how}): {lg['per_frame']:,.0f} frames/s (target >= "
+          f"{LOG_TARGET_FPS:,})  {'PASS' if ok_log else 'FAIL'}")
+    lo, hi = lg["per_frame_range"]
+    print(f"  (rounds {lo:,.0f}-{hi:,.0f} frames/s; the median round's thread CPU "
+          f"{lg['per_frame_cpu_s'] * 1e6:.1f} us/frame, i.e. "
           f"{1 / lg['per_frame_cpu_s']:,.0f} frames per CPU second)")
     print(f"logging, batched (not the engine's path: {args.batch} frames per transaction, no samples, "
-          f"{n} frames): {lg['batched']:,.0f} frames/s")
+          f"{n} frames, one round): {lg['batched']:,.0f} frames/s")
     cmp = measure_compare(args.scene, args.rig, 500 if args.quick else max(1, args.compare_calls))
     print(f"compare_frame per call on the scene's {cmp['frames']} frames (median of 5 x "
           f"{500 if args.quick else args.compare_calls} calls): scalar path {cmp['scalar'] * 1e6:.1f} us, "

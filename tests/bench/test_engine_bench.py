@@ -22,7 +22,7 @@ def test_scan_bench_quick_reports_both_targets():
     m = re.search(r"(\d+\.\d+) driver calls, (\d+\.\d+) bus transactions", counts)
     assert m and float(m.group(1)) > 0 and float(m.group(2)) >= 1   # the sim rig's links count
     log = next(ln for ln in lines if ln.startswith("logging, one transaction per frame "))
-    assert "the engine's path" in log and "5000 frames" in log
+    assert "the engine's path" in log and "5000 frames, one round" in log
     batched = next(ln for ln in lines if ln.startswith("logging, batched "))
     assert "not the engine's path" in batched and not batched.endswith(("PASS", "FAIL"))
     assert over.split()[-1] in ("PASS", "FAIL") and log.split()[-1] in ("PASS", "FAIL")
