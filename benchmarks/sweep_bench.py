@@ -7,7 +7,15 @@ rig: as the step-stare scene it is, and as a sweep (the same scene with ``patter
 and the default rate: the same frames, the same settle rule at each row's start). Both scan
 times (summary ``scan_time_s``, simulated seconds) are printed with their ratio, the pointing
 error of both (RMS and max of the judged source: the truth sensor where the rig has one), and
-the sweep's cross-scan, along-scan and smear maxima.
+the sweep's cross-scan, along-scan and smear maxima, and how many frames of each were flagged
+(``flagged``: the settle rule failed before the frame; a sweep's first frame of a row after a
+flying turnaround is flagged when the N/S encoder was not within the rule's ``counts`` of the
+line over its last samples before the row started). The random sectors keep the step-stare
+rule (20 counts, 7.5 µrad mechanical) for both: a streamed N/S axis tracks the line at the
+rows' start within some 20 to 50 counts, so most of their flying turnarounds flag the row's
+first frame; the shipped ``scenes/sector_sweep.toml`` sets 200 counts for that. A flag does
+not change the timeline: a flying turnaround's hold is fixed by the plan
+(:func:`bench.scene.sweep.flying_hold`), so the times compare the same motion either way.
 
 Target (issue 12): on any sector of 1° × 1° frames, the sweep takes at most 0.6× the
 step-stare time, on every simulated rig. The full disk (2° × 2° frames) is printed without a
@@ -186,7 +194,8 @@ def main(argv=None) -> int:
           f"{platform.python_version()}, {platform.system()} {platform.release()}")
     print("scan times are simulated seconds (summary scan_time_s); floor: the sweep's kinematic "
           "lower bound, best: floor / step-stare; errors RMS/max µrad of the judged source; "
-          "sweep: cross/along/smear max µrad")
+          "sweep: cross/along/smear max µrad; flagged: frames whose settle rule failed, "
+          "step-stare/sweep")
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -198,7 +207,7 @@ def main(argv=None) -> int:
             print(f"\nrig {name}:")
             print(f"  {'scene':<22} {'frames':>6} {'step-stare s':>12} {'sweep s':>8} {'ratio':>6}"
                   f" {'floor s':>8} {'best':>6}  {'step err':>13}  {'sweep err':>13}"
-                  f"  {'cross/along/smear':>19}")
+                  f"  {'cross/along/smear':>19} {'flagged':>7}")
             for label, path, judged in cases:
                 r = run_pair(path, rig, folder / name / path.stem)
                 t0, t1 = r["step"]["scan_time_s"], r["sweep"]["scan_time_s"]
@@ -213,9 +222,10 @@ def main(argv=None) -> int:
                     if floor / t0 > TARGET:
                         verdict += " (floor)"
                     ok &= ratio <= TARGET
+                flags = f"{r['step'].get('settle_flagged', 0)}/{sw.get('settle_flagged', 0)}"
                 print(f"  {label:<22} {r['frames']:>6} {t0:>12.2f} {t1:>8.2f} {ratio:>6.3f}"
                       f" {floor:>8.2f} {floor / t0:>6.3f}  {fmt_err(r['step']):>13}"
-                      f"  {fmt_err(sw):>13}  {fig:>19} {verdict}")
+                      f"  {fmt_err(sw):>13}  {fig:>19} {flags:>7} {verdict}")
     print(f"\nsweep within {TARGET}x of step-stare on every 1° x 1° sector and rig: "
           f"{'PASS' if ok else 'FAIL'}")
     return 0 if ok else 1
