@@ -303,16 +303,17 @@ class RunLog(RunClaims, BusRecords, SweepRecords):
         assert db is not None, f"the run log {self.path} is closed"
         row = (int(run_id), *map(rec.get, FRAME_COLUMNS))
         try:
-            if not samples:
+            if not samples and not db.in_transaction:   # (inside one, BEGIN below refuses)
                 return db.execute(self._frame_sql, row).rowcount == 1
-            rid, rep, idx = int(run_id), rec["repeat"], rec["idx"]
             values: list[float] = []
-            for t, a, b in samples:
-                values += (rid, rep, idx, float(t), int(a), int(b))
+            if samples:
+                rid, rep, idx = int(run_id), rec["repeat"], rec["idx"]
+                for t, a, b in samples:
+                    values += (rid, rep, idx, float(t), int(a), int(b))
             db.execute("BEGIN IMMEDIATE")
             try:
                 new = db.execute(self._frame_sql, row).rowcount == 1
-                if new:
+                if new and samples:
                     db.execute(_samples_sql(len(samples)), values)
                 db.execute("COMMIT")
             except BaseException:

@@ -87,6 +87,34 @@ def test_each_frame_logged_exactly_once(log):
     assert log.frame_count(rid) == 2  # the failed insert left nothing
 
 
+def test_a_frame_is_committed_when_log_frame_returns_with_or_without_samples(log, tmp_path):
+    """log_frame's two paths (no samples: one autocommit INSERT; samples: BEGIN IMMEDIATE ...
+    COMMIT) both leave the frame committed, as another connection sees at once; a new log's
+    pages are PAGE_SIZE; and a frame is never folded into a transaction left open on the
+    connection (it is refused there, as BEGIN refuses, and the open one is the caller's)."""
+    from bench.store.runlog import PAGE_SIZE
+
+    rid = _start(log)
+    other = sqlite3.connect(str(log.path))
+    try:
+        assert log.log_frame(rid, _frame(0, 0)) is True
+        assert not log._db.in_transaction
+        assert other.execute("SELECT COUNT(*) FROM frames").fetchone()[0] == 1
+        assert log.log_frame(rid, _frame(0, 1), samples=[(0.1, 5, 6)]) is True
+        assert not log._db.in_transaction
+        assert other.execute("SELECT COUNT(*) FROM frames").fetchone()[0] == 2
+        assert other.execute("SELECT COUNT(*) FROM samples").fetchone()[0] == 1
+        assert log._db.execute("PRAGMA page_size").fetchone()[0] == PAGE_SIZE == 1024
+        log._db.execute("BEGIN")
+        with pytest.raises(sqlite3.OperationalError, match="within a transaction"):
+            log.log_frame(rid, _frame(0, 2))
+        assert log._db.in_transaction           # the caller's transaction, untouched
+        log._db.execute("ROLLBACK")
+        assert other.execute("SELECT COUNT(*) FROM frames").fetchone()[0] == 2
+    finally:
+        other.close()
+
+
 def test_batched_frames_and_rows(log):
     rid = _start(log)
     assert log.log_frames(rid, [_frame(0, i) for i in range(100)]) == 100
