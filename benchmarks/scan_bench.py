@@ -11,9 +11,10 @@ its replies is one transaction; retries count).
 
 Logging throughput is measured on the path the engine uses: :meth:`RunLog.log_frame`, one
 transaction per frame holding the frame and its settle samples, on the run's own frames and
-samples, replicated, five times into a fresh log each (the median round is reported, with the
-range: on a shared VM one pass differs from the next by up to a third). The batched figure (``executemany`` of many frames in one transaction,
-which the engine does not use) is printed beside it, labelled as such, without a target.
+samples, replicated, five times into a fresh log each (the median round is reported, with
+the range: on a shared VM one pass differs from the next by up to a third). The batched
+figure (``executemany`` of many frames in one transaction, which the engine does not use) is
+printed beside it, labelled as such, without a target.
 
     .venv/bin/python benchmarks/scan_bench.py [--scene scenes/full_disk.toml] [--rig FILE]
                                              [--runs 5] [--log-frames 20000] [--quick]

@@ -50,9 +50,9 @@ __all__ = ["FRAME_COLUMNS", "SCHEMA_VERSION", "RunBusy", "RunLog", "RunLogError"
 WAL_AUTOCHECKPOINT_PAGES = 8000
 # The page size of a new log (an existing one keeps its own). A commit appends each page it
 # changed to the WAL whole and checksums it, so the per-frame commit's cost grows with the
-# page: measured with benchmarks/scan_bench.py's logging figure on a 2-core VM, one frame per
-# commit went from ~13 000 frames/s at SQLite's default 4096 to ~17 000 at 1024; batched
-# logging, reports' reads and the file's size barely changed (a frame row is ~450 bytes).
+# page: logging a full disk's frames one commit each (benchmarks/scan_bench.py's way), four
+# rounds alternating the two on a 2-core VM gave medians of 12 900 frames/s at SQLite's
+# default 4096 and 16 600 at 1024; batched logging barely changed (a frame row is ~450 bytes).
 PAGE_SIZE = 1024
 _SAMPLE_ROW = "(?, ?, ?, ?, ?, ?)"
 _SAMPLES_SQL: dict[int, str] = {}
@@ -281,7 +281,7 @@ class RunLog(RunClaims, BusRecords, SweepRecords):
 
     # -- frames ----------------------------------------------------------------------------
     def _frame_row(self, run_id: int, rec: Mapping) -> tuple:
-        if not FRAME_KEYS.issuperset(rec.keys()):
+        if not FRAME_KEYS.issuperset(rec):
             unknown = set(rec) - FRAME_KEYS
             raise RunLogError(f"unknown frame field(s): {', '.join(sorted(unknown))}")
         return (int(run_id), *map(rec.get, FRAME_COLUMNS))
@@ -297,11 +297,9 @@ class RunLog(RunClaims, BusRecords, SweepRecords):
         busy, as BEGIN IMMEDIATE does). With samples: the frame row and all its samples as
         one INSERT each (one multi-row statement for the samples, prepared once per count),
         in one BEGIN IMMEDIATE ... COMMIT."""
-        if not FRAME_KEYS.issuperset(rec):
-            raise RunLogError(f"unknown frame field(s): {', '.join(sorted(set(rec) - FRAME_KEYS))}")
+        row = self._frame_row(run_id, rec)
         db = self._db
         assert db is not None, f"the run log {self.path} is closed"
-        row = (int(run_id), *map(rec.get, FRAME_COLUMNS))
         try:
             if not samples and not db.in_transaction:   # (inside one, BEGIN below refuses)
                 return db.execute(self._frame_sql, row).rowcount == 1

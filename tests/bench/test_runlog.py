@@ -87,7 +87,7 @@ def test_each_frame_logged_exactly_once(log):
     assert log.frame_count(rid) == 2  # the failed insert left nothing
 
 
-def test_a_frame_is_committed_when_log_frame_returns_with_or_without_samples(log, tmp_path):
+def test_a_frame_is_committed_when_log_frame_returns_with_or_without_samples(log):
     """log_frame's two paths (no samples: one autocommit INSERT; samples: BEGIN IMMEDIATE ...
     COMMIT) both leave the frame committed, as another connection sees at once; a new log's
     pages are PAGE_SIZE; and a frame is never folded into a transaction left open on the
