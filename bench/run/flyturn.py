@@ -145,6 +145,9 @@ class TurnaroundCycle:
         dev = self._line_dev(row, enc)[sel]
         if len(dev) >= 2 and max(dev) - min(dev) <= st.counts:
             return None
+        seen = (f"{max(dev) - min(dev):.0f} counts over its last {len(dev)} samples"
+                if len(dev) >= 2 else f"{len(dev)} sample")
+        streamed = "; the N/S is streamed, so the rule also bounds its tracking" if row.streams_ns else ""
         return (f"row {row.row}: the N/S axis (a flying turnaround) did not hold the line "
-                f"within {st.counts} counts over its samples before the row started; its "
+                f"within {st.counts} counts before the row started ({seen}{streamed}); its "
                 f"first frame flagged")

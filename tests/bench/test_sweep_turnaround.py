@@ -4,6 +4,7 @@ settle rule's hold, and a start the N/S was not settled for is flagged."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -130,3 +131,23 @@ def test_every_last_window_is_bracketed_by_both_encoders_before_the_step(tmp_pat
     for f in frames:
         for key in ("enc_cross_urad", "enc_along_urad", "enc_smear_urad"):
             assert f[key] is not None, (f["idx"], key)
+
+
+def test_a_flag_after_a_flying_turnaround_gives_the_spread_it_saw(tmp_path):
+    """The settle_timeout event names what the encoder rule saw: the N/S encoder's spread
+    about the line over its last samples, above the rule's counts. For a streamed N/S
+    (planar, 20 counts: its tracking as the row starts is what misses them) it says the rule
+    then bounds the tracking too; x45's standing N/S (held to 3 counts, which its noise and
+    ringing exceed) gets no such clause."""
+    for mode, counts, streamed in (("x45", 3, False), ("planar", 20, True)):
+        scene = box(tmp_path, mode, 2.5)
+        scene.write_text(scene.read_text().replace("counts = 20", f"counts = {counts}"))
+        _s, _c, rows, _st, frames, events = _turnarounds(scene, "sim", tmp_path / mode)
+        assert any(r.streams_ns for r in rows) is streamed
+        notes = [e["message"] for e in events if e["kind"] == "settle_timeout"]
+        assert notes and len(notes) == sum(f["settle_ok"] == 0 for f in frames), mode
+        for msg in notes:
+            m = re.search(rf"within {counts} counts before the row started \((\d+) counts over "
+                          r"its last (\d+) samples", msg)
+            assert m and int(m.group(1)) > counts and int(m.group(2)) >= 2, msg
+            assert ("the N/S is streamed, so the rule also bounds its tracking" in msg) is streamed
