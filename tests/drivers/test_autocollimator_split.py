@@ -14,6 +14,8 @@ from fakes.plant import Plant, PlantConfig
 from timebase.clock import RealClock, SimClock
 from timebase.wire import serial_s
 
+from plant_moves import ring_ew
+
 TOL = 6e-4 * ARCSEC      # the instrument prints 0.001"
 
 
@@ -22,14 +24,6 @@ def plant():
     p = Plant(PlantConfig(truth_noise_rad=0.0), clock=SimClock(), seed=4)
     yield p
     p.close()
-
-
-def _ring(plant):
-    ax = plant.axes["ew"]
-    ax.enable()
-    ax.move_to(300)
-    while ax.moving:
-        plant.clock.sleep(0.001)                   # arrived: the mirror rings at 120 Hz
 
 
 def _answer_s(r, baud=9600, latency=0.0):
@@ -44,7 +38,7 @@ def _sensor(emu, plant, **kw):
 
 
 def test_the_command_sent_at_a_given_instant_measures_the_mirror_then(plant):
-    _ring(plant)
+    ring_ew(plant)
     clock = plant.clock
     with ElcomatEmulator(plant, latency_s=0.002).start() as emu, _sensor(emu, plant, latency_s=0.002) as s:
         assert s.splits is True

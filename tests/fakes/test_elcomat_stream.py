@@ -14,6 +14,8 @@ from fakes.sim import SimulatedBench
 from timebase.clock import SimClock
 from timebase.wire import serial_s
 
+from plant_moves import ring_ew
+
 RECORD = re.compile(rb"^([1-4]) ([01]0[0-3]) (-?\d+\.\d{3}) (-?\d+\.\d{3})\r$")
 
 
@@ -228,11 +230,7 @@ def test_a_reading_is_the_plant_as_the_command_began(plant):
     its bytes, the latency and the answer went by (a ringing mirror shows the difference)."""
     with ElcomatEmulator(plant, latency_s=0.05).start() as emu, \
             serial.Serial(emu.address, timeout=1.0) as port:
-        ax = plant.axes["ew"]
-        ax.enable()
-        ax.move_to(300)
-        while ax.moving:
-            plant.clock.sleep(0.001)                   # arrived: the mirror rings at 120 Hz
+        ring_ew(plant)
         before = plant.truth(noise=False)[0] / ARCSEC
         port.write(b"a\r\n")
         x = float(port.read_until(b"\r").split()[2])
@@ -242,14 +240,6 @@ def test_a_reading_is_the_plant_as_the_command_began(plant):
 
 
 # -- a client reading another line meanwhile (clause 18) ---------------------------------------
-def _ringing(plant):
-    ax = plant.axes["ew"]
-    ax.enable()
-    ax.move_to(300)
-    while ax.moving:
-        plant.clock.sleep(0.001)                   # arrived: the mirror rings at 120 Hz
-
-
 def test_a_concurrent_answer_leaves_the_clock_to_the_client(plant):
     """On a port marked concurrent the emulator does not move the clock: the answer is
     written when the client's clock reaches the end of the command's bytes, the latency and
@@ -257,7 +247,7 @@ def test_a_concurrent_answer_leaves_the_clock_to_the_client(plant):
     command began (clause 17)."""
     with ElcomatEmulator(plant, latency_s=0.004).start() as emu, \
             serial.Serial(emu.address, timeout=0.2) as port:
-        _ringing(plant)
+        ring_ew(plant)
         clock = plant.clock
         clock.set_concurrent(emu.address, True)
         t0 = clock.now()
@@ -317,7 +307,7 @@ def test_concurrent_answers_queue_on_the_line(plant):
 def test_a_concurrent_command_right_behind_another_measures_when_its_bytes_begin(plant):
     with ElcomatEmulator(plant, baudrate=9600).start() as emu, \
             serial.Serial(emu.address, timeout=0.2) as port:
-        _ringing(plant)
+        ring_ew(plant)
         clock = plant.clock
         clock.set_concurrent(emu.address, True)
         t0 = clock.now()
