@@ -19,7 +19,9 @@ Per frame window ``[open, close]`` (the detector's integration):
   diagonal of the along × cross peak-to-peak box.
 
 Window figures use the samples inside the window and the values interpolated (linearly, in
-time) at its ends; a window not bracketed by samples has none (None). µrad throughout.
+time) at its ends; a window not bracketed by samples has none (None). A row's truth stream
+is taken from its first window's open to its last one's close, where the axes are on the
+line (:func:`row_truth`). µrad throughout.
 """
 from __future__ import annotations
 
@@ -70,6 +72,38 @@ def encoder_track(row, t_row0: float, mirror, t, counts_ns, counts_ew, scales,
 def truth_track(row, t_row0: float, t, x, y) -> Track:
     """The truth sensor's track: its x, y are the optical ew, ns (rad)."""
     return _track(row, t_row0, np.asarray(t, float), np.asarray(x, float), np.asarray(y, float))
+
+
+def row_truth(truth, t_open: float, t_close: float, enc: Track):
+    """A row's truth stream ``(t, x, y)`` as its windows are judged on it: its samples from
+    the first window's open to the last window's close, where the axes are on the row's line
+    (before it the E/W ramps up, after it the N/S steps to the next line and the E/W runs
+    down: interpolating across a sample out there would put that motion into the first or
+    last window), and its value at each of the two times, carried from the stream's nearest
+    sample inside by the encoders' motion in between (``enc``, the row's encoder track, which
+    brackets both: the stream is slower). An end without encoder samples around it, or the
+    stream without a sample inside, is left without that value (its window has no truth
+    figures then)."""
+    t, x, y = (np.asarray(a, dtype=float) for a in truth)
+    keep = (t >= t_open) & (t <= t_close)
+    t, x, y = t[keep], x[keep], y[keep]
+    if t.size == 0 or enc.empty:
+        return t, x, y
+
+    def carried(t_to: float, i: int):
+        if not (enc.t[0] <= min(t[i], t_to) and max(t[i], t_to) <= enc.t[-1]):
+            return None
+        dew = np.interp(t_to, enc.t, enc.ew) - np.interp(t[i], enc.t, enc.ew)
+        dns = np.interp(t_to, enc.t, enc.ns) - np.interp(t[i], enc.t, enc.ns)
+        return x[i] + dew, y[i] + dns
+
+    head = carried(t_open, 0) if t[0] > t_open else None
+    tail = carried(t_close, -1) if t[-1] < t_close else None
+    if head is not None:
+        t, x, y = np.insert(t, 0, t_open), np.insert(x, 0, head[0]), np.insert(y, 0, head[1])
+    if tail is not None:
+        t, x, y = np.append(t, t_close), np.append(x, tail[0]), np.append(y, tail[1])
+    return t, x, y
 
 
 def _track(row, t_row0, t, ew, ns) -> Track:

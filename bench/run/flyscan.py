@@ -10,9 +10,11 @@ Per row:
 3. The E/W axis gets one move to the run-down end at the row's speed
    (:meth:`drivers.base.Axis.move_to` with ``speed``, as the drive will run it:
    ``quantize_speed``).
-4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command to the first tick
-   at which both encoders sampled at or after the last window's close (timed, as the frames
-   are, from the encoders' crossing of the row start): each tick reads the encoders (one
+4. Sample ticks at ``scan.sample_hz`` on the rig clock, from the command until both
+   encoders sampled at or after the last window's close (timed, as the frames are, from the
+   encoders' crossing of the row start; when the close falls between two ticks, one read is
+   taken at it, so that the row, and a flying turnaround's N/S step, end at the close and
+   not up to a period later): each tick reads the encoders (one
    batched read: their readings carry the rig-clock time the devices sampled) and what the
    truth stream sent since the last tick, and, when the row needs it (planar, y45, general
    gimbals), re-targets the N/S axis to where the line will be one tick later, at the speed
@@ -52,6 +54,8 @@ from drivers.errors import ConfigurationError
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
 NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
 TRUTH_TAIL_S = 0.2           # at most this long for the truth stream to pass a row's last window
+CLOSE_READS_MAX = 3          # reads between ticks at a row's last close (bounded: a clock that
+                             # does not move while a driver reads cannot loop there)
 
 
 class SweepCycle(TurnaroundCycle):
@@ -153,6 +157,8 @@ class SweepCycle(TurnaroundCycle):
         ns_delay = 0.0
         t_close: float | None = None
         k = 0
+        at_close: float | None = None       # this read is one at the close (not a tick)
+        extra = 0                           # reads taken at the close so far
         while True:
             self._stop_now()
             rd = self._dev(read_encoders, self.encoders)
@@ -162,20 +168,23 @@ class SweepCycle(TurnaroundCycle):
             enc_ew.append(int(rd[1].counts))
             if streaming:
                 tr.extend(self._dev(self.truth.read_stream))
-            k += 1
-            t_k = t_c + k * period
+            if at_close is None:                # a tick's read: the next tick
+                k += 1
+                t_k = t_c + k * period
             now = self._now()
             if flying and t_ns_arrive is None and self._ns_on_line(
                     row, (enc_t, enc_ns, enc_ew, enc_tn), t_pred0, now):
                 t_ns_arrive = now            # the step is seen done by its encoder
             done = False
-            if t_k - period >= t_last_window:   # this tick's read was at or after the close
-                # as the frames will time it (from the encoders' crossing of the row start),
-                # both encoders' samples at or after it: the last window is bracketed
-                if t_close is None:
-                    t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
-                done = min(rd[0].t, rd[1].t) >= t_close
-            if ns_streams and now >= ns_from and not done:   # (the row's end: the step next)
+            t_seen = min(rd[0].t, rd[1].t)      # both encoders sampled by then
+            if t_seen >= t_last_window - period:
+                # the close as the frames will time it (from the encoders' crossing of the
+                # row start), from the samples so far, again at each read near it; done once
+                # both encoders sampled at or after it: the last window is bracketed
+                t_close = self._close_seen(run, t_pred0, (enc_t, enc_ns, enc_ew, enc_tn))
+                done = t_seen >= t_close
+            if ns_streams and now >= ns_from and not done and at_close is None:
+                # (the row's end: the step next; the read at the close is no tick of the loop)
                 # a position loop at the tick rate: close the gap between where the encoder
                 # says the N/S axis is and where the line will be one period after this
                 # command takes effect (its link's delay, as the last command took), at the
@@ -198,7 +207,16 @@ class SweepCycle(TurnaroundCycle):
                     last_ns = tgt
             if done:
                 break
-            left = t_k - self._now()
+            # the next tick, or the close when it comes first: a read there (or at once, when
+            # a read ended past it before both encoders had sampled it), so that the loop ends
+            # (and a flying turnaround's N/S step starts) at the close, not up to a period later
+            close = t_last_window if t_close is None else t_close
+            if close < t_k and extra < CLOSE_READS_MAX:     # at the close, or now when past it
+                at_close = max(close, self._now())
+                extra += 1
+            else:
+                at_close = None
+            left = (t_k if at_close is None else at_close) - self._now()
             if left > 0:
                 self._sleep(left)
         if flying:
@@ -316,7 +334,12 @@ class SweepCycle(TurnaroundCycle):
         etrack = sw.encoder_track(row, t_pred0, mirror, enc[0], enc[1], enc[2], sc, emc, enc[3])
         t_row0 = _crossing(etrack, row, t_pred0)
         etrack = sw.encoder_track(row, t_row0, mirror, enc[0], enc[1], enc[2], sc, emc, enc[3])
-        ttrack = sw.truth_track(row, t_row0, *truth) if truth is not None else None
+        # the row's windows are judged on the stream as the row's line saw it (sw.row_truth);
+        # the stream itself is published and logged as it came
+        seen = (sw.row_truth(truth, t_row0 + min(w[0] for w in row.windows),
+                             t_row0 + max(w[1] for w in row.windows), etrack)
+                if truth is not None else None)
+        ttrack = sw.truth_track(row, t_row0, *seen) if seen is not None else None
         self._publish(ev.RowSwept(t_end, first_of(frames, row).repeat, row.row, t_row0, row.rate,
                                   row.direction, row.ew0, row.ns, enc, truth))
         # lost steps, standing at the row's end (a flying turnaround: at the next standing end)
@@ -338,7 +361,7 @@ class SweepCycle(TurnaroundCycle):
             a_cmd = prof.x_at(t_mid - t_row0 + t_pred0)
             b_cmd = row.beta_at_alpha(a_cmd)
             counts = sw.interp_at(t_mid, enc[0], _ns_at_ew_times(enc), enc[2])
-            tru = sw.interp_at(t_mid, truth[0], truth[1], truth[2]) if truth is not None else None
+            tru = sw.interp_at(t_mid, seen[0], seen[1], seen[2]) if seen is not None else None
             rec = {
                 "repeat": int(fr.repeat), "idx": int(fr.index), "kind": fr.kind,
                 "target_ew": float(fr.ew), "target_ns": float(fr.ns),

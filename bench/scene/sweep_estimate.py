@@ -3,7 +3,6 @@ timeline (:mod:`bench.run.flyscan`) over the rows of :func:`bench.scene.sweep.pl
 with the step-stare model (:mod:`bench.scene.estimate`) for the parts that stand."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from bench.scene.sweep import Profile, Row, flying_hold, reverses_into, schedule, turnaround
@@ -21,11 +20,11 @@ class _Pose:
     kind: str = "image"
 
 
-def row_loop_s(row: Row, period: float, lead: float | None = None) -> float:
-    """From the E/W command to the sample loop's end: the first tick at or after the last
-    window's close (:mod:`bench.run.flyscan`); ``lead``: command to row start."""
-    last = (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows)
-    return math.ceil(last / period - 1e-9) * period
+def row_loop_s(row: Row, lead: float | None = None) -> float:
+    """From the E/W command to the sample loop's end: the last window's close, where the
+    loop takes one read between its ticks (:mod:`bench.run.flyscan`); ``lead``: command to
+    row start."""
+    return (row.lead_s if lead is None else lead) + max(w[1] for w in row.windows)
 
 
 def estimate_sweep(plan, rows: list[Row], pace):
@@ -79,7 +78,7 @@ def estimate_sweep(plan, rows: list[Row], pace):
         prof = Profile(0.0, start_ew, 0.0, row.end_ew, row.speed, row.accel)
         t0 = prof.time_at(row.alpha0)
         lead = t0 if t0 is not None else row.lead_s
-        loop = row_loop_s(row, period, lead)
+        loop = row_loop_s(row, lead)
         cmd_ew = cost.move_commands(row.start)[-1]
         nxt = items[n + 1][1] if n + 1 < len(items) and items[n + 1][0] == "row" else None
         nxt_flying = isinstance(nxt, Row) and reverses_into(row, nxt)

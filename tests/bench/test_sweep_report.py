@@ -103,10 +103,19 @@ def test_tracks_recomputed_from_the_log_give_the_engines_window_figures(swept):
     for rt in rows:
         mine = by_ns[round(rt.row.ns, 12)]
         assert len(rt.windows) == len(mine) == 5
+        # the truth as the row's line saw it (sw.row_truth): from the first window's open to
+        # the last one's close; the log keeps the stream as it came, past both
+        t0 = rt.row.t_row0
+        raw = (rt.truth.t, rt.truth.ew, rt.truth.ns)
+        first, last = t0 + min(o for o, _ in rt.windows), t0 + max(c for _, c in rt.windows)
+        seen = sw.truth_track(rt.row, t0, *sw.row_truth(raw, first, last, rt.enc))
+        assert raw[0][0] < first and raw[0][-1] > last
         for (o, c), f in zip(rt.windows, mine):
-            figs = sw.window_figures(rt.enc, rt.row.t_row0 + o, rt.row.t_row0 + c)
+            figs = sw.window_figures(rt.enc, t0 + o, t0 + c)
+            tfigs = sw.window_figures(seen, t0 + o, t0 + c)
             for n in FIGS:
                 assert figs[f"{n}_urad"] == pytest.approx(f[f"enc_{n}_urad"], rel=1e-9, abs=1e-9)
+                assert tfigs[f"{n}_urad"] == pytest.approx(f[f"truth_{n}_urad"], rel=1e-9, abs=1e-9)
         # the run-up (and the turnaround before it) lies before the row's start
         assert rt.span[0] < 0.0 < rt.end_s <= rt.span[1] + 1e-9
 

@@ -13,6 +13,7 @@ import pytest
 from bench.run.engine import EngineOptions
 from bench.run.session import run_scene
 from bench.scene import sweep
+from bench.scene.buscost import BusCost
 from bench.scene.config import load_rig, load_scene
 from bench.scene.motion import move_time
 from bench.scene.planner import make_plan
@@ -91,6 +92,33 @@ def test_a_flying_turnaround_waits_for_its_slower_path_and_no_longer(tmp_path, r
         # puts it: no period of slack
         assert t0 <= max(close + down + up, t_cut + step + hold) + 0.02, (i, t0 - close)
     assert flying >= 6
+
+
+@pytest.mark.parametrize("rig", RIGS)
+def test_a_row_ends_and_the_n_s_steps_at_the_last_window_s_close(tmp_path, rig):
+    # the loop takes a read at the close when it falls between two ticks (and one more at
+    # once when a read straddled it): the row's last samples bracket the close, and the N/S
+    # step is commanded there, within that bus time, not up to a period later (on sim, a
+    # period later was 21-23 ms in this scene)
+    scene, cfg, rows, streams, _f, _e = _turnarounds(box(tmp_path, "planar", 1), rig, tmp_path)
+    cost = BusCost(cfg)
+    read_s, cmd_s = cost.encoder_read(), cost.move_commands((0, 0))[0]
+    late = []
+    for i in range(len(rows) - 1):
+        p = rows[i]
+        if not sweep.reverses_into(p, rows[i + 1]):
+            continue
+        close = streams[i]["t_row0"] + max(w[1] for w in p.windows)
+        t_ew, t_ns = streams[i]["enc"][0], streams[i]["enc"][3]
+        assert min(t_ew[-1], t_ns[-1]) >= close - 1e-9, i       # the last window bracketed
+        # the next row's first sample: after a straddling read, the read at the close, the
+        # step's command and that sample's read
+        late.append(streams[i + 1]["enc"][3][0] - close)
+    assert len(late) >= 6
+    bound = 3 * read_s + cmd_s + 0.001
+    assert max(late) <= bound, (late, read_s, cmd_s)
+    if rig != "sim-serial":          # (on RTU a read of both encoders takes 10 ms)
+        assert bound < 0.5 / scene.sample_hz            # half a period at most
 
 
 def test_a_row_started_before_the_n_s_settled_is_flagged(tmp_path, monkeypatch):
