@@ -53,6 +53,7 @@ from drivers.errors import ConfigurationError
 
 NS_MIN_SPEED_SHARE = 0.002   # slowest N/S re-target speed, share of max_speed (never 0)
 NS_LOOP_GAIN = 0.5           # share of the N/S lag behind the line closed per sample tick
+NS_LOOP_KI = 0.1             # share of the lag added to the loop's integral term per tick
 TRUTH_TAIL_S = 0.2           # at most this long for the truth stream to pass a row's last window
 CLOSE_READS_MAX = 3          # reads between ticks at a row's last close (bounded: a clock that
                              # does not move while a driver reads cannot loop there)
@@ -94,6 +95,15 @@ class SweepCycle(TurnaroundCycle):
         """The E/W speed the drive will run for the row (its speed units' resolution)."""
         q = getattr(self.axes[1], "quantize_speed", None)
         return float(q(row.speed)) if q is not None else float(row.speed)
+
+    @property
+    def _ns_integrals(self) -> dict:
+        """The N/S line loop's integral terms (steps) by the direction it runs along the
+        line (+1, -1): learnt over the run's rows."""
+        ints = self.__dict__.get("_ns_int")
+        if ints is None:
+            ints = self._ns_int = {1: 0.0, -1: 0.0}
+        return ints
 
     def _sweep_row(self, row, frames, t_prev: float | None, nxt=None):
         """Sweep one row; returns the records of its frames (all of them, in sweep order).
@@ -185,16 +195,28 @@ class SweepCycle(TurnaroundCycle):
                 done = t_seen >= t_close
             if ns_streams and now >= ns_from and not done and at_close is None:
                 # (the row's end: the step next; the read at the close is no tick of the loop)
-                # a position loop at the tick rate: close the gap between where the encoder
-                # says the N/S axis is and where the line will be one period after this
-                # command takes effect (its link's delay, as the last command took), at the
-                # speed that does it in one period; the set-point leads by the distance the
-                # drive would brake over, so that it cruises into the next command
+                # a PI position loop at the tick rate: close the gap between where the
+                # encoder says the N/S axis is and where the line will be one period after
+                # this command takes effect (its link's delay, as the last command took), at
+                # the speed that does it in one period; the set-point leads by the distance
+                # the drive would brake over, so that it cruises into the next command. The
+                # integral term takes out the lag a proportional loop keeps: the backlash
+                # between motor and shaft (the encoder is on the shaft: 20 µrad on the
+                # simulated rigs) and any shortfall of the drive's speed, some 40 counts on
+                # every simulated rig without it. One integral per direction the N/S runs
+                # along a line (the backlash takes the other side when it turns), kept from
+                # row to row, so that a row starts with what the last one that way learnt;
+                # it integrates from the row's start on (the run-up's catching up after a
+                # turnaround, hundreds of counts, would wind it up and overshoot the row)
                 t_eff = now + ns_delay
                 line = row.beta_at_alpha(prof.x_at(t_eff))
                 here = self._ns_steps(rd[0].counts) + (line - row.beta_at_alpha(prof.x_at(rd[0].t)))
                 step = row.beta_at_alpha(prof.x_at(t_eff + period)) - line   # the line's advance
-                move = step + NS_LOOP_GAIN * (line - here)                    # and half the lag
+                ints = self._ns_integrals
+                d = 1 if step >= 0 else -1
+                if now >= t_pred0:
+                    ints[d] += NS_LOOP_KI * (line - here)
+                move = step + NS_LOOP_GAIN * (line - here) + ints[d]           # and half the lag
                 v = min(ns_cfg.max_speed, max(ns_min, abs(move) / period))
                 if v < ns_floor:
                     v = ns_floor

@@ -220,3 +220,23 @@ def test_a_drive_with_coarse_speed_units_runs_its_rows_at_its_own_rate_and_says_
     with RunLog(tmp_path / "out" / "runlog.sqlite") as log:
         along = [abs(f["enc_along_urad"]) for f in log.frames(res.run_id)]
     assert max(along) < 10.0
+
+
+@pytest.mark.parametrize("rig", ["sim", "sim-can"])
+def test_the_streamed_n_s_holds_the_line_without_a_standing_lag(tmp_path, rig):
+    # planar rows at 5 deg/s: the N/S is streamed along each line by a PI loop. A proportional
+    # loop alone kept some 40 counts of lag (the gears' backlash, the drive's speed), and the
+    # truth sensor's cross-scan RMS read 42 (sim) and 36 (sim-can) µrad; on these rigs the
+    # hidden misalignments add little to it (on sim-serial they are most of it: not judged
+    # here)
+    import dataclasses
+    import math
+
+    scene_path = ROOT / "scenes" / "sector_sweep.toml"
+    scene = dataclasses.replace(load_scene(scene_path), rate=math.radians(5.0))
+    res = run_scene(scene_path, rig_path=rig_path(rig), out_dir=tmp_path, scene=scene)
+    assert res.status == "completed", res.reason
+    with RunLog(tmp_path / "runlog.sqlite") as log:
+        cross = np.array([f["truth_cross_urad"] for f in log.frames(res.run_id)], dtype=float)
+    assert cross.size == 19 and np.all(np.isfinite(cross))
+    assert math.sqrt(float(np.mean(cross ** 2))) < 25.0
