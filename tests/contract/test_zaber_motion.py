@@ -29,6 +29,7 @@ skipped rather than run where a connection the proxies miss could leave the mach
 from __future__ import annotations
 
 import functools
+import math
 import importlib.util
 import json
 import subprocess
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import pytest
 
-from fakes.plant import Plant, PlantConfig
+from fakes.plant import AxisConfig, Plant, PlantConfig
 from fakes.zaber import ZaberEmulator
 from fakes.zaber.device import VELOCITY_DATA_PER_USTEP_S
 from timebase.clock import RealClock
@@ -79,9 +80,8 @@ def run_session(address: str, scenario: str, tmp_path: Path) -> tuple[dict | Non
     return out, guard_report
 
 
-@pytest.fixture
-def rig():
-    plant = Plant(PlantConfig(), clock=RealClock(), seed=5)
+def _rig(config: PlantConfig):
+    plant = Plant(config, clock=RealClock(), seed=5)
     transcript: list = []
     emu = ZaberEmulator(plant, {1: ("ns", "ew")}, transcript=transcript).start()
     try:
@@ -89,6 +89,19 @@ def rig():
     finally:
         emu.close()
         plant.close()
+
+
+@pytest.fixture
+def rig():
+    yield from _rig(PlantConfig())
+
+
+@pytest.fixture
+def narrow_rig():
+    """The plant with a travel of +-4 degrees (hard limits at +-5): ``move max`` / ``move min``
+    cross it in real time, about 0.4 s a leg instead of 2.6 s on the default +-29 degrees."""
+    yield from _rig(PlantConfig(ns=AxisConfig(hard_limit_rad=math.radians(5.0)),
+                                ew=AxisConfig(hard_limit_rad=math.radians(5.0))))
 
 
 def _session(rig, scenario, tmp_path) -> dict:
@@ -137,9 +150,9 @@ def test_detect_home_move_velocity_stop_and_read(rig, tmp_path):
         assert command in sent
 
 
-def test_move_max_and_min_reach_the_travel_limits(rig, tmp_path):
-    plant, emu, transcript = rig
-    out = _session(rig, "limits", tmp_path)
+def test_move_max_and_min_reach_the_travel_limits(narrow_rig, tmp_path):
+    plant, emu, transcript = narrow_rig
+    out = _session(narrow_rig, "limits", tmp_path)
     cfg = plant.axes["ns"].config
     assert out["max"] == out["limit_max"] == cfg.soft_max_steps
     assert out["min"] == out["limit_min"] == cfg.soft_min_steps
