@@ -24,6 +24,13 @@ def recomputed():
     return paper.recompute_table1()
 
 
+@pytest.fixture(scope="module")
+def report():
+    """``paper.table_report()`` (a pure function of the model), computed once for the
+    module: its text is checked, and `bench model table` must print exactly it."""
+    return paper.table_report()
+
+
 def test_printed_table_is_the_papers():
     assert paper.TABLE1_PRINTED == {"planar": ("7.376", "5.67", "11.499"), "y45": ("12.586", "4.489", "12.586"),
                                     "x45": ("10.5", "5.565", "12.49")}
@@ -116,8 +123,8 @@ def test_recomputed_against_a_dense_grid_of_the_field(recomputed):
     assert abs(recomputed["x45"]["alpha"][1][1]) < 1e-3 and abs(recomputed["x45"]["alpha"][1][0]) == pytest.approx(11.5)
 
 
-def test_report_text(recomputed):
-    text = paper.table_report()
+def test_report_text(recomputed, report):
+    text = report
     for head in ("(1) As printed", "(2) As reconstructed", "(3) Recomputed with fov_range",
                  "Differences (printed -> recomputed)", "The paper's conclusions, checked"):
         assert head in text
@@ -141,9 +148,9 @@ def test_report_text(recomputed):
     assert "'and the smallest image rotation': NO." in flat
 
 
-def test_cli_prints_the_report(capsys):
+def test_cli_prints_the_report(capsys, report):
     assert main(["model", "table"]) == 0
-    assert capsys.readouterr().out == paper.table_report()
+    assert capsys.readouterr().out == report
 
 
 def test_systematic_search_pins_down_each_reconstruction():
