@@ -39,6 +39,15 @@ def _p(dev, key, default):
     return default if v is None else v
 
 
+def _profile_of(dev):
+    """The Modbus profile ``dev`` names, parsed once per file version (drivers.modbus.profile's
+    cache by path, mtime and size, the one the rig's check fills at load), not once per
+    transaction costed."""
+    from drivers.modbus.profile import _profile
+
+    return _profile(_p(dev, "profile", ""))
+
+
 def _rtu_s(out: float, back: float, baud: float) -> float:
     return wire.rtu_frame_s(out, baud) + wire.rtu_frame_s(back, baud)  # type: ignore[arg-type]
 
@@ -130,9 +139,7 @@ class BusCost:
         return nodes
 
     def _modbus_command(self, dev, name: str) -> list[tuple[int, int]]:
-        from drivers.modbus.profile import load_profile
-
-        prof = load_profile(_p(dev, "profile", ""))
+        prof = _profile_of(dev)
         frames = []
         for step in prof.commands.get(name, ()):
             if step.coil is not None:
@@ -173,9 +180,8 @@ class BusCost:
     def _modbus_reads(self, dev, keys) -> list[int]:
         """Words of each read of one device's ``keys`` (its profile's read plan)."""
         from drivers.modbus.plan import plan_reads
-        from drivers.modbus.profile import load_profile
 
-        prof = load_profile(_p(dev, "profile", ""))
+        prof = _profile_of(dev)
         ch = int(_p(dev, "channel", 0))
         regs = [prof.register(k, ch) for k in keys]
         if prof.mapping is not None:
@@ -195,9 +201,8 @@ class BusCost:
                 units.setdefault(int(_p(e, "unit", 0)), []).append(e)
         for devs in units.values():     # one read per unit (two channels of one unit: one FC03)
             from drivers.modbus.plan import plan_reads
-            from drivers.modbus.profile import load_profile
 
-            prof = load_profile(_p(devs[0], "profile", ""))
+            prof = _profile_of(devs[0])
             regs = [prof.register("position", int(_p(e, "channel", 0))) for e in devs]
             total += sum(self._modbus(devs[0], 8, 5 + 2 * s.count) for s in plan_reads(regs, prof))
         return total
@@ -219,7 +224,6 @@ class BusCost:
             half = 0.5 * self.encoder_read()
             return (half, half)
         from drivers.modbus.plan import plan_reads
-        from drivers.modbus.profile import load_profile
 
         units: dict = {}
         for e in encs:
@@ -227,7 +231,7 @@ class BusCost:
         at: dict = {}
         t = 0.0
         for unit, devs in units.items():
-            prof = load_profile(_p(devs[0], "profile", ""))
+            prof = _profile_of(devs[0])
             regs = [prof.register("position", int(_p(e, "channel", 0))) for e in devs]
             for i, span in enumerate(plan_reads(regs, prof)):
                 if i == 0:
