@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.client
 import json
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -116,17 +117,27 @@ class _Refs(HTMLParser):
         self.refs += [v for k, v in attrs if k in ("src", "href", "action") and v is not None]
 
 
-@pytest.fixture
-def log_served(serve, tmp_path):
-    """A log with a finished run of a scene whose name and description are markup, served."""
-    scene = tmp_path / "<img src=x onerror=alert(3)>.toml"  # markup in the path, too
+@pytest.fixture(scope="module")
+def markup_log(tmp_path_factory):
+    """A runs folder with a finished run of a scene whose name and description are markup
+    (one `bench scan` for the module; each test serves its own copy of the folder)."""
+    tmp = tmp_path_factory.mktemp("markup")
+    scene = tmp / "<img src=x onerror=alert(3)>.toml"  # markup in the path, too
     text = POINT.read_text().replace('name = "point"', 'name = "<script>alert(1)</script>"', 1)
     text = re.sub(r'^description = .*$', 'description = "<img src=x onerror=alert(2)>"', text,
                   count=1, flags=re.M)
     scene.write_text(text + '\n[output]\nstem = "evil"\n')
-    out = tmp_path / "runs"
+    out = tmp / "runs"
     r = _bench("scan", str(scene), "--out", str(out))
     assert r.returncode in (0, 1), r.stderr
+    return out
+
+
+@pytest.fixture
+def log_served(serve, tmp_path, markup_log):
+    """That log, copied into this test's folder (nothing a test does reaches another's), served."""
+    out = tmp_path / "runs"
+    shutil.copytree(markup_log, out)
     (tmp_path / "secret.txt").write_text("not for the browser")
     return serve("serve", "--log", str(out / "runlog.sqlite")), out
 
