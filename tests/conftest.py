@@ -77,6 +77,15 @@ def no_leaks(request):
     pytest.fail("test leaked " + "; ".join(problems), pytrace=False)
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """Modules with a test marked ``slow`` run first, each module's tests still together and in
+    their own order (a stable sort: nothing else moves). Under ``-n 2`` the long tests then
+    start while the many short ones remain to balance the workers, instead of ending the run
+    on one worker while the other waits. The same tests run either way; only when."""
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)
+
+
 def pytest_configure(config):
     if config.getoption("hypothesis_seed", None) is not None and not config.getoption(
             "hypothesis_profile", None):
