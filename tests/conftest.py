@@ -77,6 +77,40 @@ def no_leaks(request):
     pytest.fail("test leaked " + "; ".join(problems), pytrace=False)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def eds_parsed_once_per_file():
+    """The canopen package's ``import_od`` memoised for this test process: an EDS file (by real
+    path, mtime, size and node id) is parsed once, and every caller gets its own deep copy of
+    that parse, as independent as a fresh one. The CANopen fakes and drivers build a node, and
+    parse its EDS again, for every test (~20 ms a parse, ~400 parses in tests/contract alone).
+    A file that fails to parse is never cached: it raises, every time, as before."""
+    import copy
+
+    import canopen
+    import canopen.node.base as node_base
+
+    real = node_base.import_od
+    parsed: dict = {}
+
+    def import_od(source, node_id=None):
+        if not isinstance(source, (str, os.PathLike)):  # file objects, XML trees, None
+            return real(source, node_id)
+        try:
+            st = os.stat(source)
+        except OSError:
+            return real(source, node_id)  # its own error
+        key = (os.path.realpath(source), st.st_mtime_ns, st.st_size, node_id)
+        if key not in parsed:
+            parsed[key] = real(source, node_id)
+        return copy.deepcopy(parsed[key])
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(node_base, "import_od", import_od)
+    mp.setattr(canopen, "import_od", import_od)
+    yield
+    mp.undo()
+
+
 def pytest_collection_modifyitems(session, config, items):
     """Modules with a test marked ``slow`` run first, each module's tests still together and in
     their own order (a stable sort: nothing else moves). Under ``-n 2`` the long tests then
