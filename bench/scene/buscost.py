@@ -43,9 +43,9 @@ def _profile_of(dev):
     """The Modbus profile ``dev`` names, parsed once per file version (drivers.modbus.profile's
     cache by path, mtime and size, the one the rig's check fills at load), not once per
     transaction costed."""
-    from drivers.modbus.profile import _profile
+    from drivers.modbus.profile import cached_profile
 
-    return _profile(_p(dev, "profile", ""))
+    return cached_profile(_p(dev, "profile", ""))
 
 
 def _rtu_s(out: float, back: float, baud: float) -> float:

@@ -200,7 +200,10 @@ _PROFILE_KIND = {"modbus-drive": "drive", "modbus-encoder": "encoder"}
 _profiles: dict = {}  # (path, mtime, size) -> Profile: a rig names one profile several times
 
 
-def _profile(name: str):
+def cached_profile(name: str) -> Profile:
+    """:func:`load_profile`, once per file version (its path, mtime and size): what a rig's
+    check and the bus cost model read many times over. Its errors are load_profile's, and a
+    profile that fails to load is not remembered."""
     path = resolve(name)
     try:
         st = path.stat()
@@ -217,7 +220,7 @@ def check_modbus_profile(driver: str, params) -> None:
     else :class:`drivers.errors.ConfigurationError` with ``where`` the params key to blame
     (``profile`` or ``channel``) and the profile file's own error in the message."""
     try:
-        prof = _profile(params.profile)
+        prof = cached_profile(params.profile)
     except ConfigurationError as exc:
         raise ConfigurationError(driver, str(exc), "profile") from None
     want = _PROFILE_KIND[driver]
