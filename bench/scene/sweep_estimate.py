@@ -32,7 +32,7 @@ def estimate_sweep(plan, rows: list[Row], pace):
     engine's timeline (:mod:`bench.run.flyscan`). A row entered standing: the step-stare
     model (:func:`bench.scene.estimate.estimate` over the poses visited: the same slews,
     settles and mirror ringing) takes the axes to its run-up start and settles them; then
-    the E/W command and the sample loop, to one period past the last window. A row entered
+    the E/W command and the sample loop, to the last window's close. A row entered
     by reversing from the last one's run-down (:func:`reverses_into`): the wait for that
     run-down's end, the command, the loop. After a row: the standing turnaround (again the
     step-stare model, from where the loop ended), or nothing (the next reverses into it), or
