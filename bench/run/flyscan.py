@@ -96,15 +96,6 @@ class SweepCycle(TurnaroundCycle):
         q = getattr(self.axes[1], "quantize_speed", None)
         return float(q(row.speed)) if q is not None else float(row.speed)
 
-    @property
-    def _ns_integrals(self) -> dict:
-        """The N/S line loop's integral terms (steps) by the direction it runs along the
-        line (+1, -1): learnt over the run's rows."""
-        ints = self.__dict__.get("_ns_int")
-        if ints is None:
-            ints = self._ns_int = {1: 0.0, -1: 0.0}
-        return ints
-
     def _sweep_row(self, row, frames, t_prev: float | None, nxt=None):
         """Sweep one row; returns the records of its frames (all of them, in sweep order).
         ``nxt``: the row that follows (None: a step-stare frame or the end). When the run-down
@@ -165,6 +156,9 @@ class SweepCycle(TurnaroundCycle):
         t_last_window = t_pred0 + max(w[1] for w in run.windows)
         streaming = self._streaming
         ns_delay = 0.0
+        ints = getattr(self, "_ns_int", None)   # the N/S loop's integral terms (steps) by the
+        if ints is None:                        # direction it runs along a line, over the run
+            ints = self._ns_int = {1: 0.0, -1: 0.0}
         t_close: float | None = None
         k = 0
         at_close: float | None = None       # this read is one at the close (not a tick)
@@ -212,7 +206,6 @@ class SweepCycle(TurnaroundCycle):
                 line = row.beta_at_alpha(prof.x_at(t_eff))
                 here = self._ns_steps(rd[0].counts) + (line - row.beta_at_alpha(prof.x_at(rd[0].t)))
                 step = row.beta_at_alpha(prof.x_at(t_eff + period)) - line   # the line's advance
-                ints = self._ns_integrals
                 d = 1 if step >= 0 else -1
                 if now >= t_pred0:
                     ints[d] += NS_LOOP_KI * (line - here)
